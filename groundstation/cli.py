@@ -1,0 +1,44 @@
+"""`groundstation`: one command with subcommands, one module per subcommand.
+
+Each module in COMMANDS exposes ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int`` (the exit code). Heavy imports (zenoh, mavsdk, matplotlib) stay inside
+``run`` so that ``groundstation --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from groundstation.errors import GroundStationError
+
+# subcommand name -> module path
+COMMANDS: dict[str, str] = {
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="groundstation", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module_path in COMMANDS.items():
+        module = importlib.import_module(module_path)
+        cmd_parser = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(cmd_parser)
+        cmd_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except GroundStationError as exc:
+        print(f"groundstation {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of `groundstation`, one module each (see groundstation.cli.COMMANDS)."""

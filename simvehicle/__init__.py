@@ -1,0 +1,5 @@
+"""simvehicle: lightweight simulated multirotors speaking MAVLink 2 over UDP."""
+
+from simvehicle.errors import SimVehicleError
+
+__all__ = ["SimVehicleError"]
