@@ -1,0 +1,101 @@
+"""The neighbour table: the latest states other agents published, with staleness and delay.
+
+Every agent keeps the few newest states of each other UAV it hears on the bus. At a control
+step it asks for the states that are *fresh*: sent no longer than ``stale_after_periods``
+control periods ago (after any link delay the link model adds). A state older than that counts
+as a broken link, exactly as if the link model had dropped it, so a frozen or dead agent stops
+pulling its neighbours within a few periods instead of being chased forever.
+
+Ages use the sender's ``stamp_s`` (``time.time()``): all processes of a run share one clock
+(docs/architecture.md, "Frames, units, time").
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
+
+#: Default staleness bound. One lost sample plus scheduling jitter of both ends must not look
+#: like a broken link (2 periods would), three lost samples in a row must (so 3 periods).
+STALE_AFTER_PERIODS = 3.0
+
+#: Samples kept per neighbour: enough to serve an added link delay of a few periods.
+HISTORY_LEN = 16
+
+
+class HasStamp(Protocol):
+    """What the table needs of a state: who sent it, its sequence number and send time."""
+
+    @property
+    def seq(self) -> int: ...
+
+    @property
+    def stamp_s(self) -> float: ...
+
+
+S = TypeVar("S", bound=HasStamp)
+
+
+@dataclass(frozen=True)
+class Fresh(Generic[S]):
+    """A neighbour's state as served at one control step, with its age in wall seconds."""
+
+    uav_id: int
+    state: S
+    age_s: float
+
+
+class NeighbourTable(Generic[S]):
+    """Newest states per UAV id; out-of-order and duplicate samples are ignored."""
+
+    def __init__(self, own_id: int, history_len: int = HISTORY_LEN) -> None:
+        self.own_id = own_id
+        self._history: dict[int, deque[S]] = {}
+        self._history_len = history_len
+        self.out_of_order = 0
+
+    def offer(self, uav_id: int, state: S) -> bool:
+        """Store ``state`` of ``uav_id``; False (and counted) when not newer than the last one."""
+        if uav_id == self.own_id:
+            return False
+        hist = self._history.get(uav_id)
+        if hist is None:
+            hist = self._history[uav_id] = deque(maxlen=self._history_len)
+        elif hist and state.seq <= hist[-1].seq and state.stamp_s <= hist[-1].stamp_s:
+            # A restarted agent begins at seq 0 again but with a newer stamp: accept that.
+            self.out_of_order += 1
+            return False
+        hist.append(state)
+        return True
+
+    def forget(self, uav_id: int) -> None:
+        """Drop everything about ``uav_id`` (its presence token went away)."""
+        self._history.pop(uav_id, None)
+
+    def known_ids(self) -> list[int]:
+        return sorted(self._history)
+
+    def fresh(self, now_s: float, max_age_s: float, delay_s: float = 0.0) -> list[Fresh[S]]:
+        """States usable at ``now_s``, sorted by id.
+
+        With an added link delay, the state served is the newest one sent at least
+        ``delay_s`` ago (what a link with that latency would have delivered by now); its
+        staleness is judged against ``now_s - delay_s`` so a delay alone never breaks a link.
+        """
+        seen_at = now_s - delay_s
+        out: list[Fresh[S]] = []
+        for uav_id in sorted(self._history):
+            hist = self._history[uav_id]
+            chosen = hist[-1] if delay_s <= 0.0 else None  # no delay: newest, even if it
+            # was stamped a hair after this step began
+            if chosen is None:
+                for state in reversed(hist):
+                    if state.stamp_s <= seen_at:
+                        chosen = state
+                        break
+            if chosen is None:
+                continue
+            if seen_at - chosen.stamp_s <= max_age_s:
+                out.append(Fresh(uav_id, chosen, max(0.0, now_s - chosen.stamp_s)))
+        return out

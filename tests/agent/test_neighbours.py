@@ -1,0 +1,59 @@
+"""Neighbour table: newest state per UAV, staleness bound, added delay."""
+
+from dataclasses import dataclass
+
+from agent.neighbours import NeighbourTable
+
+
+@dataclass(frozen=True)
+class St:
+    seq: int
+    stamp_s: float
+
+
+def test_fresh_serves_newest_and_drops_stale():
+    t = NeighbourTable(own_id=1)
+    assert t.offer(2, St(0, 10.0))
+    assert t.offer(2, St(1, 10.1))
+    assert t.offer(3, St(5, 9.0))
+    fresh = t.fresh(now_s=10.2, max_age_s=0.3)
+    assert [f.uav_id for f in fresh] == [2]
+    assert fresh[0].state.seq == 1
+    assert abs(fresh[0].age_s - 0.1) < 1e-9
+    # once UAV 2 falls silent for longer than the bound, its link counts as broken
+    assert t.fresh(now_s=10.41, max_age_s=0.3) == []
+
+
+def test_own_duplicate_and_out_of_order_samples_ignored():
+    t = NeighbourTable(own_id=1)
+    assert not t.offer(1, St(0, 1.0))
+    assert t.offer(2, St(3, 1.0))
+    assert not t.offer(2, St(2, 0.9))
+    assert not t.offer(2, St(3, 1.0))
+    assert t.out_of_order == 2
+    assert t.known_ids() == [2]
+
+
+def test_restarted_sender_with_seq_zero_but_newer_stamp_is_accepted():
+    t = NeighbourTable(own_id=1)
+    t.offer(2, St(500, 1.0))
+    assert t.offer(2, St(0, 5.0))
+    assert t.fresh(5.0, 0.5)[0].state.seq == 0
+
+
+def test_added_delay_serves_the_state_sent_delay_ago():
+    t = NeighbourTable(own_id=1)
+    for k in range(10):
+        t.offer(2, St(k, 1.0 + 0.1 * k))  # stamps 1.0 .. 1.9
+    fresh = t.fresh(now_s=1.95, max_age_s=0.25, delay_s=0.3)
+    assert fresh[0].state.seq == 6  # stamp 1.6 <= 1.65
+    assert abs(fresh[0].age_s - 0.35) < 1e-9
+    # a delay longer than the history held plus the bound is a broken link
+    assert t.fresh(now_s=1.95, max_age_s=0.25, delay_s=5.0) == []
+
+
+def test_forget_removes_a_departed_uav():
+    t = NeighbourTable(own_id=1)
+    t.offer(4, St(0, 1.0))
+    t.forget(4)
+    assert t.fresh(1.0, 1.0) == []
