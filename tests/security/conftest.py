@@ -1,0 +1,67 @@
+"""Fixtures of the security tests: a fresh secret set and a real router process opened from it."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from groundstation.keys import Endpoint, SecretsLayout, SwarmSecretsSpec, init_secrets
+
+REPO = Path(__file__).resolve().parents[2]
+SWARM = "sec"
+VEHICLES = 3
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class RouterProcess:
+    """`python -m tests.security.router_process CONFIG`, stopped by its own handle."""
+
+    def __init__(self, config: Path) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tests.security.router_process", str(config)], cwd=REPO,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ready = threading.Event()
+        threading.Thread(target=lambda: self.proc.stdout.readline() == "ready\n" and ready.set(),
+                         daemon=True).start()
+        if not ready.wait(30):
+            self.stop()
+            raise RuntimeError(f"router did not start: {self.proc.stderr.read()[-2000:]}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for stream in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
+            stream.close()
+
+
+def make_secure_swarm(root: Path, **spec_fields) -> SecretsLayout:
+    spec = SwarmSecretsSpec(vehicles=VEHICLES, swarm=SWARM,
+                            listen=Endpoint("127.0.0.1", free_port()), **spec_fields)
+    return init_secrets(root, spec)
+
+
+@pytest.fixture(scope="module")
+def layout(tmp_path_factory) -> SecretsLayout:
+    return make_secure_swarm(tmp_path_factory.mktemp("secrets") / "swarm")
+
+
+@pytest.fixture(scope="module")
+def router(layout):
+    proc = RouterProcess(layout.router_config)
+    yield proc
+    proc.stop()
