@@ -216,8 +216,8 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
         _rule("agent-presence-read", "ingress",
               ["declare_liveliness_subscriber", "liveliness_query"], [presence]),
         _rule("agent-ask-settings", "ingress", ["query"], [_cmd_all(s)]),
-        _rule("agent-deliver", "egress",
-              ["put", "reply"], [states, _cmd_all(s), _intruder_all(s)]),
+        _rule("agent-deliver", "egress",  # a delete clears an intruder track
+              ["put", "delete", "reply"], [states, _cmd_all(s), _intruder_all(s)]),
         _rule("agent-deliver-presence", "egress", ["liveliness_token"], [presence]),
         _rule("gs-write", "ingress", ["put", "delete"], [_cmd_all(s), _intruder_all(s)]),
         _rule("gs-read", "ingress",

@@ -41,6 +41,10 @@ class Inbox:
         with self._cond:
             return [body for k, body, _ in self.samples if k == key]
 
+    def samples_of(self, key: str) -> list[tuple[bytes, str]]:
+        with self._cond:
+            return [(body, kind) for k, body, kind in self.samples if k == key]
+
     def wait_for(self, predicate: Callable[["Inbox"], bool], timeout_s: float = 10.0) -> bool:
         deadline = time.monotonic() + timeout_s
         with self._cond:

@@ -132,11 +132,20 @@ def test_only_the_ground_station_may_publish_settings_and_intruders(sessions):
     rogue.put(f"{S}/cmd/flight", payload("setting", "gs", kind="flight", command="land", note="forged"))
     rogue.put(rogue_state, payload("state", "1", seq="after-forgery"))
     gs.put(intruder, payload("intruder", "gs", north_m=100.0))
-
     for inbox in inboxes.values():
         assert inbox.wait_for(lambda i: b"after-forgery" in i.bodies(rogue_state)[-1])
         assert inbox.wait_key(intruder)
-        assert inbox.bodies(intruder) == [payload("intruder", "gs", north_m=100.0)]
+    # Clearing a track: the rogue's delete is refused, the ground station's arrives.
+    rogue.delete(intruder)
+    rogue.put(rogue_state, payload("state", "1", seq="after-delete"))
+    for inbox in inboxes.values():
+        assert inbox.wait_for(lambda i: b"after-delete" in i.bodies(rogue_state)[-1])
+    gs.delete(intruder)
+
+    for inbox in inboxes.values():
+        assert inbox.wait_for(lambda i: len(i.samples_of(intruder)) >= 2)
+        assert inbox.samples_of(intruder) == [(payload("intruder", "gs", north_m=100.0), "SampleKind.PUT"),
+                                              (b"", "SampleKind.DELETE")]
         assert not any(b"forged" in body for body in inbox.bodies(formation))
         assert f"{S}/cmd/flight" not in inbox.keys()
 
