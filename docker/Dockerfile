@@ -1,0 +1,28 @@
+# One image for all three programs: simvehicle, swarm-agent and groundstation.
+#
+#   docker/make-wheelhouse.sh                     # the project's wheel and its dependencies
+#   docker build -t swarm-stack docker/           # context: this folder
+#
+# BASE_IMAGE is any Debian-like image with Python 3.11 and its venv module; the default is the
+# public python image. Where no registry can be reached, make one with
+# docker/make-base-image.sh and pass --build-arg BASE_IMAGE=swarm-stack-base:bookworm.
+# OFFLINE=1 installs from the wheelhouse alone (no package index); otherwise pip may also
+# fetch from the index what the wheelhouse lacks.
+ARG BASE_IMAGE=python:3.11-slim-bookworm
+
+FROM ${BASE_IMAGE} AS build
+ARG OFFLINE=0
+COPY wheelhouse /wheelhouse
+RUN python3 -m venv /opt/swarm-stack \
+ && /opt/swarm-stack/bin/pip install --no-cache-dir --disable-pip-version-check \
+      $([ "$OFFLINE" = 1 ] && echo --no-index) --find-links /wheelhouse swarm-stack \
+ && /opt/swarm-stack/bin/groundstation --help >/dev/null
+
+# The wheelhouse stays in the build stage; the image gets only the installed environment.
+FROM ${BASE_IMAGE}
+COPY --from=build /opt/swarm-stack /opt/swarm-stack
+ENV PATH=/opt/swarm-stack/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    MPLBACKEND=Agg
+WORKDIR /runs
+CMD ["groundstation", "--help"]
