@@ -1,0 +1,335 @@
+"""The paper's collision-avoidance controller (17), vectorised over UAVs.
+
+    u_i = a_i1 + a_i2 + a_i3   (each term as a unit vector, or zero)
+
+Decisions where the paper leaves room (see DESIGN.md):
+
+- a_i1, away from an obstacle within c. Read literally, "-a v_obs" (v_obs the obstacle's unit
+  velocity) pushes a UAV that sits in front of an oncoming obstacle back towards it. We use a
+  direction that always opens the distance: the unit vector from the obstacle to the UAV, plus,
+  when the UAV is ahead of the obstacle's motion, the unit vector that leaves the obstacle's
+  line of travel sideways (so a UAV does not try to outrun a faster obstacle along its path).
+  Its dot product with the obstacle-to-UAV direction is always positive.
+  ``tests/maths/test_avoidance.py`` flies both readings against an oncoming obstacle.
+- a_i2 = phi_a mean_j(w_ij v_j/|v_j|) + phi_p P_i + phi_n e_i. The alignment term averages over
+  the communication neighbours of W(t), as in the paper. P_i is Pearce et al. (PNAS 2014)'s
+  projection term over the UAVs the focal UAV senses (every other row within
+  ``sense_radius_m``): each sensed UAV of radius ``body_radius_m`` at distance d shades the
+  directions within asin(body/d) of it; P_i is the mean of the unit vectors pointing at the
+  boundary of the union of those shadows. In 2-D the boundary is a set of points on the
+  circle and P_i is exact. In 3-D the shadows are spherical caps; the boundary of their union is
+  a set of circle arcs, which are found exactly (each cap's circle minus the intervals inside
+  other caps), and the arc-length mean of the boundary directions is integrated in closed form,
+  so the 3-D term is exact too (to rounding; the test states the agreement with brute-force
+  sampling). No boundary (no neighbours, or a fully shaded view) gives P_i = 0.
+  e_i is a random unit vector per UAV drawn from ``rng`` (or given as ``noise``).
+- a_i3: the unit vector of the sum of unit vectors away from every UAV closer than c0.
+- The sum s of up to three unit vectors is a direction, not an acceleration a vehicle can fly:
+  u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration limit.
+
+A local call (the agent: itself at row 0, others after) gives row 0 the same u as the full
+swarm call if its arrays hold every UAV within ``sense_radius_m`` of it (rows outside its
+communication neighbourhood have zero W entries) and it uses the same noise vector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from agent.maths.errors import ParameterError
+
+TWO_PI = 2.0 * math.pi
+_GROUP_SPAN = 5.0 * TWO_PI  # room for three copies of [0, 2pi) plus an interval width
+
+
+@dataclass(frozen=True)
+class AvoidanceParams:
+    """Parameters of (17) and of Algorithm 1's switching.
+
+    c_m: external safe distance c (an obstacle's surface closer than this triggers avoidance);
+    c0_m: internal safe distance c0 between UAVs; accel_mps2: the acceleration u is scaled to;
+    phi_a/phi_p/phi_n: weights of alignment, projection and noise (sum to 1); hysteresis_m: a
+    UAV in avoidance returns to formation only once the obstacle is c + hysteresis away;
+    sense_radius_m: how far a UAV senses other UAVs for the projection term; body_radius_m:
+    a UAV's radius (the size of the shadow it casts).
+    """
+
+    c_m: float = 8.0
+    c0_m: float = 1.5
+    accel_mps2: float = 3.0
+    phi_a: float = 0.6
+    phi_p: float = 0.3
+    phi_n: float = 0.1
+    hysteresis_m: float = 2.0
+    sense_radius_m: float = 20.0
+    body_radius_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        values = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        for name, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ParameterError(f"avoidance {name} must be a finite number, got {value!r}")
+        for name in ("c_m", "c0_m", "accel_mps2", "sense_radius_m", "body_radius_m"):
+            if values[name] <= 0:
+                raise ParameterError(f"avoidance {name} must be positive, got {values[name]!r}")
+        if self.hysteresis_m < 0:
+            raise ParameterError(f"avoidance hysteresis_m must be >= 0, got {self.hysteresis_m!r}")
+        phis = (self.phi_a, self.phi_p, self.phi_n)
+        if any(p < 0 or p > 1 for p in phis) or abs(sum(phis) - 1.0) > 1e-9:
+            raise ParameterError(f"phi_a + phi_p + phi_n must be 1 with each in [0, 1], got {phis}")
+
+
+def _unit(vec: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+    return np.divide(vec, norm, out=np.zeros_like(vec), where=norm > 1e-12)
+
+
+def _side_vector(direction: np.ndarray) -> np.ndarray:
+    """A fixed unit vector perpendicular to each direction: the horizontal +90 degree turn
+    (north -> east), or north when the direction is vertical or zero."""
+    side = np.zeros_like(direction)
+    side[..., 0] = -direction[..., 1]
+    side[..., 1] = direction[..., 0]
+    norm = np.linalg.norm(side, axis=-1, keepdims=True)
+    fallback = np.zeros_like(direction)
+    fallback[..., 0] = 1.0
+    return np.where(norm > 1e-9, side / np.maximum(norm, 1e-300), fallback)
+
+
+def obstacle_distance(x, obstacle_pos, obstacle_radius_m) -> np.ndarray:
+    """Distance (N,) from each UAV to the nearest obstacle surface (inf without obstacles)."""
+    x = np.asarray(x, dtype=float)
+    pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, x.shape[1])
+    if len(pos) == 0:
+        return np.full(len(x), np.inf)
+    radius = np.broadcast_to(np.asarray(obstacle_radius_m, dtype=float), (len(pos),))
+    dist = np.linalg.norm(x[:, None, :] - pos[None, :, :], axis=2) - radius[None, :]
+    return dist.min(axis=1)
+
+
+def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float) -> np.ndarray:
+    """The unit vector a_i1 (N, dim): the sum over obstacles within c of the away-and-sideways
+    direction described in the module docstring, normalised; zero for UAVs with none within c."""
+    x = np.asarray(x, dtype=float)
+    dim = x.shape[1]
+    pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
+    if len(pos) == 0:
+        return np.zeros_like(x)
+    vel = np.asarray(obstacle_vel, dtype=float).reshape(-1, dim)
+    radius = np.broadcast_to(np.asarray(obstacle_radius_m, dtype=float), (len(pos),))
+    rel = x[:, None, :] - pos[None, :, :]  # (N, M, dim) obstacle -> UAV
+    dist = np.linalg.norm(rel, axis=2)
+    heading = np.broadcast_to(_unit(vel)[None, :, :], rel.shape)
+    side = _side_vector(heading)
+    away = np.where(dist[..., None] > 1e-9, rel / np.maximum(dist, 1e-300)[..., None], side)
+    along = np.sum(rel * heading, axis=2, keepdims=True)
+    lateral = rel - along * heading
+    lat_norm = np.linalg.norm(lateral, axis=2, keepdims=True)
+    lateral = np.where(lat_norm > 1e-6, lateral / np.maximum(lat_norm, 1e-300), side)
+    ahead = along > 0
+    direction = away + np.where(ahead, lateral, 0.0)
+    within = (dist - radius[None, :]) < c_m
+    return _unit(np.sum(np.where(within[..., None], _unit(direction), 0.0), axis=1))
+
+
+def _circular_union(group: np.ndarray, lo: np.ndarray, width: np.ndarray, n_groups: int):
+    """Union, per group, of circle arcs [lo, lo + width] (0 <= width < 2pi).
+
+    Returns ``(g, start, end, full)``: the merged arcs of each group not entirely covered
+    (start in [0, 2pi), end - start < 2pi) and a bool (n_groups,) marking groups whose arcs
+    cover the whole circle. Vectorised: three copies of each arc (shifted by 0, 2pi, 4pi) on
+    the real line, groups kept apart by an offset; the merged pieces that start in
+    [2pi, 4pi) are exactly the merged arcs on the circle.
+    """
+    full = np.zeros(n_groups, dtype=bool)
+    if len(group) == 0:
+        empty = np.zeros(0)
+        return np.zeros(0, dtype=int), empty, empty, full
+    lo = np.mod(lo, TWO_PI)
+    offset = group * _GROUP_SPAN
+    starts = np.concatenate([lo + offset + s for s in (0.0, TWO_PI, 2 * TWO_PI)])
+    ends = starts + np.tile(width, 3)
+    groups = np.tile(group, 3)
+    order = np.argsort(starts, kind="stable")
+    starts, ends, groups = starts[order], ends[order], groups[order]
+    run_end = np.maximum.accumulate(ends)
+    new = np.ones(len(starts), dtype=bool)
+    new[1:] = starts[1:] > run_end[:-1]
+    first = np.flatnonzero(new)
+    last = np.append(first[1:] - 1, len(starts) - 1)
+    comp_g = groups[first]
+    comp_s = starts[first] - comp_g * _GROUP_SPAN - TWO_PI
+    comp_e = run_end[last] - comp_g * _GROUP_SPAN - TWO_PI
+    keep = (comp_s >= 0.0) & (comp_s < TWO_PI)
+    comp_g, comp_s, comp_e = comp_g[keep], comp_s[keep], comp_e[keep]
+    full[comp_g[comp_e - comp_s >= TWO_PI - 1e-12]] = True
+    has_arcs = np.zeros(n_groups, dtype=bool)
+    has_arcs[group] = True
+    has_comp = np.zeros(n_groups, dtype=bool)
+    has_comp[comp_g] = True
+    full |= has_arcs & ~has_comp
+    ok = ~full[comp_g]
+    return comp_g[ok], comp_s[ok], comp_e[ok], full
+
+
+def _sensed_pairs(x: np.ndarray, rows: np.ndarray, radius_m: float):
+    """(focal row, other row, distance) for every other UAV within radius of a focal row."""
+    sdm = cKDTree(x[rows]).sparse_distance_matrix(cKDTree(x), radius_m, output_type="ndarray")
+    focal = rows[sdm["i"]]
+    other = sdm["j"].astype(int)
+    keep = focal != other
+    return focal[keep], other[keep], sdm["v"][keep]
+
+
+def _shadow_half_angle(dist: np.ndarray, body_radius_m: float) -> np.ndarray:
+    return np.arcsin(np.clip(body_radius_m / np.maximum(dist, 1e-12), 0.0, 1.0))
+
+
+def projection_term_2d(x, focal, other, body_radius_m: float) -> np.ndarray:
+    """Pearce's projection term (N, 2): for each focal UAV, the mean unit vector to the edges of
+    the union of the angular intervals shaded by its ``other`` UAVs (pairs focal[k], other[k])."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    out = np.zeros((n, 2))
+    if len(focal) == 0:
+        return out
+    rel = x[other] - x[focal]
+    dist = np.linalg.norm(rel, axis=1)
+    centre = np.arctan2(rel[:, 1], rel[:, 0])  # angle from north towards east
+    half = _shadow_half_angle(dist, body_radius_m)
+    g, start, end, _ = _circular_union(focal, centre - half, 2.0 * half, n)
+    edge_g = np.concatenate([g, g])
+    edge_angle = np.concatenate([start, end])
+    np.add.at(out, edge_g, np.stack([np.cos(edge_angle), np.sin(edge_angle)], axis=1))
+    count = np.bincount(edge_g, minlength=n)
+    return np.divide(out, count[:, None], out=out, where=count[:, None] > 0)
+
+
+def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.zeros_like(axis)
+    use_y = np.abs(axis[:, 0]) > 0.9
+    helper[~use_y, 0] = 1.0
+    helper[use_y, 1] = 1.0
+    e1 = _unit(helper - np.sum(helper * axis, axis=1, keepdims=True) * axis)
+    return e1, np.cross(axis, e1)
+
+
+def projection_term_3d(x, focal, other, body_radius_m: float) -> np.ndarray:
+    """Pearce's projection term on the sphere (N, 3): for each focal UAV, the arc-length mean of
+    the unit vectors to the boundary of the union of the caps shaded by its ``other`` UAVs."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    out = np.zeros((n, 3))
+    if len(focal) == 0:
+        return out
+    order = np.argsort(focal, kind="stable")
+    focal, other = focal[order], other[order]
+    rel = x[other] - x[focal]
+    dist = np.linalg.norm(rel, axis=1)
+    axis = rel / np.maximum(dist, 1e-12)[:, None]
+    alpha = _shadow_half_angle(dist, body_radius_m)
+    e1, e2 = _basis(axis)
+    cos_a, sin_a = np.cos(alpha), np.sin(alpha)
+    n_caps = len(focal)
+
+    # every ordered pair (p, q) of distinct caps of the same focal UAV
+    counts = np.bincount(focal, minlength=n)
+    first = np.cumsum(counts) - counts
+    reps = counts[focal]
+    p = np.repeat(np.arange(n_caps), reps)
+    q = first[focal[p]] + (np.arange(len(p)) - np.repeat(np.cumsum(reps) - reps, reps))
+    keep = p != q
+    p, q = p[keep], q[keep]
+
+    # the points of circle p inside cap q satisfy A + B cos(phi - phi0) > cos(alpha_q)
+    a_coef = cos_a[p] * np.sum(axis[p] * axis[q], axis=1)
+    bx = sin_a[p] * np.sum(e1[p] * axis[q], axis=1)
+    by = sin_a[p] * np.sum(e2[p] * axis[q], axis=1)
+    b_coef = np.hypot(bx, by)
+    threshold = np.divide(cos_a[q] - a_coef, b_coef, out=np.full(len(p), np.inf), where=b_coef > 1e-12)
+    concentric_inside = (b_coef <= 1e-12) & (a_coef > cos_a[q])
+    threshold = np.where(concentric_inside, -np.inf, threshold)
+    covered = np.zeros(n_caps, dtype=bool)
+    covered[p[threshold <= -1.0]] = True
+    partial = (threshold > -1.0) & (threshold < 1.0)
+    half = np.arccos(np.clip(threshold[partial], -1.0, 1.0))
+    phi0 = np.arctan2(by[partial], bx[partial])
+    g, start, end, full = _circular_union(p[partial], phi0 - half, 2.0 * half, n_caps)
+    covered |= full
+
+    def arc_integral(cap, a, b):  # integral of the boundary direction over phi in [a, b]
+        return (cos_a[cap, None] * axis[cap] * (b - a)[:, None]
+                + sin_a[cap, None] * (e1[cap] * (np.sin(b) - np.sin(a))[:, None]
+                                      - e2[cap] * (np.cos(b) - np.cos(a))[:, None]))
+
+    caps = np.arange(n_caps)
+    vec = arc_integral(caps, np.zeros(n_caps), np.full(n_caps, TWO_PI))
+    measure = np.full(n_caps, TWO_PI)
+    np.subtract.at(vec, g, arc_integral(g, start, end))
+    np.subtract.at(measure, g, end - start)
+    vec[covered] = 0.0
+    measure[covered] = 0.0
+    # arc length element: sin(alpha) dphi
+    weighted = vec * sin_a[:, None]
+    length = np.maximum(measure, 0.0) * sin_a
+    np.add.at(out, focal, weighted)
+    total = np.bincount(focal, weights=length, minlength=n)
+    return np.divide(out, total[:, None], out=out, where=total[:, None] > 1e-15)
+
+
+def projection_term(x, focal, other, body_radius_m: float) -> np.ndarray:
+    """The projection term for 2-D or 3-D positions."""
+    dim = np.shape(x)[1]
+    if dim == 2:
+        return projection_term_2d(x, focal, other, body_radius_m)
+    if dim == 3:
+        return projection_term_3d(x, focal, other, body_radius_m)
+    raise ParameterError(f"positions must be 2-D or 3-D, got dim={dim}")
+
+
+def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
+                    params: AvoidanceParams, rng: np.random.Generator | None,
+                    noise=None, rows=None) -> np.ndarray:
+    """Control inputs u (N, dim) of (17) for the UAVs in ``rows`` (all by default; other rows
+    are zero). Obstacles are (M, dim) positions and velocities and (M,) radii (M may be 0).
+    ``noise`` (N, dim) overrides the random unit vectors drawn from ``rng``."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    w = np.asarray(w, dtype=float)
+    n, dim = x.shape
+    rows = np.arange(n) if rows is None else np.asarray(rows, dtype=int).reshape(-1)
+    u = np.zeros((n, dim))
+    if len(rows) == 0:
+        return u
+
+    a1 = escape_direction(x[rows], obstacle_pos, obstacle_vel, obstacle_radius_m, params.c_m)
+
+    w_rows = w[rows]
+    n_nbrs = np.count_nonzero(w_rows, axis=1)
+    align = np.divide(w_rows @ _unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
+                      where=n_nbrs[:, None] > 0)
+    focal, other, dist = _sensed_pairs(x, rows, params.sense_radius_m)
+    projection = projection_term(x, focal, other, params.body_radius_m)[rows]
+    if noise is not None:
+        e = _unit(np.asarray(noise, dtype=float).reshape(n, dim)[rows])
+    elif params.phi_n > 0:
+        if rng is None:
+            raise ParameterError("avoidance with phi_n > 0 needs an rng (or explicit noise)")
+        e = _unit(rng.standard_normal((len(rows), dim)))
+    else:
+        e = np.zeros((len(rows), dim))
+    a2 = _unit(params.phi_a * align + params.phi_p * projection + params.phi_n * e)
+
+    close = dist < params.c0_m
+    push = np.zeros((n, dim))
+    np.add.at(push, focal[close], _unit(x[focal[close]] - x[other[close]]))
+    a3 = _unit(push[rows])
+
+    s = a1 + a2 + a3
+    scale = params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0)
+    u[rows] = s * scale
+    return u
