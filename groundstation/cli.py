@@ -15,6 +15,7 @@ from groundstation.errors import GroundStationError
 
 # subcommand name -> module path
 COMMANDS: dict[str, str] = {
+    "router": "groundstation.commands.router",
     "keys": "groundstation.commands.keys",
 }
 

@@ -1,0 +1,619 @@
+"""Versioned, validated payloads of the swarm bus: typed frozen dataclasses and their JSON form.
+
+Wire format: one JSON object ``{"v": 1, "type": TYPE, "sender": SENDER, ...fields}``.
+``encode(obj) -> bytes``; ``decode(key, payload) -> obj`` checks everything that can be
+checked without the maths: size, JSON syntax (no NaN/Infinity, no duplicate names), version,
+type against the key, sender against the key, field names, field types, finite numbers, vector
+sizes, ranges and id sets. Anything wrong raises PayloadError. Whether a setting is *sound*
+(phi's summing to 1, gains stable for the topology, ...) is checked by the maths when the
+setting is applied, not here.
+
+Constructing a payload locally runs the same checks (``__post_init__``), so a ground station
+cannot even build a malformed setting. Sequences may be given as lists, tuples or numpy arrays;
+they are stored as tuples of Python floats / ints. Fields are keyword-only.
+
+Senders: a ``UavState`` / ``UavStats`` is sent by agent ``id`` (envelope sender ``str(id)``,
+which must match the id in the key). Settings and intruder tracks carry a ``sender`` name (the
+ground station or sensor that issued them); a setting served back by an agent to a late
+joiner keeps its original sender and revision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import types
+import typing
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from typing import Any, ClassVar, Union
+
+import numpy as np
+
+from agent.bus import keys
+from agent.errors import AgentError
+
+WIRE_VERSION = 1
+#: Larger payloads are refused unread. The biggest legitimate one is a topology with
+#: MAX_EDGES edges (about 12 bytes per edge in JSON).
+MAX_PAYLOAD_BYTES = 256 * 1024
+MAX_EDGES = 8192
+MAX_WAYPOINTS = 1000
+MAX_TEXT_LEN = 256
+DEFAULT_SENDER = "groundstation"
+
+CONTROLLER_MODES = ("idle", "takeoff", "formation", "avoid", "hold", "land", "rtl")
+AUTOPILOTS = ("unknown", "simvehicle", "ardupilot", "px4")
+LINK_SCHEDULES = ("none", "assumption1")
+FLIGHT_ACTIONS = ("arm", "takeoff", "hold", "land", "rtl", "start", "pause")
+
+
+class PayloadError(AgentError, ValueError):
+    """A payload (received or being built) that is not a valid message of the swarm bus."""
+
+
+def new_revision() -> int:
+    """A setting revision: nanoseconds of issue time, so later settings compare newer."""
+    return time.time_ns()
+
+
+# --- field specifications ----------------------------------------------------------------
+
+
+def spec(default: Any = MISSING, *, factory: Any = MISSING, **checks: Any) -> Any:
+    """A dataclass field with the structural checks the generic validator applies.
+
+    checks: ``lo``/``hi`` (inclusive bounds), ``gt`` (strict lower bound), ``choices``,
+    ``max_len`` (strings), ``name`` (a key-space name), ``len`` (exact item count, or a tuple
+    of allowed counts), ``min_items``, ``max_items``, ``item`` (the checks of each element), ``uav_id``.
+    """
+    if factory is not MISSING:
+        return field(default_factory=factory, metadata=checks)
+    return field(default=default, metadata=checks)
+
+
+_NONE = type(None)
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls)
+    return hints
+
+
+def _fail(path: str, msg: str) -> typing.NoReturn:
+    raise PayloadError(f"{path}: {msg}")
+
+
+def _norm(value: Any, tp: Any, checks: dict[str, Any], path: str) -> Any:
+    """``value`` as a canonical instance of type ``tp`` satisfying ``checks``, or PayloadError."""
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not _NONE]
+        if value is None:
+            return None
+        # NaN as "no value yet" (what an empty rolling window gives) becomes None locally;
+        # on the wire a NaN never gets this far (the JSON reader refuses it).
+        if isinstance(value, float | np.floating) and math.isnan(value):
+            return None
+        return _norm(value, args[0], checks, path)
+    if tp is float:
+        if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+            _fail(path, f"expected a number, got {type(value).__name__}")
+        out = float(value)
+        if not math.isfinite(out):
+            _fail(path, f"must be finite, got {out}")
+        return _range(out, checks, path)
+    if tp is int:
+        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+            _fail(path, f"expected an integer, got {type(value).__name__}")
+        out = int(value)
+        if checks.get("uav_id"):
+            try:
+                keys.check_uav_id(out)
+            except keys.BusKeyError as exc:
+                _fail(path, str(exc))
+        return _range(out, checks, path)
+    if tp is bool:
+        if not isinstance(value, bool | np.bool_):
+            _fail(path, f"expected true or false, got {type(value).__name__}")
+        return bool(value)
+    if tp is str:
+        if not isinstance(value, str):
+            _fail(path, f"expected a string, got {type(value).__name__}")
+        if len(value) > checks.get("max_len", MAX_TEXT_LEN):
+            _fail(path, f"longer than {checks.get('max_len', MAX_TEXT_LEN)} characters")
+        if "choices" in checks and value not in checks["choices"]:
+            _fail(path, f"{value!r} is not one of {', '.join(checks['choices'])}")
+        if checks.get("name"):
+            try:
+                keys.check_name(value, path)
+            except keys.BusKeyError as exc:
+                _fail(path, str(exc))
+        return value
+    if origin is tuple:
+        if isinstance(value, str | bytes | dict) or not isinstance(value, list | tuple | np.ndarray):
+            _fail(path, f"expected a list, got {type(value).__name__}")
+        n = len(value)
+        allowed = checks.get("len")
+        if isinstance(allowed, int) and n != allowed:
+            _fail(path, f"expected {allowed} items, got {n}")
+        if isinstance(allowed, tuple) and n not in allowed:
+            _fail(path, f"expected {' or '.join(map(str, allowed))} items, got {n}")
+        if n < checks.get("min_items", 0):
+            _fail(path, f"needs at least {checks['min_items']} item(s)")
+        if n > checks.get("max_items", keys.MAX_UAV_ID):
+            _fail(path, f"more than {checks.get('max_items', keys.MAX_UAV_ID)} items")
+        args = typing.get_args(tp)
+        item_checks = checks.get("item", {})
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_norm(v, args[0], item_checks, f"{path}[{i}]") for i, v in enumerate(value))
+        if n != len(args):
+            _fail(path, f"expected {len(args)} items, got {n}")
+        return tuple(_norm(v, a, item_checks, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is dict:
+        if not isinstance(value, dict):
+            _fail(path, f"expected an object, got {type(value).__name__}")
+        key_tp, val_tp = typing.get_args(tp)
+        if len(value) > checks.get("max_items", 64):
+            _fail(path, "too many entries")
+        out_d = {}
+        for k, v in value.items():
+            k = _norm(k, key_tp, {"choices": checks["keys"]} if "keys" in checks else {}, f"{path} key")
+            out_d[k] = _norm(v, val_tp, checks.get("item", {}), f"{path}[{k!r}]")
+        return out_d
+    if isinstance(tp, type) and is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, dict):
+            _fail(path, f"expected an object, got {type(value).__name__}")
+        return _from_fields(tp, value, path)
+    raise TypeError(f"payload field type {tp!r} is not supported")  # a bug here, not bad input
+
+
+def _range(value: float | int, checks: dict[str, Any], path: str) -> float | int:
+    if "lo" in checks and value < checks["lo"]:
+        _fail(path, f"must be >= {checks['lo']}, got {value}")
+    if "hi" in checks and value > checks["hi"]:
+        _fail(path, f"must be <= {checks['hi']}, got {value}")
+    if "gt" in checks and not value > checks["gt"]:
+        _fail(path, f"must be > {checks['gt']}, got {value}")
+    return value
+
+
+def _from_fields(cls: type, data: dict[str, Any], path: str) -> Any:
+    names = {f.name for f in fields(cls) if f.init}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        _fail(path, f"unknown field(s) {', '.join(map(repr, unknown))}")
+    missing = sorted(
+        f.name
+        for f in fields(cls)
+        if f.init and f.name not in data and f.default is MISSING and f.default_factory is MISSING
+    )
+    if missing:
+        _fail(path, f"missing field(s) {', '.join(missing)}")
+    return cls(**data)
+
+
+class _Checked:
+    """Mixin: validate and canonicalise every field at construction."""
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        hints = _hints(type(self))
+        for f in fields(self):  # type: ignore[arg-type]
+            value = _norm(getattr(self, f.name), hints[f.name], dict(f.metadata), f"{name}.{f.name}")
+            object.__setattr__(self, f.name, value)
+        self._check()
+
+    def _check(self) -> None:
+        """Checks across fields (subclasses)."""
+
+
+def _same_dims(vectors: tuple[tuple[float, ...], ...], path: str) -> None:
+    if len({len(v) for v in vectors}) > 1:
+        _fail(path, "all vectors must have the same dimension (2 or 3)")
+
+
+def _vec3(**checks: Any) -> Any:
+    return spec(len=3, **checks)
+
+
+def _vectors(max_items: int, **checks: Any) -> Any:
+    return spec(max_items=max_items, item={"len": (2, 3)}, **checks)
+
+
+# --- UAV messages -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class UavState(_Checked):
+    """One agent's state in the swarm frame, published every control period.
+
+    ``mode`` is the agent's controller mode (CONTROLLER_MODES); ``flight_mode`` the
+    autopilot's own mode name (e.g. "GUIDED", "OFFBOARD"). ``neighbours`` are the UAV ids
+    whose states went into the last control step; ``revisions`` maps each setting kind the
+    agent runs to the revision it applied (so a ground station sees who runs what).
+    """
+
+    TYPE: ClassVar[str] = "state"
+    id: int = spec(uav_id=True)
+    seq: int = spec(lo=0)
+    stamp_s: float = spec(lo=0.0)
+    pos_ned_m: tuple[float, ...] = _vec3()
+    vel_ned_mps: tuple[float, ...] = _vec3()
+    mode: str = spec("idle", choices=CONTROLLER_MODES)
+    armed: bool = False
+    flight_mode: str = spec("", max_len=32)
+    autopilot: str = spec("unknown", choices=AUTOPILOTS)
+    healthy: bool = True
+    neighbours: tuple[int, ...] = spec((), item={"uav_id": True})
+    revisions: dict[str, int] = spec(factory=dict, keys=keys.SETTING_KINDS, item={"lo": 0})
+
+    def _check(self) -> None:
+        if self.id in self.neighbours:
+            _fail("UavState.neighbours", "must not contain the UAV's own id")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkStat(_Checked):
+    """Outcome counts of one neighbour link since the agent started (agent.stats.LinkCounters)."""
+
+    peer_id: int = spec(uav_id=True)
+    used: int = spec(0, lo=0)
+    stale: int = spec(0, lo=0)
+    dropped: int = spec(0, lo=0)
+    out_of_range: int = spec(0, lo=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class UavStats(_Checked):
+    """One agent's link statistics and loop timing, published about once a second.
+
+    Percentile fields are None until there is a sample (a NaN given locally becomes None).
+    """
+
+    TYPE: ClassVar[str] = "stats"
+    id: int = spec(uav_id=True)
+    stamp_s: float = spec(lo=0.0)
+    period_s: float = spec(gt=0.0)
+    steps: int = spec(0, lo=0)
+    missed_deadlines: int = spec(0, lo=0)
+    loop_latency_p50_ms: float | None = spec(None, lo=0.0)
+    loop_latency_p99_ms: float | None = spec(None, lo=0.0)
+    neighbour_age_p50_s: float | None = spec(None, lo=0.0)
+    neighbour_age_p99_s: float | None = spec(None, lo=0.0)
+    bad_payloads: int = spec(0, lo=0)
+    applied_settings: int = spec(0, lo=0)
+    rejected_settings: int = spec(0, lo=0)
+    last_rejection: str = spec("", max_len=MAX_TEXT_LEN)
+    setpoints_sent: int = spec(0, lo=0)
+    vehicle_link_up: bool = True
+    vehicle_unhealthy_steps: int = spec(0, lo=0)
+    links: tuple[LinkStat, ...] = spec(())
+
+    def _check(self) -> None:
+        peers = [link.peer_id for link in self.links]
+        if len(set(peers)) != len(peers):
+            _fail("UavStats.links", "one entry per peer")
+
+
+@dataclass(frozen=True, kw_only=True)
+class IntruderTrack(_Checked):
+    """A dynamic obstacle (not a swarm member) in the swarm frame; ``name`` is its key."""
+
+    TYPE: ClassVar[str] = "intruder"
+    name: str = spec(name=True)
+    pos_ned_m: tuple[float, ...] = _vec3()
+    vel_ned_mps: tuple[float, ...] = _vec3()
+    radius_m: float = spec(0.0, lo=0.0)
+    stamp_s: float = spec(lo=0.0)
+    sender: str = spec(DEFAULT_SENDER, name=True)
+
+
+# --- settings (one kind per key swarm/<s>/cmd/<kind>) ------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Setting(_Checked):
+    """Common part: ``revision`` (int ns, newer wins) and the issuing ``sender``."""
+
+    KIND: ClassVar[str] = ""
+    revision: int = spec(factory=new_revision, lo=0)
+    sender: str = spec(DEFAULT_SENDER, name=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OriginSetting(_Setting):
+    """The swarm frame's origin (AMSL altitude), the NED origin of every position on the bus."""
+
+    KIND: ClassVar[str] = "origin"
+    lat_deg: float = spec(lo=-90.0, hi=90.0)
+    lon_deg: float = spec(lo=-180.0, hi=180.0)
+    alt_m: float = spec()
+
+
+@dataclass(frozen=True, kw_only=True)
+class FormationSetting(_Setting):
+    """Formation offsets h_i in NED metres: ``offsets_ned_m[i-1]`` belongs to UAV id i.
+
+    All offsets have the same dimension, 2 (north, east) or 3. ``shape``, ``spacing_m``,
+    ``heading_deg`` and ``alt_m`` say how they were made, for display.
+    """
+
+    KIND: ClassVar[str] = "formation"
+    offsets_ned_m: tuple[tuple[float, ...], ...] = _vectors(keys.MAX_UAV_ID, min_items=1)
+    shape: str = spec("custom", max_len=64)
+    spacing_m: float | None = spec(None, gt=0.0)
+    heading_deg: float = spec(0.0)
+    alt_m: float | None = spec(None)
+
+    def _check(self) -> None:
+        _same_dims(self.offsets_ned_m, "FormationSetting.offsets_ned_m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TopologySetting(_Setting):
+    """An undirected graph over UAV ids 1..n; edges are stored as sorted (low, high) pairs."""
+
+    KIND: ClassVar[str] = "topology"
+    n: int = spec(lo=1, hi=keys.MAX_UAV_ID)
+    edges: tuple[tuple[int, int], ...] = spec(max_items=MAX_EDGES, item={"uav_id": True})
+    name: str = spec("custom", max_len=64)
+
+    def _check(self) -> None:
+        canon = []
+        for a, b in self.edges:
+            if a == b:
+                _fail("TopologySetting.edges", f"self-loop at UAV {a}")
+            if max(a, b) > self.n:
+                _fail("TopologySetting.edges", f"edge ({a}, {b}) names a UAV beyond n={self.n}")
+            canon.append((min(a, b), max(a, b)))
+        if len(set(canon)) != len(canon):
+            _fail("TopologySetting.edges", "duplicate edge")
+        object.__setattr__(self, "edges", tuple(canon))
+
+
+@dataclass(frozen=True, kw_only=True)
+class GainsSetting(_Setting):
+    """Formation controller gains k1, k2 and the control period sigma_s."""
+
+    KIND: ClassVar[str] = "gains"
+    k1: float = spec()
+    k2: float = spec()
+    sigma_s: float = spec(gt=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AvoidanceSetting(_Setting):
+    """Collision avoidance (17) and Algorithm 1's switching parameters."""
+
+    KIND: ClassVar[str] = "avoidance"
+    c_m: float = spec(lo=0.0)
+    c0_m: float = spec(lo=0.0)
+    accel_mps2: float = spec(lo=0.0)
+    phi_a: float = spec(lo=0.0)
+    phi_p: float = spec(lo=0.0)
+    phi_n: float = spec(lo=0.0)
+    sensing_range_m: float = spec(lo=0.0)
+    hysteresis_m: float = spec(0.0, lo=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinksSetting(_Setting):
+    """The link model applied at receipt.
+
+    ``loss_p``: Bernoulli loss per link and slot (in the Gilbert-Elliott good state).
+    Gilbert-Elliott bursts: ``burst_p_gb`` good->bad and ``burst_p_bg`` bad->good per slot,
+    ``burst_loss_p`` the loss in the bad state (``burst_p_gb = 0`` turns bursts off).
+    ``schedule``: "none" or "assumption1" (switching with ``interval_slots``, ``kappa_slots``).
+    ``range_m``: links longer than this are down (None: no limit). ``delay_s``: added
+    latency. ``slot_s``: slot length (None: the control period sigma). ``seed``: the seed every
+    end of a link uses, so both ends agree on its state.
+    """
+
+    KIND: ClassVar[str] = "links"
+    loss_p: float = spec(0.0, lo=0.0, hi=1.0)
+    burst_p_gb: float = spec(0.0, lo=0.0, hi=1.0)
+    burst_p_bg: float = spec(1.0, lo=0.0, hi=1.0)
+    burst_loss_p: float = spec(1.0, lo=0.0, hi=1.0)
+    schedule: str = spec("none", choices=LINK_SCHEDULES)
+    interval_slots: int = spec(1, lo=1, hi=1_000_000)
+    kappa_slots: int = spec(1, lo=1, hi=1_000_000)
+    range_m: float | None = spec(None, gt=0.0)
+    delay_s: float = spec(0.0, lo=0.0, hi=3600.0)
+    seed: int = spec(0, lo=0, hi=2**63 - 1)
+    slot_s: float | None = spec(None, gt=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RouteSetting(_Setting):
+    """The formation centre's route: waypoints (NED m, all of one dimension) at ``speed_mps``."""
+
+    KIND: ClassVar[str] = "route"
+    waypoints_ned_m: tuple[tuple[float, ...], ...] = _vectors(MAX_WAYPOINTS)
+    speed_mps: float = spec(lo=0.0)
+
+    def _check(self) -> None:
+        _same_dims(self.waypoints_ned_m, "RouteSetting.waypoints_ned_m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FlightSetting(_Setting):
+    """A flight command for ``ids`` (empty: every UAV). ``alt_m`` is the takeoff altitude."""
+
+    KIND: ClassVar[str] = "flight"
+    action: str = spec(choices=FLIGHT_ACTIONS)
+    alt_m: float | None = spec(None, gt=0.0)
+    ids: tuple[int, ...] = spec((), item={"uav_id": True})
+
+    def _check(self) -> None:
+        if len(set(self.ids)) != len(self.ids):
+            _fail("FlightSetting.ids", "duplicate id")
+        if self.action == "takeoff" and self.alt_m is None:
+            _fail("FlightSetting.alt_m", "takeoff needs an altitude")
+
+    def applies_to(self, uav_id: int) -> bool:
+        return not self.ids or uav_id in self.ids
+
+
+Setting = Union[
+    OriginSetting,
+    FormationSetting,
+    TopologySetting,
+    GainsSetting,
+    AvoidanceSetting,
+    LinksSetting,
+    RouteSetting,
+    FlightSetting,
+]
+SETTING_TYPES: dict[str, type] = {
+    cls.KIND: cls
+    for cls in (
+        OriginSetting,
+        FormationSetting,
+        TopologySetting,
+        GainsSetting,
+        AvoidanceSetting,
+        LinksSetting,
+        RouteSetting,
+        FlightSetting,
+    )
+}
+assert tuple(SETTING_TYPES) == keys.SETTING_KINDS
+Payload = Union[UavState, UavStats, IntruderTrack, Setting]
+
+
+# --- wire format ------------------------------------------------------------------------
+
+
+def _wire(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_wire(v) for v in value]
+    if is_dataclass(value):
+        return {f.name: _wire(getattr(value, f.name)) for f in fields(value)}
+    return value
+
+
+def _type_of(obj: Any) -> str:
+    if isinstance(obj, _Setting):
+        return obj.KIND
+    if isinstance(obj, UavState | UavStats | IntruderTrack):
+        return obj.TYPE
+    raise PayloadError(f"not a bus payload: {type(obj).__name__}")
+
+
+def encode(obj: Payload) -> bytes:
+    """The wire form of ``obj`` (compact JSON, UTF-8)."""
+    body = _wire(obj)
+    if "sender" in body:
+        sender = body.pop("sender")
+    else:
+        sender = str(obj.id)  # type: ignore[union-attr]
+    msg = {"v": WIRE_VERSION, "type": _type_of(obj), "sender": sender, **body}
+    data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise PayloadError(f"encoded {type(obj).__name__} is {len(data)} bytes, over {MAX_PAYLOAD_BYTES}")
+    return data
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a valid number here")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"number {text} overflows")
+    return value
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        raise ValueError("duplicate field name")
+    return out
+
+
+def _parse_json(data: bytes) -> Any:
+    try:
+        return json.loads(
+            data,
+            parse_constant=_no_constant,
+            parse_float=_finite_float,
+            object_pairs_hook=_no_duplicates,
+        )
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise PayloadError(f"not valid JSON: {exc}") from None
+
+
+def _as_bytes(payload: Any) -> bytes:
+    if isinstance(payload, bytes):
+        return payload
+    if isinstance(payload, bytearray | memoryview):
+        return bytes(payload)
+    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
+    if to_bytes is not None:
+        return bytes(to_bytes())
+    raise PayloadError(f"payload must be bytes, got {type(payload).__name__}")
+
+
+def decode(key: str, payload: Any) -> Payload:
+    """The validated payload object received on concrete ``key``; PayloadError if anything is wrong."""
+    try:
+        parsed = keys.parse_key(str(key))
+    except keys.BusKeyError as exc:
+        raise PayloadError(str(exc)) from None
+    data = _as_bytes(payload)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise PayloadError(f"payload of {len(data)} bytes is over the {MAX_PAYLOAD_BYTES} byte limit")
+    msg = _parse_json(data)
+    if not isinstance(msg, dict):
+        raise PayloadError("payload is not a JSON object")
+    if type(msg.get("v")) is not int or msg["v"] != WIRE_VERSION:
+        raise PayloadError(f"unsupported payload version {msg.get('v')!r} (this stack speaks {WIRE_VERSION})")
+    type_name = msg.pop("type", None)
+    sender = msg.pop("sender", None)
+    del msg["v"]
+    expected = _expected_type(parsed)
+    if type_name != (expected.KIND if issubclass(expected, _Setting) else expected.TYPE):
+        raise PayloadError(f"payload type {type_name!r} does not belong on key {key}")
+    if not isinstance(sender, str):
+        raise PayloadError("payload has no sender")
+    if expected in (UavState, UavStats):
+        if sender != str(parsed.uav_id) or msg.get("id") != parsed.uav_id:
+            raise PayloadError(f"sender {sender!r} / id {msg.get('id')!r} does not match key {key}")
+    else:
+        msg["sender"] = sender
+    obj = _from_fields(expected, msg, expected.__name__)
+    if isinstance(obj, IntruderTrack) and obj.name != parsed.name:
+        raise PayloadError(f"intruder {obj.name!r} does not match key {key}")
+    return obj
+
+
+def _expected_type(parsed: keys.ParsedKey) -> type:
+    if parsed.topic == "state":
+        return UavState
+    if parsed.topic == "stats":
+        return UavStats
+    if parsed.topic == "intruder":
+        return IntruderTrack
+    if parsed.topic == "cmd":
+        return SETTING_TYPES[parsed.kind]  # type: ignore[index]
+    raise PayloadError(f"key {parsed.swarm}/{parsed.topic} carries no payload")
+
+
+def key_for(swarm: str, obj: Payload) -> str:
+    """The key ``obj`` is published on in ``swarm``."""
+    if isinstance(obj, UavState):
+        return keys.state_key(swarm, obj.id)
+    if isinstance(obj, UavStats):
+        return keys.stats_key(swarm, obj.id)
+    if isinstance(obj, IntruderTrack):
+        return keys.intruder_key(swarm, obj.name)
+    if isinstance(obj, _Setting):
+        return keys.cmd_key(swarm, obj.KIND)
+    raise PayloadError(f"not a bus payload: {type(obj).__name__}")

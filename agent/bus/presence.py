@@ -1,0 +1,91 @@
+"""Presence: which agents are on the bus, from their liveliness tokens.
+
+An agent holds a token on ``swarm/<s>/uav/<id>`` while its session lives. Zenoh drops it the
+moment the session closes or the process dies (a SIGKILLed agent disappears in a few ms; a
+frozen one only after the transport lease, about 10 s by default). The watcher turns token
+appearances and disappearances into join/leave events with the UAV id.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from agent.bus import keys
+
+PresenceCallback = Callable[[int], None]
+
+
+class PresenceWatcher:
+    """Members of one swarm (UAV ids with a live token), with join/leave callbacks.
+
+    Built by ``SwarmBus.watch_presence``. Tokens that exist already are reported as joins at
+    declaration. Two processes with the same id count as one member until both are gone.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        swarm: str,
+        deliver: Callable[[Callable[..., None], Any], None],
+        on_join: PresenceCallback | None = None,
+        on_leave: PresenceCallback | None = None,
+    ) -> None:
+        self._counts: dict[int, int] = {}
+        self._cond = threading.Condition()
+        self._deliver = deliver
+        self._on_join = on_join
+        self._on_leave = on_leave
+        self.bad_keys = 0
+        self._sub = session.liveliness().declare_subscriber(
+            keys.all_presence(swarm), self._on_sample, history=True
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+        except keys.BusKeyError:
+            self.bad_keys += 1
+            return
+        if parsed.topic != "presence":
+            self.bad_keys += 1
+            return
+        uav_id = parsed.uav_id
+        assert uav_id is not None
+        event: PresenceCallback | None = None
+        with self._cond:
+            before = self._counts.get(uav_id, 0)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._counts[uav_id] = before + 1
+                if before == 0:
+                    event = self._on_join
+            elif before > 0:
+                if before == 1:
+                    del self._counts[uav_id]
+                    event = self._on_leave
+                else:
+                    self._counts[uav_id] = before - 1
+            self._cond.notify_all()
+        if event is not None:
+            self._deliver(event, uav_id)
+
+    def members(self) -> frozenset[int]:
+        with self._cond:
+            return frozenset(self._counts)
+
+    def wait_for(self, predicate: Callable[[frozenset[int]], bool], timeout_s: float) -> bool:
+        """Block until ``predicate(members)`` holds; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate(frozenset(self._counts)), timeout_s)
+
+    def wait_present(self, ids: set[int] | frozenset[int], timeout_s: float) -> bool:
+        return self.wait_for(lambda m: set(ids) <= m, timeout_s)
+
+    def wait_absent(self, ids: set[int] | frozenset[int], timeout_s: float) -> bool:
+        return self.wait_for(lambda m: not (set(ids) & m), timeout_s)
+
+    def close(self) -> None:
+        self._sub.undeclare()

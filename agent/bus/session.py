@@ -1,0 +1,369 @@
+"""SwarmBus: the one Zenoh session of an agent or ground-station command, and what it does.
+
+::
+
+    with SwarmBus("tcp/127.0.0.1:7447", swarm="default") as bus:
+        bus.on_states(lambda state, recv_s: ...)        # decoded UavState + receive time
+        bus.serve_settings(store)                        # answer late joiners
+        bus.declare_presence(uav_id)                     # liveliness token
+        current = bus.fetch_settings()                   # newest of each kind in the swarm
+        bus.publish(UavState(...))
+
+Callbacks run on a Zenoh thread, or, when the bus is given an asyncio ``loop``, on that loop
+(handed over with ``call_soon_threadsafe``). They receive the validated payload object and the
+receive time (``time.time()`` when the sample arrived). Payloads that fail validation are
+counted in ``bus.counters`` and dropped; a callback that raises is logged and counted, never
+fatal.
+
+The session is closed by ``close()`` / leaving the ``with`` block, at interpreter exit, and,
+inside a ``with`` block in the main thread, on SIGTERM (turned into ``SystemExit(143)`` so that
+``with`` blocks unwind; SIGINT already raises KeyboardInterrupt). A process that keeps a
+callback subscriber and exits without closing its session would hang forever.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import atexit
+import logging
+import signal
+import threading
+import time
+import weakref
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from agent.bus import keys
+from agent.bus.payloads import (
+    IntruderTrack,
+    Payload,
+    PayloadError,
+    Setting,
+    UavState,
+    UavStats,
+    decode,
+    encode,
+    key_for,
+)
+from agent.bus.presence import PresenceCallback, PresenceWatcher
+from agent.bus.settings import SettingsStore, merge_newest
+from agent.bus.zconfig import client_config
+from agent.errors import AgentError
+
+log = logging.getLogger(__name__)
+
+#: How long ``fetch_settings`` keeps asking by default. A reply normally comes within a few ms.
+FETCH_TIMEOUT_S = 2.0
+
+_open_buses: weakref.WeakSet[SwarmBus] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for bus in list(_open_buses):
+        bus.close()
+
+
+class BusError(AgentError):
+    """The bus could not be opened or used (router unreachable, session closed, ...)."""
+
+
+@dataclass
+class BusCounters:
+    """What a bus received and refused since it opened (read them any time)."""
+
+    received: int = 0
+    bad_payloads: int = 0
+    callback_errors: int = 0
+    last_bad: str = ""
+
+
+class SwarmBus:
+    """One Zenoh session bound to one swarm name."""
+
+    def __init__(
+        self,
+        zenoh_spec: str | zenoh.Config,
+        swarm: str = keys.DEFAULT_SWARM,
+        *,
+        loop: asyncio.AbstractEventLoop | None = None,
+    ) -> None:
+        self.swarm = keys.check_name(swarm, "swarm name")
+        self._config = client_config(zenoh_spec) if isinstance(zenoh_spec, str) else zenoh_spec
+        self._loop = loop
+        self._session: zenoh.Session | None = None
+        self._lock = threading.Lock()
+        self.counters = BusCounters()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._entities: list[Any] = []  # subscribers, queryables, tokens: kept referenced
+        self._watchers: list[PresenceWatcher] = []
+        self._tokens: dict[int, zenoh.LivelinessToken] = {}
+        self._old_sigterm: Any = None
+
+    # --- lifetime ----------------------------------------------------------------------
+
+    def open(self) -> SwarmBus:
+        if self._session is None:
+            try:
+                self._session = zenoh.open(self._config)
+            except Exception as exc:  # ZError: "Unable to connect to any of [...]" etc.
+                raise BusError(f"cannot open the Zenoh session: {exc}") from None
+            _open_buses.add(self)
+        return self
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        with self._lock:
+            session, self._session = self._session, None
+        if session is None:
+            return
+        _open_buses.discard(self)
+        self._publishers.clear()
+        self._entities.clear()
+        self._watchers.clear()
+        self._tokens.clear()
+        session.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise BusError("the swarm bus is not open")
+        return self._session
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    def __enter__(self) -> SwarmBus:
+        self.open()
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) in (
+            signal.SIG_DFL,
+            None,
+        ):
+            self._old_sigterm = signal.signal(signal.SIGTERM, _sigterm_to_exit)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old_sigterm is not None:
+            signal.signal(signal.SIGTERM, self._old_sigterm)
+            self._old_sigterm = None
+        self.close()
+
+    def zid(self) -> str:
+        return str(self.session.zid())
+
+    def routers(self) -> list[str]:
+        """Zenoh ids of the routers this session is connected to (empty: no router link)."""
+        return [str(z) for z in self.session.info.routers_zid()]
+
+    # --- publishing --------------------------------------------------------------------
+
+    def publish(self, obj: Payload) -> None:
+        """Put ``obj`` on its key (state, stats, setting or intruder track)."""
+        key = key_for(self.swarm, obj)
+        data = encode(obj)
+        pub = self._publishers.get(key)
+        if pub is None:
+            # Express: states are small and periodic; batching would only add latency.
+            pub = self._publishers[key] = self.session.declare_publisher(key, express=True)
+        pub.put(data)
+
+    def clear_intruder(self, name: str) -> None:
+        """Withdraw intruder track ``name`` (a delete on its key)."""
+        self.session.delete(keys.intruder_key(self.swarm, name))
+
+    # --- subscriptions -----------------------------------------------------------------
+
+    def _deliver(self, callback: Callable[..., None], *args: Any) -> None:
+        if self._loop is None:
+            self._call(callback, *args)
+            return
+        try:
+            self._loop.call_soon_threadsafe(self._call, callback, *args)
+        except RuntimeError:  # the loop closed while the bus still runs: nobody to tell
+            pass
+
+    def _call(self, callback: Callable[..., None], *args: Any) -> None:
+        try:
+            callback(*args)
+        except Exception:
+            self.counters.callback_errors += 1
+            log.exception("bus callback %r failed", callback)
+
+    def _bad(self, key: str, exc: Exception) -> None:
+        with self._lock:
+            self.counters.bad_payloads += 1
+            self.counters.last_bad = f"{key}: {exc}"
+        log.debug("dropped bad payload on %s: %s", key, exc)
+
+    def _subscribe(
+        self,
+        key_expr: str,
+        kind: type | tuple[type, ...],
+        callback: Callable[[Any, float], None],
+        on_delete: Callable[[str, float], None] | None = None,
+    ) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            recv_s = time.time()
+            key = str(sample.key_expr)
+            if sample.kind == zenoh.SampleKind.DELETE:
+                if on_delete is not None:
+                    self._deliver(on_delete, key, recv_s)
+                return
+            try:
+                obj = decode(key, sample.payload)
+            except PayloadError as exc:
+                self._bad(key, exc)
+                return
+            if not isinstance(obj, kind):  # cannot happen with our wildcards; belt and braces
+                self._bad(key, PayloadError(f"unexpected {type(obj).__name__}"))
+                return
+            with self._lock:
+                self.counters.received += 1
+            self._deliver(callback, obj, recv_s)
+
+        self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def on_states(self, callback: Callable[[UavState, float], None]) -> None:
+        """Every UavState of the swarm (including this process's own, if it publishes)."""
+        self._subscribe(keys.all_states(self.swarm), UavState, callback)
+
+    def on_stats(self, callback: Callable[[UavStats, float], None]) -> None:
+        self._subscribe(keys.all_stats(self.swarm), UavStats, callback)
+
+    def on_settings(self, callback: Callable[[Setting, float], None]) -> None:
+        """Every setting put on ``swarm/<s>/cmd/<kind>`` from now on (any kind)."""
+        from agent.bus.payloads import SETTING_TYPES
+
+        self._subscribe(keys.all_cmds(self.swarm), tuple(SETTING_TYPES.values()), callback)
+
+    def on_intruders(
+        self,
+        callback: Callable[[IntruderTrack, float], None],
+        on_clear: Callable[[str, float], None] | None = None,
+    ) -> None:
+        """Intruder tracks; ``on_clear(name, recv_s)`` when a track is withdrawn."""
+
+        def cleared(key: str, recv_s: float) -> None:
+            try:
+                name = keys.parse_key(key).name
+            except keys.BusKeyError as exc:
+                self._bad(key, exc)
+                return
+            if on_clear is not None and name is not None:
+                on_clear(name, recv_s)
+
+        self._subscribe(keys.all_intruders(self.swarm), IntruderTrack, callback, cleared)
+
+    # --- presence ----------------------------------------------------------------------
+
+    def declare_presence(self, uav_id: int) -> None:
+        """Hold the liveliness token of UAV ``uav_id`` until the bus closes.
+
+        Declare the settings queryable (``serve_settings``) first: a joiner that sees the
+        token then finds the queryable too.
+        """
+        key = keys.presence_key(self.swarm, uav_id)
+        if uav_id not in self._tokens:
+            self._tokens[uav_id] = self.session.liveliness().declare_token(key)
+
+    def watch_presence(
+        self, on_join: PresenceCallback | None = None, on_leave: PresenceCallback | None = None
+    ) -> PresenceWatcher:
+        """Members of the swarm with join/leave callbacks (existing members join at once)."""
+        watcher = PresenceWatcher(self.session, self.swarm, self._deliver, on_join, on_leave)
+        self._watchers.append(watcher)
+        return watcher
+
+    def present_ids(self, timeout_s: float = 1.0) -> frozenset[int]:
+        """One-shot: the UAV ids whose tokens are alive now."""
+        ids = set()
+        for reply in self.session.liveliness().get(keys.all_presence(self.swarm), timeout=timeout_s):
+            sample = reply.ok
+            if sample is None:
+                continue
+            try:
+                parsed = keys.parse_key(str(sample.key_expr))
+            except keys.BusKeyError:
+                continue
+            if parsed.topic == "presence" and parsed.uav_id is not None:
+                ids.add(parsed.uav_id)
+        return frozenset(ids)
+
+    # --- settings distribution ----------------------------------------------------------
+
+    def serve_settings(self, store: SettingsStore) -> None:
+        """Answer queries on ``swarm/<s>/cmd/**`` with what ``store`` holds."""
+
+        def on_query(query: zenoh.Query) -> None:
+            with query:  # the query finishes for the asker only once every Query is dropped
+                asked = query.key_expr
+                for kind, setting in store.snapshot().items():
+                    key = keys.cmd_key(self.swarm, kind)
+                    if asked.intersects(key):
+                        query.reply(key, encode(setting))
+
+        self._entities.append(self.session.declare_queryable(keys.all_cmds(self.swarm), on_query))
+
+    def fetch_settings(
+        self, *, timeout_s: float = FETCH_TIMEOUT_S, own_id: int | None = None
+    ) -> dict[str, Setting]:
+        """The newest setting of each kind that the other members of the swarm run.
+
+        Asks every queryable on ``swarm/<s>/cmd/**`` except this session's own. Right after
+        a remote declaration a query can reach nobody, so while fewer processes have answered
+        than there are other members present (liveliness tokens, ``own_id`` excluded), it
+        asks again when Zenoh reports a change in matching queryables (or after a short
+        while), until ``timeout_s``. With no other member present it returns after one round.
+        """
+        deadline = time.monotonic() + timeout_s
+        changed = threading.Event()
+        querier = self.session.declare_querier(
+            keys.all_cmds(self.swarm),
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE),
+            allowed_destination=zenoh.Locality.REMOTE,
+            timeout=max(0.05, timeout_s),
+        )
+        try:
+            matching = querier.declare_matching_listener(lambda _status: changed.set())
+            try:
+                found: list[Setting] = []
+                responders: set[str] = set()
+                while True:
+                    changed.clear()
+                    self._fetch_round(querier, found, responders)
+                    others = self.present_ids(timeout_s=max(0.05, deadline - time.monotonic()))
+                    others -= {own_id}
+                    remaining = deadline - time.monotonic()
+                    if len(responders) >= len(others) or remaining <= 0:
+                        return merge_newest(found)
+                    # The cap covers a queryable that appears without a matching-status
+                    # change (another one already matched).
+                    changed.wait(min(remaining, 0.1))
+            finally:
+                matching.undeclare()
+        finally:
+            querier.undeclare()
+
+    def _fetch_round(self, querier: zenoh.Querier, found: list[Setting], responders: set[str]) -> None:
+        for reply in querier.get():  # iterates until every queryable finished or the timeout
+            sample = reply.ok
+            if sample is None:
+                continue
+            key = str(sample.key_expr)
+            try:
+                setting = decode(key, sample.payload)
+            except PayloadError as exc:
+                self._bad(key, exc)
+                continue
+            if reply.replier_id is not None:
+                responders.add(str(reply.replier_id.zid))
+            found.append(setting)  # type: ignore[arg-type]
+
+
+def _sigterm_to_exit(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)

@@ -1,0 +1,69 @@
+"""`groundstation router`: a Zenoh router process for a local swarm.
+
+There is no ``zenohd`` on PyPI or in Debian; a Python process opened in router mode is one.
+Agents and ground-station commands connect to it as clients (``--zenoh ENDPOINT``). It prints
+``router ready on ENDPOINT[ ENDPOINT...] (zid ZID)`` (flushed) once it listens, so scripts can
+wait for that line, and closes its session cleanly on SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "run a Zenoh router that a local swarm's agents and ground station connect to"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="a Zenoh JSON5 router config (e.g. a secure one) instead of --listen",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    import zenoh
+
+    from agent.bus import zconfig
+    from groundstation.errors import GroundStationError
+
+    try:
+        if args.config and args.listen:
+            raise zconfig.ZenohConfigError("give either --config or --listen, not both")
+        if args.config:
+            conf = zconfig.router_file(args.config)
+        else:
+            endpoints = args.listen or [zconfig.DEFAULT_ENDPOINT]
+            for endpoint in endpoints:
+                if zconfig.check_endpoint(endpoint).rsplit(":", 1)[-1] == "0":
+                    # Zenoh would pick a port but cannot tell us which: the ready line would lie.
+                    raise zconfig.ZenohConfigError(f"{endpoint}: give an explicit port, not 0")
+            conf = zconfig.router_config(endpoints)
+        endpoints = zconfig.listen_endpoints(conf)
+    except zconfig.ZenohConfigError as exc:
+        raise GroundStationError(str(exc)) from None
+
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            session = zenoh.open(conf)
+        except Exception as exc:  # ZError: address in use, bad certificate, ...
+            raise GroundStationError(f"cannot start the router on {' '.join(endpoints)}: {exc}") from None
+        with session:
+            print(f"router ready on {' '.join(endpoints)} (zid {session.zid()})", flush=True)
+            stop.wait()
+        print("router closed", flush=True)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
