@@ -325,6 +325,12 @@ class _Setting(_Checked):
     revision: int = spec(factory=new_revision, lo=0)
     sender: str = spec(DEFAULT_SENDER, name=True)
 
+    def body(self, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
+        """The setting's own fields as plain JSON-like values (no revision, sender or
+        ``exclude``d ones): what the maths constructors take."""
+        skip = {"revision", "sender", *exclude}
+        return {f.name: _wire(getattr(self, f.name)) for f in fields(self) if f.name not in skip}
+
 
 @dataclass(frozen=True, kw_only=True)
 class OriginSetting(_Setting):
@@ -389,40 +395,52 @@ class GainsSetting(_Setting):
 
 @dataclass(frozen=True, kw_only=True)
 class AvoidanceSetting(_Setting):
-    """Collision avoidance (17) and Algorithm 1's switching parameters."""
+    """Collision avoidance (17) and Algorithm 1's switching parameters.
+
+    The fields up to ``body_radius_m`` are those of ``agent.maths.avoidance.AvoidanceParams``
+    (``AvoidanceParams(**setting.body(exclude=("sensing_range_m",)))``); the maths checks
+    them (phi's summing to 1, ...) when the setting is applied. ``sensing_range_m`` gates
+    intruder tracks: farther ones are not sensed (None: every track counts).
+    """
 
     KIND: ClassVar[str] = "avoidance"
-    c_m: float = spec(lo=0.0)
-    c0_m: float = spec(lo=0.0)
-    accel_mps2: float = spec(lo=0.0)
-    phi_a: float = spec(lo=0.0)
-    phi_p: float = spec(lo=0.0)
-    phi_n: float = spec(lo=0.0)
-    sensing_range_m: float = spec(lo=0.0)
-    hysteresis_m: float = spec(0.0, lo=0.0)
+    c_m: float = spec(gt=0.0)
+    c0_m: float = spec(gt=0.0)
+    accel_mps2: float = spec(gt=0.0)
+    phi_a: float = spec(lo=0.0, hi=1.0)
+    phi_p: float = spec(lo=0.0, hi=1.0)
+    phi_n: float = spec(lo=0.0, hi=1.0)
+    hysteresis_m: float = spec(lo=0.0)
+    sense_radius_m: float = spec(gt=0.0)
+    body_radius_m: float = spec(gt=0.0)
+    sensing_range_m: float | None = spec(None, gt=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BurstSetting(_Checked):
+    """Gilbert-Elliott parameters, as ``agent.maths.links.BurstParams``."""
+
+    p_good_bad: float = spec(lo=0.0, hi=1.0)
+    p_bad_good: float = spec(lo=0.0, hi=1.0)
+    loss_good: float = spec(0.0, lo=0.0, hi=1.0)
+    loss_bad: float = spec(1.0, lo=0.0, hi=1.0)
+    block_slots: int = spec(64, lo=1, hi=1_000_000)
 
 
 @dataclass(frozen=True, kw_only=True)
 class LinksSetting(_Setting):
-    """The link model applied at receipt.
-
-    ``loss_p``: Bernoulli loss per link and slot (in the Gilbert-Elliott good state).
-    Gilbert-Elliott bursts: ``burst_p_gb`` good->bad and ``burst_p_bg`` bad->good per slot,
-    ``burst_loss_p`` the loss in the bad state (``burst_p_gb = 0`` turns bursts off).
-    ``schedule``: "none" or "assumption1" (switching with ``interval_slots``, ``kappa_slots``).
-    ``range_m``: links longer than this are down (None: no limit). ``delay_s``: added
-    latency. ``slot_s``: slot length (None: the control period sigma). ``seed``: the seed every
-    end of a link uses, so both ends agree on its state.
+    """The link model applied at receipt; fields as ``agent.maths.links.LinkProfile``
+    (``LinkProfile.from_dict(setting.body(exclude=("slot_s",)))``), plus ``slot_s``, the
+    slot length in seconds (None: the control period sigma). ``seed`` is shared by both ends
+    of every link so they agree on its state.
     """
 
     KIND: ClassVar[str] = "links"
     loss_p: float = spec(0.0, lo=0.0, hi=1.0)
-    burst_p_gb: float = spec(0.0, lo=0.0, hi=1.0)
-    burst_p_bg: float = spec(1.0, lo=0.0, hi=1.0)
-    burst_loss_p: float = spec(1.0, lo=0.0, hi=1.0)
+    burst: BurstSetting | None = None
     schedule: str = spec("none", choices=LINK_SCHEDULES)
-    interval_slots: int = spec(1, lo=1, hi=1_000_000)
-    kappa_slots: int = spec(1, lo=1, hi=1_000_000)
+    interval_slots: int = spec(4, lo=1, hi=1_000_000)
+    kappa_slots: int = spec(2, lo=0, hi=1_000_000)
     range_m: float | None = spec(None, gt=0.0)
     delay_s: float = spec(0.0, lo=0.0, hi=3600.0)
     seed: int = spec(0, lo=0, hi=2**63 - 1)
