@@ -17,6 +17,7 @@ from groundstation.errors import GroundStationError
 COMMANDS: dict[str, str] = {
     "router": "groundstation.commands.router",
     "keys": "groundstation.commands.keys",
+    "mission": "groundstation.commands.mission",
 }
 
 

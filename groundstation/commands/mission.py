@@ -1,0 +1,296 @@
+"""`groundstation mission upload|download|start|pause|clear`: missions over MAVLink (and the bus).
+
+Exit codes: 0 done on every vehicle; 1 some vehicle did not take the change (for an upload:
+each of them kept, or was given back, its old mission); 2 bad input (nothing was sent);
+3 some vehicle's mission is unknown (an upload failed and so did restoring its old mission).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+
+HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
+
+DEFAULT_SPACING_M = 10.0
+
+
+def _add_vehicles(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--vehicles", metavar="URL,...", help="vehicle URLs (udpout://127.0.0.1:14560,...)")
+    g.add_argument("--count", type=int, metavar="N", help="N simvehicles on their default ports")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for each vehicle's heartbeat (default 5)")
+
+
+def _add_bus(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh", metavar="FILE|ENDPOINT", help="the swarm's Zenoh router (or a config file)")
+    p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus (default: default)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = __doc__.split("\n\n", 1)[1]
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    sub = parser.add_subparsers(dest="mission_command", required=True, metavar="ACTION")
+
+    up = sub.add_parser("upload", help="validate FILE and give every vehicle its offset copy, read back and compared")
+    up.add_argument("file", metavar="FILE", help="QGroundControl .plan or QGC WPL 110 .waypoints/.txt")
+    _add_vehicles(up)
+    up.add_argument("--formation", metavar="SHAPE|FILE", default=None,
+                    help="formation of the offsets: v, line, circle, grid, wedge or a .json/.csv of offsets "
+                         "(default: the swarm's formation on the bus; required without --zenoh for more than one vehicle)")
+    up.add_argument("--spacing", type=float, default=DEFAULT_SPACING_M, metavar="M", help="spacing of a named shape (m)")
+    up.add_argument("--heading", type=float, default=0.0, metavar="DEG", help="heading the shape's nose points to")
+    up.add_argument("--origin", metavar="LAT,LON,ALT", help="swarm origin (default: the bus's origin, else the mission's home)")
+    up.add_argument("--speed", type=float, metavar="M/S", help="route speed for the agents (default: the mission's DO_CHANGE_SPEED, else 5)")
+    up.add_argument("--keep-partial", action="store_true",
+                    help="if some vehicles fail, keep the new mission on those that took it (default: give every vehicle its old one back)")
+    up.add_argument("--dry-run", action="store_true", help="validate and show the per-vehicle copies; send nothing")
+    _add_bus(up)
+
+    down = sub.add_parser("download", help="print a vehicle's mission as QGC WPL 110")
+    down.add_argument("--id", type=int, required=True, metavar="I", help="UAV id (the vehicle's sysid)")
+    _add_vehicles(down)
+    down.add_argument("--out", metavar="FILE", help="write to FILE instead of standard output")
+
+    for name, text in (("start", "start (or resume) the mission on every vehicle"),
+                       ("pause", "pause the mission: every vehicle holds where it is"),
+                       ("clear", "delete the mission on every vehicle")):
+        p = sub.add_parser(name, help=text + (
+            " (with --zenoh: the agents, flying the route in formation; else the autopilots)" if name != "clear"
+            else " (with --zenoh: and the agents' route)"))
+        _add_vehicles(p)
+        p.add_argument("--ids", metavar="I,...", help="only these UAV ids")
+        _add_bus(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    action = args.mission_command
+    if action == "upload":
+        return _upload(args)
+    if action == "download":
+        return _download(args)
+    return _flight(args, action)
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _parse_origin(text: str):
+    from groundstation.errors import GroundStationError
+
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise GroundStationError(f"--origin {text!r}: expected LAT,LON,ALT in degrees and metres AMSL") from None
+    from groundstation.missions import _check_position
+
+    _check_position(lat, lon, alt, "--origin")
+    return (lat, lon, alt)
+
+
+def _open_bus(args: argparse.Namespace):
+    """The swarm bus if ``--zenoh`` was given, else a context that yields None."""
+    import contextlib
+
+    if not getattr(args, "zenoh", None):
+        return contextlib.nullcontext(None)
+    from agent.bus.session import BusError, SwarmBus
+    from agent.errors import AgentError
+    from groundstation.errors import GroundStationError
+
+    try:
+        return SwarmBus(args.zenoh, args.swarm).open()
+    except (BusError, AgentError) as exc:
+        raise GroundStationError(f"--zenoh {args.zenoh}: {exc}") from exc
+
+
+def _upload(args: argparse.Namespace) -> int:
+    from groundstation.missions import load_mission
+
+    mission = load_mission(args.file)  # refuses a bad file before any vehicle or bus is contacted
+    with _open_bus(args) as bus:
+        return _upload_with(args, mission, bus)
+
+
+def _upload_with(args: argparse.Namespace, mission, bus) -> int:
+    import numpy as np
+
+    from agent.maths.shapes import ShapeError, resolve_shape, rotate_heading
+    from groundstation.errors import GroundStationError
+    from groundstation.mission_upload import upload_swarm
+    from groundstation.missions import mission_speed_mps, offset_copy, route_setting
+    from groundstation.vehicle_link import vehicle_urls
+
+    urls = [] if args.dry_run and not (args.vehicles or args.count) else vehicle_urls(args.vehicles, args.count)
+    current = bus.fetch_settings() if bus is not None else {}
+    if args.origin:
+        origin = _parse_origin(args.origin)
+    elif "origin" in current:
+        o = current["origin"]
+        origin = (o.lat_deg, o.lon_deg, o.alt_m)
+    elif mission.home is not None:
+        origin = mission.home
+    else:
+        raise GroundStationError("no swarm origin: give --origin LAT,LON,ALT (the mission has no home either)")
+    n = max(len(urls), 1)
+    if args.formation:
+        try:
+            offsets = rotate_heading(resolve_shape(args.formation, n, args.spacing, 2), args.heading)
+        except ShapeError as exc:
+            raise GroundStationError(f"--formation: {exc}") from exc
+    elif "formation" in current:
+        offsets = np.array(current["formation"].offsets_ned_m, dtype=float)
+    elif n == 1:
+        offsets = np.zeros((1, 2))
+    else:
+        raise GroundStationError("no formation offsets: give --formation SHAPE|FILE (or --zenoh to use the swarm's)")
+    speed = args.speed if args.speed is not None else (mission_speed_mps(mission) or 5.0)
+    if not speed > 0:
+        raise GroundStationError(f"--speed must be a positive number of m/s, got {speed}")
+    route = route_setting(mission, origin, speed)
+    _say(f"{args.file}: {len(mission)} item(s); the formation centre's route has "
+         f"{len(route.waypoints_ned_m)} waypoint(s) at {speed:g} m/s")
+    if args.dry_run:
+        for uav_id, offset in enumerate(offsets, start=1):
+            first = next(it for it in offset_copy(mission, offset, origin).items if it.has_position)
+            print(f"UAV {uav_id}: offset N {offset[0]:+.1f} E {offset[1]:+.1f} m, first waypoint "
+                  f"{first.lat_deg:.7f}, {first.lon_deg:.7f}, {first.z:g} m")
+        return 0
+    report = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=_say,
+                                      connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial))
+    for v in report.vehicles:
+        line = f"vehicle {v.sysid if v.sysid is not None else '?'} {v.url}: {v.outcome.value}"
+        if v.outcome.value == "uploaded":
+            line += f" ({v.items} items, verified)"
+        if v.error:
+            line += f": {v.error}"
+        print(line)
+    if report.exit_code == 0 and bus is not None:
+        bus.publish(route)
+        _say(f"route published to the agents of swarm {args.swarm!r} (revision {route.revision})")
+    return report.exit_code
+
+
+def _download(args: argparse.Namespace) -> int:
+    from groundstation.vehicle_link import vehicle_urls
+
+    if args.count is not None:
+        if not 1 <= args.id <= args.count:
+            from groundstation.errors import GroundStationError
+
+            raise GroundStationError(f"--id {args.id} is not one of the {args.count} vehicles")
+        urls = [vehicle_urls(None, args.count)[args.id - 1]]
+    else:
+        urls = vehicle_urls(args.vehicles, None)
+    return asyncio.run(_download_async(urls, args))
+
+
+async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
+    from groundstation.mission_protocol import download, flown_items
+    from groundstation.missions import format_wpl
+
+    async with _Vehicles(urls, args.timeout, ids=[args.id]) as vehicles:
+        if not vehicles.links:
+            _say(f"no vehicle with UAV id {args.id} answered")
+            return 1
+        link = vehicles.links[0]
+        wire = await download(link)
+        items = flown_items(wire, link.is_ardupilot)
+        home = wire[0] if link.is_ardupilot and wire else None
+        text = format_wpl(items, (home.lat_deg, home.lon_deg, home.z) if home is not None else None)
+    if args.out:
+        Path(args.out).write_text(text)
+        _say(f"vehicle {args.id}: {len(items)} item(s) written to {args.out}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+class _Vehicles:
+    """Connect to every URL, keep those that answer (and whose id is wanted), close on exit."""
+
+    def __init__(self, urls: list[str], timeout_s: float, ids: list[int] | None = None) -> None:
+        from groundstation.vehicle_link import VehicleLink
+
+        self._all = [VehicleLink(url) for url in urls]
+        self._timeout_s = timeout_s
+        self._ids = ids
+        self.links = []
+        self.missing: list[str] = []
+
+    async def __aenter__(self) -> "_Vehicles":
+        await asyncio.gather(*(link.open() for link in self._all))
+        answers = await asyncio.gather(*(link.wait_heartbeat(self._timeout_s) for link in self._all),
+                                       return_exceptions=True)
+        for link, answer in zip(self._all, answers):
+            if isinstance(answer, BaseException):
+                self.missing.append(str(answer))
+                _say(str(answer))
+            elif self._ids is None or link.sysid in self._ids:
+                self.links.append(link)
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await asyncio.gather(*(link.close() for link in self._all), return_exceptions=True)
+
+
+def _flight(args: argparse.Namespace, action: str) -> int:
+    from groundstation.errors import GroundStationError
+    from groundstation.vehicle_link import vehicle_urls
+
+    ids = None
+    if args.ids:
+        try:
+            ids = [int(v) for v in args.ids.split(",")]
+        except ValueError:
+            raise GroundStationError(f"--ids {args.ids!r}: expected UAV ids like 1,3,5") from None
+    if args.zenoh and action != "clear":
+        # the agents fly the route in formation: a MISSION_START would take the vehicles off them
+        return _flight_on_bus(args, action, ids)
+    code = asyncio.run(_flight_async(vehicle_urls(args.vehicles, args.count), args.timeout, ids, action))
+    if args.zenoh:
+        from agent.bus.payloads import RouteSetting
+
+        with _open_bus(args) as bus:
+            bus.publish(RouteSetting(waypoints_ned_m=(), speed_mps=0.0))
+        _say(f"empty route published to swarm {args.swarm!r}")
+    return code
+
+
+def _flight_on_bus(args: argparse.Namespace, action: str, ids: list[int] | None) -> int:
+    from agent.bus.payloads import FlightSetting, PayloadError
+    from groundstation.errors import GroundStationError
+
+    try:
+        setting = FlightSetting(action=action, ids=tuple(ids or ()))
+    except PayloadError as exc:
+        raise GroundStationError(str(exc)) from exc
+    with _open_bus(args) as bus:
+        bus.publish(setting)
+    who = "every UAV" if not ids else "UAV(s) " + ",".join(map(str, ids))
+    print(f"{action} sent to {who} of swarm {args.swarm!r} (revision {setting.revision})")
+    return 0
+
+
+async def _flight_async(urls: list[str], timeout_s: float, ids: list[int] | None, action: str) -> int:
+    from groundstation.mission_flight import ACTIONS
+
+    async with _Vehicles(urls, timeout_s, ids) as vehicles:
+        if ids is not None:
+            absent = sorted(set(ids) - {link.sysid for link in vehicles.links})
+            if absent:
+                _say(f"UAV id(s) {absent} did not answer")
+        results = await asyncio.gather(*(ACTIONS[action](link) for link in vehicles.links), return_exceptions=True)
+        failed = bool(vehicles.missing) and ids is None
+        for link, result in zip(vehicles.links, results):
+            if isinstance(result, BaseException):
+                failed = True
+                print(f"vehicle {link.sysid} {link.url}: {action} failed: {result}")
+            else:
+                print(f"vehicle {link.sysid} {link.url}: {result}")
+        if ids is not None and len(vehicles.links) < len(set(ids)):
+            failed = True
+    return 1 if failed or not vehicles.links else 0
