@@ -1,0 +1,253 @@
+"""The one description of a swarm's services: used by the native launcher and by compose.
+
+A swarm of N is a Zenoh router, N simvehicles, N agents (agent i flies vehicle i) and the
+ground station. ``swarm_services`` gives each one's command line; ``Addressing`` says how they
+find each other: natively every server binds 127.0.0.1 on its own port, in compose every
+server binds 0.0.0.0 on its default port inside its own container and is reached by service
+name. ``render_compose`` turns the same list into docker/compose.yaml, and a test checks the
+committed file is exactly what it renders, so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agent.maths import geodesy
+from groundstation.errors import GroundStationError
+from groundstation.launcher import ProcessSpec
+
+VEHICLE_BASE_PORT = 14560
+VEHICLE_PORT_STEP = 10
+ZENOH_PORT = 7447
+# UAVs start on a grid south of the origin, this far apart: clear of each other and of the V.
+HOME_SPACING_M = 5.0
+DEFAULT_SWARM = "default"
+COMPOSE_IMAGE = "swarm-stack:latest"
+COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for every service
+
+# ready lines each program prints once it serves (see docs/architecture.md)
+ROUTER_READY = r"zenoh router .*listening"
+VEHICLE_READY = r"sysid \d+ .*udp"
+AGENT_READY = r"swarm-agent \d+ .*ready"
+
+
+@dataclass(frozen=True)
+class Service:
+    """One service of the swarm: a process natively, a container in compose."""
+
+    name: str
+    role: str  # router | vehicle | agent | groundstation
+    argv: tuple[str, ...]  # program name first (a console script of this distribution)
+    ready_pattern: str | None = None
+    depends_on: tuple[str, ...] = ()
+    healthcheck: tuple[str, ...] | None = None  # argv run inside the service's container
+
+    def process(self) -> ProcessSpec:
+        """The native process: the console script found next to this Python."""
+        return ProcessSpec(self.name, (program_path(self.argv[0]), *self.argv[1:]),
+                           self.ready_pattern)
+
+
+@dataclass(frozen=True)
+class Addressing:
+    """Where servers listen and how clients reach them."""
+
+    listen_host: str
+    vehicle_ports: tuple[int, ...]
+    zenoh_port: int
+    by_service_name: bool
+
+    @classmethod
+    def native(cls, vehicle_ports: tuple[int, ...], zenoh_port: int) -> "Addressing":
+        return cls("127.0.0.1", tuple(vehicle_ports), zenoh_port, False)
+
+    @classmethod
+    def compose(cls, n: int) -> "Addressing":
+        return cls("0.0.0.0", (VEHICLE_BASE_PORT,) * n, ZENOH_PORT, True)
+
+    @property
+    def router_host(self) -> str:
+        return "router" if self.by_service_name else self.listen_host
+
+    def vehicle_host(self, uav_id: int) -> str:
+        return f"vehicle-{uav_id}" if self.by_service_name else self.listen_host
+
+    def vehicle_listen_url(self, uav_id: int) -> str:
+        return f"udpin://{self.listen_host}:{self.vehicle_ports[uav_id - 1]}"
+
+    def vehicle_url(self, uav_id: int) -> str:
+        """The URL a client (agent, recorder) connects to vehicle ``uav_id`` with."""
+        return f"udpout://{self.vehicle_host(uav_id)}:{self.vehicle_ports[uav_id - 1]}"
+
+    @property
+    def router_listen(self) -> str:
+        return f"tcp/{self.listen_host}:{self.zenoh_port}"
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        """What clients pass as ``--zenoh``."""
+        return f"tcp/{self.router_host}:{self.zenoh_port}"
+
+
+def default_vehicle_ports(n: int) -> tuple[int, ...]:
+    return tuple(VEHICLE_BASE_PORT + VEHICLE_PORT_STEP * i for i in range(n))
+
+
+def program_path(name: str) -> str:
+    """A console script of this distribution: beside the running Python first (a venv that is
+    not activated), else on PATH."""
+    beside = Path(sys.executable).parent / name
+    if beside.is_file():
+        return str(beside)
+    found = shutil.which(name)
+    if found is None:
+        raise GroundStationError(f"cannot find the program {name!r}: is swarm-stack installed "
+                                 "(pip install .) in this Python's environment?")
+    return found
+
+
+def home_positions(n: int, origin: tuple[float, float, float],
+                   spacing_m: float = HOME_SPACING_M) -> list[tuple[float, float, float]]:
+    """(lat, lon, alt) of each UAV's home: rows of ceil(sqrt(n)) south of the origin."""
+    cols = int(np.ceil(np.sqrt(n)))
+    i = np.arange(n)
+    ned = np.stack([-(1 + i // cols) * spacing_m,
+                    (i % cols - (cols - 1) / 2.0) * spacing_m,
+                    np.zeros(n)], axis=1)
+    lat, lon, alt = geodesy.ned_to_global(ned, origin)
+    # 7 decimals of a degree is 1 cm: short, exact enough, and stable in compose.yaml
+    return [(round(float(a), 7), round(float(b), 7), round(float(c), 2))
+            for a, b, c in zip(lat, lon, alt)]
+
+
+def _probe(*args: str) -> tuple[str, ...]:
+    return ("python", "-m", "groundstation.probe", *args)
+
+
+def swarm_services(n: int, net: Addressing, *, origin: tuple[float, float, float],
+                   swarm: str = DEFAULT_SWARM, speedup: str = "1",
+                   seed: int = 1) -> list[Service]:
+    """Router, vehicles 1..n and agents 1..n, each with its command line."""
+    if not 1 <= n <= len(net.vehicle_ports):
+        raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
+    services = [Service(
+        "router", "router",
+        ("groundstation", "router", "--listen", net.router_listen, "--swarm", swarm),
+        ROUTER_READY,
+        healthcheck=_probe("tcp", f"127.0.0.1:{net.zenoh_port}"))]
+    for uav_id, home in zip(range(1, n + 1), home_positions(n, origin)):
+        services.append(Service(
+            f"vehicle-{uav_id}", "vehicle",
+            ("simvehicle", "--instance", str(uav_id - 1), "--sysid", str(uav_id),
+             "--listen", net.vehicle_listen_url(uav_id),
+             "--home", ",".join(repr(c) for c in home), "--speedup", speedup,
+             "--seed", str(seed + uav_id)),
+            VEHICLE_READY,
+            healthcheck=_probe("mavlink", f"udpout://127.0.0.1:{net.vehicle_ports[uav_id - 1]}")))
+    for uav_id in range(1, n + 1):
+        services.append(Service(
+            f"agent-{uav_id}", "agent",
+            ("swarm-agent", "--id", str(uav_id), "--vehicle", net.vehicle_url(uav_id),
+             "--zenoh", net.zenoh_endpoint, "--swarm", swarm, "--speedup", speedup),
+            AGENT_READY,
+            depends_on=("router", f"vehicle-{uav_id}"),
+            healthcheck=_probe("presence", "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
+                               "--id", str(uav_id))))
+    return services
+
+
+def groundstation_service(n: int, net: Addressing, *, scenario: str, swarm: str,
+                          speedup: str) -> Service:
+    """The ground station's container: ``up --attach`` flies the scenario against the
+    services compose started, and prints the JSON summary."""
+    return Service(
+        "groundstation", "groundstation",
+        ("groundstation", "up", "--attach", "--vehicles", str(n), "--scenario", scenario,
+         "--json", "--swarm", swarm, "--speedup", speedup, "--runs-dir", "/runs"),
+        depends_on=tuple(f"agent-{i}" for i in range(1, n + 1)))
+
+
+# --- docker/compose.yaml ----------------------------------------------------------------
+
+COMPOSE_HEADER = """\
+# GENERATED by `python -m groundstation.swarmspec > docker/compose.yaml` from
+# groundstation/swarmspec.py, the description the native launcher uses too; a test checks
+# this file is up to date. Do not edit by hand.
+#
+#   docker/make-wheelhouse.sh && docker compose build && docker compose up
+#
+# flies the demo scenario with {n} UAVs and prints the ground station's JSON summary; figures
+# and the recording land in ./runs. SWARM_SPEEDUP=4 docker compose up runs it 4x faster.
+# Offline (no registry, no package index): docker/make-base-image.sh, then
+# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose build.
+"""
+
+
+def _q(value: str) -> str:
+    """A YAML scalar: JSON's double-quoted strings are valid YAML."""
+    return json.dumps(value)
+
+
+def _flow(items: tuple[str, ...]) -> str:
+    return "[" + ", ".join(_q(a) for a in items) + "]"
+
+
+def compose_services(n: int, *, scenario: str = "demo", swarm: str = DEFAULT_SWARM,
+                     origin: tuple[float, float, float]) -> list[Service]:
+    net = Addressing.compose(n)
+    return [*swarm_services(n, net, origin=origin, swarm=swarm, speedup=COMPOSE_SPEEDUP),
+            groundstation_service(n, net, scenario=scenario, swarm=swarm,
+                                  speedup=COMPOSE_SPEEDUP)]
+
+
+def render_compose(services: list[Service], n: int) -> str:
+    """docker/compose.yaml for these services: one image, one internal network."""
+    healthy = {s.name for s in services if s.healthcheck}
+    lines = [COMPOSE_HEADER.format(n=n), 'version: "2.4"', "",
+             "x-image: &image",
+             "  image: " + _q(COMPOSE_IMAGE),
+             "  build:",
+             "    context: .",
+             "    args:",
+             "      BASE_IMAGE: " + _q("${BASE_IMAGE:-python:3.11-slim-bookworm}"),
+             "      OFFLINE: " + _q("${OFFLINE:-0}"),
+             "", "services:"]
+    for s in services:
+        lines += [f"  {s.name}:", "    <<: *image", "    command: " + _flow(s.argv),
+                  "    networks: [swarm]"]
+        if s.role == "groundstation":
+            lines += ['    restart: "no"', "    volumes: [\"./runs:/runs\"]"]
+        else:
+            lines.append("    restart: unless-stopped")
+        if s.healthcheck:
+            lines += ["    healthcheck:",
+                      "      test: " + _flow(("CMD", *s.healthcheck)),
+                      "      interval: 3s", "      timeout: 5s", "      retries: 10",
+                      "      start_period: 10s"]
+        if s.depends_on:
+            lines.append("    depends_on:")
+            for dep in s.depends_on:
+                cond = "service_healthy" if dep in healthy else "service_started"
+                lines += [f"      {dep}:", f"        condition: {cond}"]
+    lines += ["", "networks:", "  swarm:",
+              "    # the swarm talks only inside this network: no route out of it", "    internal: true", ""]
+    return "\n".join(lines)
+
+
+def demo_compose(n: int = 11) -> str:
+    """The committed docker/compose.yaml: the demo scenario's swarm."""
+    from groundstation.scenario import load_scenario
+
+    demo = load_scenario("demo")
+    origin = (demo.origin.lat_deg, demo.origin.lon_deg, demo.origin.alt_m)
+    return render_compose(compose_services(n, scenario="demo", origin=origin), n)
+
+
+if __name__ == "__main__":
+    sys.stdout.write(demo_compose())

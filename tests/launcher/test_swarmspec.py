@@ -1,0 +1,79 @@
+"""One description of the swarm's services for the launcher and for docker/compose.yaml."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.maths import geodesy
+from groundstation.swarmspec import (HOME_SPACING_M, Addressing, demo_compose, home_positions,
+                                     swarm_services)
+
+REPO = Path(__file__).resolve().parents[2]
+ORIGIN = (47.397742, 8.545594, 488.0)
+
+
+def test_compose_file_is_what_swarmspec_renders():
+    committed = (REPO / "docker" / "compose.yaml").read_text()
+    assert committed == demo_compose(), (
+        "docker/compose.yaml is out of date: python -m groundstation.swarmspec > docker/compose.yaml")
+
+
+def test_native_services_pair_each_agent_with_its_vehicle():
+    ports = (15001, 15011, 15021)
+    net = Addressing.native(ports, 17447)
+    services = swarm_services(3, net, origin=ORIGIN, swarm="t1", speedup="4")
+    by_name = {s.name: s for s in services}
+    assert list(by_name) == ["router", "vehicle-1", "vehicle-2", "vehicle-3",
+                             "agent-1", "agent-2", "agent-3"]
+    assert "tcp/127.0.0.1:17447" in by_name["router"].argv
+    for uav_id, port in zip((1, 2, 3), ports):
+        vehicle, agent = by_name[f"vehicle-{uav_id}"].argv, by_name[f"agent-{uav_id}"].argv
+        assert vehicle[vehicle.index("--listen") + 1] == f"udpin://127.0.0.1:{port}"
+        assert vehicle[vehicle.index("--sysid") + 1] == str(uav_id)
+        assert agent[agent.index("--vehicle") + 1] == f"udpout://127.0.0.1:{port}"
+        assert agent[agent.index("--zenoh") + 1] == "tcp/127.0.0.1:17447"
+        # every process of a run uses the same speedup
+        assert vehicle[vehicle.index("--speedup") + 1] == agent[agent.index("--speedup") + 1] == "4"
+
+
+def test_compose_and_native_differ_only_in_addresses():
+    native = swarm_services(11, Addressing.native(tuple(range(20000, 20011)), 20100),
+                            origin=ORIGIN, speedup="S")
+    compose = swarm_services(11, Addressing.compose(11), origin=ORIGIN, speedup="S")
+    assert [s.name for s in native] == [s.name for s in compose]
+    for a, b in zip(native, compose):
+        differing = [(x, y) for x, y in zip(a.argv, b.argv) if x != y]
+        assert len(a.argv) == len(b.argv)
+        # only endpoints/URLs differ: compose reaches services by name on default ports
+        assert all("://" in x or x.startswith("tcp/") for x, _ in differing), differing
+
+
+def test_compose_file_structure():
+    yaml = pytest.importorskip("yaml", reason="PyYAML is not installed")
+    doc = yaml.safe_load((REPO / "docker" / "compose.yaml").read_text())
+    services = doc["services"]
+    vehicles = [n for n in services if n.startswith("vehicle-")]
+    agents = [n for n in services if n.startswith("agent-")]
+    assert len(vehicles) == len(agents) == 11 and "router" in services
+    for i in range(1, 12):
+        cmd = services[f"agent-{i}"]["command"]
+        assert cmd[cmd.index("--vehicle") + 1] == f"udpout://vehicle-{i}:14560"
+        assert services[f"agent-{i}"]["depends_on"][f"vehicle-{i}"]["condition"] == "service_healthy"
+    for name, svc in services.items():
+        assert svc["image"] == "swarm-stack:latest" and svc["networks"] == ["swarm"]
+        if name != "groundstation":
+            assert svc["restart"] == "unless-stopped" and svc["healthcheck"]["test"][0] == "CMD"
+    gs = services["groundstation"]["command"]
+    assert gs[:3] == ["groundstation", "up", "--attach"] and "demo" in gs and "--json" in gs
+    assert doc["networks"]["swarm"]["internal"] is True
+
+
+def test_homes_are_distinct_and_spaced():
+    homes = np.array(home_positions(11, ORIGIN))
+    ned = geodesy.global_to_ned(homes[:, 0], homes[:, 1], homes[:, 2], ORIGIN)
+    d = np.linalg.norm(ned[:, None, :2] - ned[None, :, :2], axis=2) + np.eye(11) * 1e9
+    assert d.min() == pytest.approx(HOME_SPACING_M, abs=0.02)
+    assert np.all(ned[:, 0] < 0)  # south of the origin, clear of the V that forms about it
