@@ -22,7 +22,7 @@ x-image: &image
 services:
   router:
     <<: *image
-    command: ["groundstation", "router", "--listen", "tcp/0.0.0.0:7447", "--swarm", "default"]
+    command: ["groundstation", "router", "--listen", "tcp/0.0.0.0:7447"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:

@@ -32,7 +32,7 @@ COMPOSE_IMAGE = "swarm-stack:latest"
 COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for every service
 
 # ready lines each program prints once it serves (see docs/architecture.md)
-ROUTER_READY = r"zenoh router .*listening"
+ROUTER_READY = r"^router ready on "
 VEHICLE_READY = r"sysid \d+ .*udp"
 AGENT_READY = r"swarm-agent \d+ .*ready"
 
@@ -138,7 +138,7 @@ def swarm_services(n: int, net: Addressing, *, origin: tuple[float, float, float
         raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
     services = [Service(
         "router", "router",
-        ("groundstation", "router", "--listen", net.router_listen, "--swarm", swarm),
+        ("groundstation", "router", "--listen", net.router_listen),
         ROUTER_READY,
         healthcheck=_probe("tcp", f"127.0.0.1:{net.zenoh_port}"))]
     for uav_id, home in zip(range(1, n + 1), home_positions(n, origin)):
