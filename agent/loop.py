@@ -1,0 +1,214 @@
+"""One control step of an agent, as a pure computation over what it knows at that instant.
+
+:class:`ControlStep` turns (configuration, own state in the swarm frame, neighbour table,
+obstacles, the time) into a velocity setpoint, following docs/architecture.md:
+
+1. neighbours: the UAVs the topology row names, whose states are fresh (within
+   ``stale_after_periods`` control periods, after the link's added delay) and whose link the
+   link model lets through at this slot (loss, bursts, Assumption-1 schedule, range); each
+   outcome is counted per link.
+2. rows for the maths: this UAV at row 0, the neighbours after with their W weights (a star
+   around row 0), plus every other fresh UAV within the sensing radius with weight 0 (the
+   avoidance controller's projection and repulsion terms sense UAVs, they do not talk to
+   them). Row 0 of :func:`agent.maths.algorithm1.control_step` on these arrays is this UAV's
+   row of the full-swarm step.
+3. obstacles: intruder tracks (extrapolated from their stamp) and ADS-B traffic within the
+   sensing range.
+4. Algorithm 1 (formation (12) or avoidance (17), with hysteresis), plus the virtual route
+   leader's pull in formation mode; v_cmd = v + sigma u clamped to the vehicle's limits.
+
+No clock, no I/O: the app passes ``now_s`` (``time.time()``) and does the sending, so the
+step is tested with an injected clock.
+
+Slots: the link model's slot k covers simulated seconds [k, k+1) x slot length counted from
+the links setting's revision time; every agent of a run shares the wall clock and the
+speedup, so both ends of a link evaluate the same slot (to within one control period's
+scheduling jitter at a slot boundary).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.maths.algorithm1 import Obstacles, control_step
+from agent.maths.geodesy import global_to_ned
+from agent.maths.limits import clamp_velocity
+from agent.maths.links import links_up
+from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
+from agent.route import leader_at
+from agent.settings import ControllerConfig, leader_input
+from agent.stats import AgentCounters, Rolling
+
+#: An intruder track not refreshed for this many simulated seconds is forgotten (a ground
+#: station that injects a track once lets the agents extrapolate it along its velocity).
+INTRUDER_EXPIRE_S = 60.0
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """An obstacle in the swarm frame at ``stamp_s`` (wall clock), moving at ``vel_ned_mps``."""
+
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    radius_m: float
+    stamp_s: float
+
+
+def adsb_obstacle(track, origin, own_down_m: float) -> Obstacle:
+    """ADS-B traffic (agent.vehicle.adsb.AdsbTrack) as an obstacle; without a valid altitude
+    it is assumed at this UAV's own altitude (the cautious reading)."""
+    alt = track.alt_m if math.isfinite(track.alt_m) else origin[2] - own_down_m
+    pos = global_to_ned(track.lat_deg, track.lon_deg, alt, origin)
+    return Obstacle(pos, np.asarray(track.vel_ned_mps, dtype=float), 0.0, track.stamp_s)
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutput:
+    """What one control step decided."""
+
+    vel_ned_mps: np.ndarray  # (3,) velocity setpoint
+    alt_m: float | None  # AMSL altitude to hold (2-D formations), None in 3-D
+    avoid: bool
+    neighbours: tuple[int, ...]  # ids whose states went into the step through a live link
+    u: np.ndarray  # (dim,) controller output before the limits
+
+
+class ControlStep:
+    """Per-agent state carried between steps (hysteresis, noise stream) and its statistics."""
+
+    def __init__(self, own_id: int, speedup: float = 1.0, *, seed: int = 0,
+                 stale_after_periods: float = STALE_AFTER_PERIODS) -> None:
+        if not (math.isfinite(speedup) and speedup > 0):
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.own_id = own_id
+        self.speedup = speedup
+        self.stale_after_periods = stale_after_periods
+        self.rng = np.random.default_rng([seed, own_id])
+        self.avoiding = False
+        self.counters = AgentCounters()
+        self.neighbour_age_s = Rolling()
+
+    def period_s(self, cfg: ControllerConfig) -> float:
+        """Control period in wall seconds."""
+        return cfg.sigma_s / self.speedup
+
+    def sim_time(self, now_s: float, epoch_s: float) -> float:
+        """Simulated seconds at wall time ``now_s`` on a clock that read ``epoch_s`` at ``epoch_s``."""
+        return epoch_s + (now_s - epoch_s) * self.speedup
+
+    def slot(self, cfg: ControllerConfig, now_s: float) -> int:
+        return math.floor((now_s - cfg.links_epoch_s) * self.speedup / cfg.slot_length_s)
+
+    def leader(self, cfg: ControllerConfig, now_s: float):
+        """The route leader's (position, velocity) in the formation's dimension, or None.
+
+        A ``pause`` flight command newer than the route freezes the leader where it was at the
+        pause; the following ``start`` resumes the route's timetable (the swarm catches up).
+        """
+        route = cfg.route
+        if route is None:
+            return None
+        t = now_s
+        if cfg.flight is not None and cfg.flight.action == "pause" and cfg.flight.applies_to(self.own_id):
+            pause_s = cfg.flight.revision * 1e-9
+            if pause_s > route.start_s:
+                t = min(t, pause_s)
+        pos, vel = leader_at(route, self.sim_time(t, route.start_s))
+        frozen = t < now_s
+        dim = cfg.dim
+        return pos[:dim], (np.zeros(dim) if frozen else vel[:dim])
+
+    def step(self, cfg: ControllerConfig, now_s: float, pos_ned_m, vel_ned_mps,
+             table: NeighbourTable, obstacles: list[Obstacle] = (),
+             hold_alt_m: float | None = None) -> StepOutput:
+        """One control step at wall time ``now_s``. ``cfg`` must be able to fly formation.
+
+        ``hold_alt_m``: the AMSL altitude a 2-D formation keeps when the formation setting
+        gives none.
+        """
+        assert cfg.can_fly_formation
+        dim, n, row = cfg.dim, cfg.n, cfg.row
+        pos3 = np.asarray(pos_ned_m, dtype=float)
+        vel3 = np.asarray(vel_ned_mps, dtype=float)
+        x0, v0 = pos3[:dim], vel3[:dim]
+        period = self.period_s(cfg)
+        profile = cfg.links
+
+        fresh = {f.uav_id: f for f in table.fresh(now_s, self.stale_after_periods * period,
+                                                    profile.delay_s / self.speedup)
+                 if 1 <= f.uav_id <= n}
+        w_row = cfg.w[row]
+        linked = [j for j in np.flatnonzero(w_row) + 1]
+        candidates = [j for j in linked if j in fresh]
+        for j in linked:
+            if j not in fresh:
+                self.counters.link(j).stale += 1
+        up_ids: list[int] = []
+        if candidates:
+            pos_c = np.array([fresh[j].state.pos_ned_m for j in candidates])[:, :dim]
+            dist = np.linalg.norm(pos_c - x0, axis=1)
+            up = links_up(profile, np.full(len(candidates), self.own_id), np.array(candidates),
+                          self.slot(cfg, now_s), dist)
+            far = dist > profile.range_m if profile.range_m is not None else np.zeros(len(dist), bool)
+            for j, is_up, is_far in zip(candidates, up, far):
+                c = self.counters.link(j)
+                if is_up:
+                    c.used += 1
+                    up_ids.append(j)
+                    self.neighbour_age_s.add(fresh[j].age_s)
+                elif is_far:
+                    c.out_of_range += 1
+                else:
+                    c.dropped += 1
+
+        sense_r = cfg.avoidance.sense_radius_m
+        sensed = [j for j, f in fresh.items() if j not in up_ids
+                  and np.linalg.norm(np.asarray(f.state.pos_ned_m)[:dim] - x0) <= sense_r]
+        ids = [self.own_id, *up_ids, *sorted(sensed)]
+        x = np.vstack([x0] + [np.asarray(fresh[j].state.pos_ned_m)[:dim] for j in ids[1:]])
+        v = np.vstack([v0] + [np.asarray(fresh[j].state.vel_ned_mps)[:dim] for j in ids[1:]])
+        f = cfg.offsets_m[np.array(ids) - 1]
+        w = np.zeros((len(ids), len(ids)))
+        for k, j in enumerate(up_ids, start=1):
+            w[0, k] = w[k, 0] = w_row[j - 1]
+        prev = np.zeros(len(ids), dtype=bool)
+        prev[0] = self.avoiding
+
+        res = control_step(x, v, f, w, prev, self._obstacles(cfg, now_s, x0, obstacles),
+                           cfg.gains, cfg.avoidance, None, cfg.sigma_s, self.rng)
+        self.avoiding = bool(res.avoid[0])
+        u = res.u[0].copy()
+        leader = self.leader(cfg, now_s)
+        if leader is not None and not self.avoiding:
+            u += leader_input(cfg, x0, v0, *leader)
+        v_cmd = clamp_velocity(v0[None], (v0 + cfg.sigma_s * u)[None], cfg.sigma_s, cfg.limits,
+                               x0[None])[0]
+
+        if dim == 3:
+            return StepOutput(v_cmd, None, self.avoiding, tuple(up_ids), u)
+        alt = hold_alt_m
+        if cfg.formation_alt_m is not None:
+            alt = cfg.origin[2] + cfg.formation_alt_m
+        return StepOutput(np.array([v_cmd[0], v_cmd[1], 0.0]), alt, self.avoiding, tuple(up_ids), u)
+
+    def _obstacles(self, cfg: ControllerConfig, now_s: float, x0: np.ndarray,
+                   obstacles: list[Obstacle]) -> Obstacles:
+        dim = cfg.dim
+        keep_p, keep_v, keep_r = [], [], []
+        for ob in obstacles:
+            age_sim = max(0.0, now_s - ob.stamp_s) * self.speedup
+            if age_sim > INTRUDER_EXPIRE_S:
+                continue
+            pos = (ob.pos_ned_m + ob.vel_ned_mps * age_sim)[:dim]
+            surface = np.linalg.norm(pos - x0) - ob.radius_m
+            if cfg.sensing_range_m is not None and surface > cfg.sensing_range_m:
+                continue
+            keep_p.append(pos)
+            keep_v.append(ob.vel_ned_mps[:dim])
+            keep_r.append(ob.radius_m)
+        if not keep_p:
+            return Obstacles.none(dim)
+        return Obstacles(np.array(keep_p), np.array(keep_v), np.array(keep_r))

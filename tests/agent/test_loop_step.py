@@ -1,0 +1,150 @@
+"""The agent's control step against the full-swarm step, the link model and the route leader."""
+
+import numpy as np
+import pytest
+
+from agent.bus.payloads import (AvoidanceSetting, FlightSetting, FormationSetting, GainsSetting,
+                                LinksSetting, OriginSetting, RouteSetting, TopologySetting, UavState)
+from agent.loop import ControlStep, Obstacle
+from agent.maths.algorithm1 import Obstacles, control_step
+from agent.maths.links import links_up
+from agent.maths.shapes import paper_v
+from agent.neighbours import NeighbourTable
+from agent.settings import SettingsApplier
+
+N = 11
+NOW = 1_000.0
+
+
+def swarm_config(own_id, *extra):
+    a = SettingsApplier(own_id)
+    for s in (OriginSetting(revision=1, lat_deg=47.0, lon_deg=8.0, alt_m=400.0),
+              FormationSetting(revision=2, offsets_ned_m=paper_v(), alt_m=10.0), *extra):
+        assert a.offer(s), a.last_rejection
+    return a.config
+
+
+def random_swarm(seed=3):
+    rng = np.random.default_rng(seed)
+    x = paper_v() * 1.5 + rng.normal(0, 3, (N, 2))
+    v = rng.normal(0, 1, (N, 2))
+    return x, v
+
+
+def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=()):
+    t = NeighbourTable(own_id)
+    for j in range(1, N + 1):
+        if j in skip:
+            continue
+        t.offer(j, UavState(id=j, seq=1, stamp_s=stamp_s, pos_ned_m=[*x[j - 1], -10.0],
+                            vel_ned_mps=[*v[j - 1], 0.0]))
+    return t
+
+
+@pytest.mark.parametrize("own_id", [1, 4, 11])
+def test_local_step_equals_row_of_full_swarm_step(own_id):
+    cfg = swarm_config(own_id)
+    x, v = random_swarm()
+    full = control_step(x, v, cfg.offsets_m, cfg.w, None, None, cfg.gains, cfg.avoidance, None,
+                        cfg.sigma_s, np.random.default_rng(0))
+    step = ControlStep(own_id)
+    out = step.step(cfg, NOW, [*x[own_id - 1], -10.0], [*v[own_id - 1], 0.0],
+                    table_for(own_id, x, v))
+    assert np.allclose(out.u, full.u[own_id - 1])
+    assert not out.avoid
+    assert set(out.neighbours) == set(np.flatnonzero(cfg.w[own_id - 1]) + 1)
+    assert out.alt_m == pytest.approx(410.0) and out.vel_ned_mps[2] == 0.0
+    # the clamp: the step's change of velocity never exceeds a_max * sigma
+    dv = out.vel_ned_mps[:2] - v[own_id - 1]
+    assert np.linalg.norm(dv) <= cfg.limits.max_accel_mps2 * cfg.sigma_s + 1e-9
+
+
+def test_stale_neighbour_counts_as_broken_link():
+    cfg = swarm_config(1)
+    x, v = random_swarm()
+    step = ControlStep(1, speedup=2.0)
+    period = cfg.sigma_s / 2.0
+    table = table_for(1, x, v, stamp_s=NOW - 3.5 * period)  # older than 3 periods
+    out = step.step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table)
+    assert out.neighbours == ()
+    assert step.counters.link(2).stale == 1 and step.counters.link(3).stale == 1
+    assert np.allclose(out.u, 0.0)
+
+
+def test_link_loss_follows_the_shared_link_model_at_both_ends():
+    links = LinksSetting(revision=500 * 10**9, loss_p=0.3, seed=11)
+    complete = TopologySetting(revision=3, n=N, edges=[(a, b) for a in range(1, N + 1)
+                                                      for b in range(a + 1, N + 1)])
+    cfgs = {i: swarm_config(i, complete, links) for i in (2, 7)}
+    x, v = random_swarm()
+    steps = {i: ControlStep(i, speedup=4.0) for i in cfgs}
+    agree = 0
+    for k in range(200):
+        now = NOW + k * cfgs[2].sigma_s / 4.0
+        outs = {i: steps[i].step(cfgs[i], now, [*x[i - 1], -10.0], [*v[i - 1], 0.0],
+                                 table_for(i, x, v, stamp_s=now - 0.01)) for i in cfgs}
+        slot = steps[2].slot(cfgs[2], now)
+        expect = bool(links_up(cfgs[2].links, [2], [7], slot)[0])
+        assert (7 in outs[2].neighbours) == expect
+        assert (2 in outs[7].neighbours) == expect  # the other end agrees: W(t) symmetric
+        agree += expect
+    c = steps[2].counters.link_totals()
+    assert c.total == 200 * (N - 1) and c.stale == 0
+    assert 0.25 < c.dropped / c.total < 0.35  # seeded: about the configured 30 %
+    assert 0.6 < agree / 200 < 0.8
+
+
+def test_range_limit_counts_out_of_range():
+    cfg = swarm_config(1, LinksSetting(revision=5, range_m=3.0))
+    x, v = random_swarm()
+    x[1] = x[0] + [1.0, 1.0]    # UAV 2 within range
+    x[2] = x[0] + [30.0, 0.0]   # UAV 3 far away
+    step = ControlStep(1)
+    out = step.step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v))
+    assert out.neighbours == (2,)
+    assert step.counters.link(3).out_of_range == 1
+
+
+def test_intruder_switches_to_avoidance_and_back_with_hysteresis():
+    av = AvoidanceSetting(revision=4, c_m=8.0, c0_m=1.5, accel_mps2=3.0, phi_a=0.6, phi_p=0.3,
+                          phi_n=0.1, hysteresis_m=2.0, sense_radius_m=20.0, body_radius_m=0.5,
+                          sensing_range_m=30.0)
+    cfg = swarm_config(1, av)
+    x, v = random_swarm()
+    step = ControlStep(1)
+    pos = np.array([*x[0], -10.0])
+    table = table_for(1, x, v)
+
+    def at(dist, stamp=NOW):
+        return [Obstacle(pos + [dist, 0.0, 0.0], np.zeros(3), 0.0, stamp)]
+
+    assert not step.step(cfg, NOW, pos, [*v[0], 0], table, at(40.0)).avoid   # beyond sensing
+    out = step.step(cfg, NOW, pos, [*v[0], 0], table, at(7.0))
+    assert out.avoid and out.u[0] < 0.0  # pushed away from an obstacle to its north
+    assert step.step(cfg, NOW, pos, [*v[0], 0], table, at(9.0)).avoid       # inside c + hysteresis
+    assert not step.step(cfg, NOW, pos, [*v[0], 0], table, at(10.5)).avoid  # out of it
+    # an old track is extrapolated along its velocity: it moved 5 m/s x 2 s away
+    moving = [Obstacle(pos + [7.0, 0, 0], np.array([5.0, 0, 0]), 0.0, NOW - 2.0)]
+    assert not step.step(cfg, NOW, pos, [*v[0], 0], table, moving).avoid
+
+
+def test_route_leader_pulls_the_formation_and_pause_freezes_it():
+    route = RouteSetting(revision=int(NOW * 1e9), waypoints_ned_m=[[0, 0], [1000, 0]], speed_mps=4.0)
+    cfg = swarm_config(1, route)
+    x = paper_v().copy()  # exactly in formation, at rest, leader at the origin at t=route start
+    v = np.zeros((N, 2))
+    step = ControlStep(1, speedup=2.0)
+    table = table_for(1, x, v, stamp_s=NOW + 10.0 - 0.01)
+    out = step.step(cfg, NOW + 10.0, [*x[0], -10.0], [0, 0, 0], table)
+    # leader 10 s x 2 (speedup) x 4 m/s = 80 m north: the UAV accelerates north
+    lp, lv = step.leader(cfg, NOW + 10.0)
+    assert np.allclose(lp, [80.0, 0.0]) and np.allclose(lv, [4.0, 0.0])
+    assert out.vel_ned_mps[0] > 0.0 and abs(out.vel_ned_mps[1]) < 1e-9
+    paused = swarm_config(1, route, FlightSetting(revision=int((NOW + 5.0) * 1e9), action="pause"))
+    lp, lv = step.leader(paused, NOW + 10.0)
+    assert np.allclose(lp, [40.0, 0.0]) and np.allclose(lv, 0.0)
+
+
+def test_gains_and_period():
+    cfg = swarm_config(1, GainsSetting(revision=9, k1=0.4, k2=0.39, sigma_s=0.25))
+    assert ControlStep(1, speedup=2.5).period_s(cfg) == pytest.approx(0.1)
