@@ -15,9 +15,11 @@ from groundstation.errors import GroundStationError
 
 # subcommand name -> module path
 COMMANDS: dict[str, str] = {
+    "up": "groundstation.commands.up",
     "router": "groundstation.commands.router",
     "keys": "groundstation.commands.keys",
     "mission": "groundstation.commands.mission",
+    "record": "groundstation.commands.record",
 }
 
 

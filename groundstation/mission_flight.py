@@ -20,32 +20,16 @@ PX4_MAIN_AUTO = 4
 PX4_SUB_LOITER = 3
 
 
-class CommandRefused(GroundStationError):
-    """The vehicle answered a command with something other than MAV_RESULT_ACCEPTED."""
-
-
-def _result_name(value: int) -> str:
-    entry = mavlink2.enums["MAV_RESULT"].get(value)
-    return entry.name if entry is not None else str(value)
-
-
-async def _accepted(link: VehicleLink, command: int, *params: float) -> None:
-    result = await link.command(command, *params)
-    if result != mavlink2.MAV_RESULT_ACCEPTED:
-        name = mavlink2.enums["MAV_CMD"][command].name
-        raise CommandRefused(f"{name} refused: {_result_name(result)}")
-
-
 async def start(link: VehicleLink) -> str:
-    await _accepted(link, mavlink2.MAV_CMD_MISSION_START, 0, 0)
+    await link.command(mavlink2.MAV_CMD_MISSION_START, 0, 0)
     return "mission started"
 
 
 async def pause(link: VehicleLink) -> str:
     if link.is_ardupilot:
-        await _accepted(link, mavlink2.MAV_CMD_DO_PAUSE_CONTINUE, 0)
+        await link.command(mavlink2.MAV_CMD_DO_PAUSE_CONTINUE, 0)
     else:
-        await _accepted(link, mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        await link.command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                         PX4_MAIN_AUTO, PX4_SUB_LOITER)
     return "mission paused (holding)"
 

@@ -93,11 +93,12 @@ async def upload_swarm(
     say: Say = print,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     all_or_nothing: bool = True,
+    signing_key: bytes | None = None,
 ) -> SwarmUploadReport:
     """Give every vehicle its offset copy of ``mission`` (row ``sysid - 1`` of the offsets)."""
     offsets = np.asarray(offsets_ned_m, dtype=float)
     report = SwarmUploadReport([VehicleResult(url) for url in urls])
-    links = [VehicleLink(url) for url in urls]
+    links = [VehicleLink(url, signing_key=signing_key) for url in urls]
     try:
         await asyncio.gather(*(link.open() for link in links))
         say(f"connecting to {len(links)} vehicle(s) ...")

@@ -204,7 +204,7 @@ def _parse_plan(text: str, source: str) -> Mission:
     home = mission.get("plannedHomePosition")
     if not (isinstance(home, list) and len(home) == 3 and all(_is_number(v) for v in home)):
         raise MissionFileError(f"{source}: mission.plannedHomePosition must be [lat, lon, alt]")
-    _check_position(home[0], home[1], home[2], f"{source}: plannedHomePosition")
+    check_position(home[0], home[1], home[2], f"{source}: plannedHomePosition")
 
     imported = _mavsdk_import_plan(text, source)
     # MAVSDK puts the planned home first (the ArduPilot layout, which the helper asks for);
@@ -342,7 +342,7 @@ def _checked_item(*, frame, command, params, lat, lon, alt, autocontinue, where)
     if _has_location(command):
         if frame == FRAME_MISSION:
             raise MissionFileError(f"{where}: {name} has a position but frame 2 (MISSION) has none")
-        _check_position(lat, lon, alt, f"{where}: {name}")
+        check_position(lat, lon, alt, f"{where}: {name}")
         x, y = int(round(lat * 1e7)), int(round(lon * 1e7))
     else:
         for label, value in (("x", lat), ("y", lon), ("z", alt)):
@@ -357,7 +357,7 @@ def _checked_item(*, frame, command, params, lat, lon, alt, autocontinue, where)
     )
 
 
-def _check_position(lat, lon, alt, where: str) -> None:
+def check_position(lat, lon, alt, where: str) -> None:
     for label, value in (("latitude", lat), ("longitude", lon), ("altitude", alt)):
         if not math.isfinite(value):
             raise MissionFileError(f"{where}: {label} is not a finite number ({value})")

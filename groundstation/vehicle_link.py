@@ -1,10 +1,11 @@
-"""The ground station's MAVLink 2 link to one vehicle, over any of the agent's transports.
+"""The ground station's MAVLink 2 link to one vehicle, on the agent's ``MavlinkLink``.
 
-The bytes move through ``agent.vehicle.transports`` (udpout, udpin, tcp, serial); this module
-adds the MAVLink framing (pymavlink's v2 dialect driven directly, no mavutil globals), a GCS
-HEARTBEAT at 1 Hz so that a vehicle that answers its clients keeps answering us, and waiting
-for the next message that matches a test. Every complete frame is also handed, raw, to an
-optional ``on_frame`` callback (the recorder writes those to a tlog).
+``agent.vehicle.link.MavlinkLink`` does the transports (udpout, udpin, tcp, serial), the
+framing and signing; ``agent.vehicle.commands.CommandSender`` the COMMAND_LONG exchange. This
+adds what a ground station needs on top: a GCS HEARTBEAT at 1 Hz (so that a vehicle that
+answers its clients keeps answering us), learning the vehicle's sysid and autopilot, and
+waiting for the next message that matches a test. Every valid frame is also handed, raw, to
+an optional ``on_frame`` callback (the recorder writes those to a tlog).
 """
 
 from __future__ import annotations
@@ -16,14 +17,15 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from agent.vehicle.errors import LinkUrlError
-from agent.vehicle.transports import Transport, make_transport
+from agent.vehicle.commands import CommandSender
+from agent.vehicle.errors import CommandError, LinkUrlError
+from agent.vehicle.link import MavlinkLink
 from agent.vehicle.urls import parse_url
 from groundstation.errors import GroundStationError
 
 log = logging.getLogger(__name__)
 
-GCS_SYSID = 255
+GCS_SYSID = 255  # the conventional ground-station sysid
 GCS_COMPID = mavlink2.MAV_COMP_ID_MISSIONPLANNER
 HEARTBEAT_PERIOD_S = 1.0
 
@@ -58,15 +60,17 @@ def vehicle_urls(vehicles: str | None, count: int | None, host: str = "127.0.0.1
 class VehicleLink:
     """One vehicle: ``await open()``, ``send(msg)``, ``await recv(test, timeout_s)``, ``close()``."""
 
-    def __init__(self, url: str, on_frame: Callable[[bytes], None] | None = None) -> None:
+    def __init__(self, url: str, on_frame: Callable[[bytes], None] | None = None,
+                 signing_key: bytes | None = None) -> None:
         try:
-            self.url = parse_url(url)
+            self._link = MavlinkLink(url, source_system=GCS_SYSID, source_component=GCS_COMPID,
+                                     signing_key=signing_key)
         except LinkUrlError as exc:
             raise BadVehicleUrl(str(exc)) from exc
-        self._mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
-        self._mav.robust_parsing = True  # garbage on the wire is skipped, never raised
+        self.url = self._link.url
+        self._link.add_listener(self._on_msg)
+        self._commands = CommandSender(self._link, lambda: (self.sysid or 0, self.compid or 1))
         self._on_frame = on_frame
-        self._transport: Transport | None = None
         self._heartbeat_task: asyncio.Task | None = None
         self._queue: asyncio.Queue = asyncio.Queue(maxsize=4096)
         self.sysid: int | None = None
@@ -74,8 +78,7 @@ class VehicleLink:
         self.autopilot: int | None = None
 
     async def open(self) -> None:
-        self._transport = make_transport(self.url, self._on_data)
-        await self._transport.open()
+        await self._link.open()
         self._heartbeat_task = asyncio.create_task(self._heartbeats(), name=f"gcs heartbeat {self.url}")
 
     async def close(self) -> None:
@@ -83,8 +86,7 @@ class VehicleLink:
             self._heartbeat_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._heartbeat_task
-        if self._transport is not None:
-            await self._transport.close()
+        await self._link.close()
 
     async def __aenter__(self) -> "VehicleLink":
         await self.open()
@@ -102,27 +104,17 @@ class VehicleLink:
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     def send(self, msg) -> None:
-        if self._transport is not None:
-            self._transport.send(msg.pack(self._mav))
+        self._link.send(msg)
 
-    def _on_data(self, data: bytes, source: object) -> None:
-        try:
-            messages = self._mav.parse_buffer(data) or []
-        except mavlink2.MAVError:  # robust_parsing makes this rare; a bad datagram is dropped
-            return
-        if messages and self._transport is not None:
-            self._transport.accept_source(source)
-        for msg in messages:
-            if msg.get_type() == "BAD_DATA":
-                continue
-            if self._on_frame is not None:
-                self._on_frame(bytes(msg.get_msgbuf()))
-            if (msg.get_type() == "HEARTBEAT" and self.sysid is None and msg.get_srcComponent() == 1
-                    and msg.type != mavlink2.MAV_TYPE_GCS):
-                self.sysid, self.compid, self.autopilot = msg.get_srcSystem(), 1, msg.autopilot
-            if self._queue.full():
-                self._queue.get_nowait()  # nobody is waiting for old traffic
-            self._queue.put_nowait(msg)
+    def _on_msg(self, msg) -> None:
+        if self._on_frame is not None:
+            self._on_frame(bytes(msg.get_msgbuf()))
+        if (msg.get_type() == "HEARTBEAT" and self.sysid is None and msg.get_srcComponent() == 1
+                and msg.type != mavlink2.MAV_TYPE_GCS):
+            self.sysid, self.compid, self.autopilot = msg.get_srcSystem(), 1, msg.autopilot
+        if self._queue.full():
+            self._queue.get_nowait()  # nobody is waiting for old traffic
+        self._queue.put_nowait(msg)
 
     async def recv(self, test: Callable[[object], bool], timeout_s: float):
         """The next message from the vehicle for which ``test(msg)`` holds, or None on timeout."""
@@ -148,8 +140,9 @@ class VehicleLink:
 
     async def wait_heartbeat(self, timeout_s: float) -> None:
         """Wait until the vehicle's autopilot heartbeat has been seen (sets sysid, autopilot)."""
-        msg = await self.recv(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
-                              and m.type != mavlink2.MAV_TYPE_GCS, timeout_s)
+        if self.sysid is not None:
+            return
+        msg = await self.recv(lambda m: self.sysid is not None, timeout_s)
         if msg is None:
             raise VehicleLinkError(f"{self.url}: no HEARTBEAT from a vehicle within {timeout_s:g} s "
                                    "(is it running, and is the URL right?)")
@@ -158,19 +151,12 @@ class VehicleLink:
     def is_ardupilot(self) -> bool:
         return self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
 
-    async def command(self, command: int, *params: float, timeout_s: float = 1.0, retries: int = 3) -> int:
-        """COMMAND_LONG to the autopilot; the MAV_RESULT of its COMMAND_ACK.
-
-        Re-sent with an increasing ``confirmation`` while no ACK comes, as the protocol says.
-        """
+    async def command(self, command: int, *params: float, timeout_s: float = 1.0, retries: int = 3) -> None:
+        """COMMAND_LONG to the autopilot, accepted, or VehicleLinkError saying why not."""
         if self.sysid is None:
             raise VehicleLinkError(f"{self.url}: not connected (no heartbeat seen yet)")
-        p = list(params) + [0.0] * (7 - len(params))
-        for confirmation in range(retries + 1):
-            self.send(mavlink2.MAVLink_command_long_message(self.sysid, self.compid or 1, command,
-                                                            confirmation, *p))
-            ack = await self.recv(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command
-                                  and m.result != mavlink2.MAV_RESULT_IN_PROGRESS, timeout_s)
-            if ack is not None:
-                return ack.result
-        raise VehicleLinkError(f"{self.url}: no COMMAND_ACK for command {command} after {retries + 1} tries")
+        try:
+            await self._commands.long(command, params, timeout_s=timeout_s, retries=retries)
+        except CommandError as exc:
+            name = mavlink2.enums["MAV_CMD"][command].name if command in mavlink2.enums["MAV_CMD"] else str(command)
+            raise VehicleLinkError(f"{self.url}: {name}: {exc}") from exc

@@ -14,19 +14,11 @@ from pathlib import Path
 
 HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
 
+from groundstation.command_options import (
+    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_key,
+)
+
 DEFAULT_SPACING_M = 10.0
-
-
-def _add_vehicles(p: argparse.ArgumentParser) -> None:
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--vehicles", metavar="URL,...", help="vehicle URLs (udpout://127.0.0.1:14560,...)")
-    g.add_argument("--count", type=int, metavar="N", help="N simvehicles on their default ports")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for each vehicle's heartbeat (default 5)")
-
-
-def _add_bus(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--zenoh", metavar="FILE|ENDPOINT", help="the swarm's Zenoh router (or a config file)")
-    p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus (default: default)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     up = sub.add_parser("upload", help="validate FILE and give every vehicle its offset copy, read back and compared")
     up.add_argument("file", metavar="FILE", help="QGroundControl .plan or QGC WPL 110 .waypoints/.txt")
-    _add_vehicles(up)
+    add_vehicle_options(up)
     up.add_argument("--formation", metavar="SHAPE|FILE", default=None,
                     help="formation of the offsets: v, line, circle, grid, wedge or a .json/.csv of offsets "
                          "(default: the swarm's formation on the bus; required without --zenoh for more than one vehicle)")
@@ -47,11 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--keep-partial", action="store_true",
                     help="if some vehicles fail, keep the new mission on those that took it (default: give every vehicle its old one back)")
     up.add_argument("--dry-run", action="store_true", help="validate and show the per-vehicle copies; send nothing")
-    _add_bus(up)
+    add_bus_options(up)
 
     down = sub.add_parser("download", help="print a vehicle's mission as QGC WPL 110")
     down.add_argument("--id", type=int, required=True, metavar="I", help="UAV id (the vehicle's sysid)")
-    _add_vehicles(down)
+    add_vehicle_options(down)
     down.add_argument("--out", metavar="FILE", help="write to FILE instead of standard output")
 
     for name, text in (("start", "start (or resume) the mission on every vehicle"),
@@ -60,9 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=text + (
             " (with --zenoh: the agents, flying the route in formation; else the autopilots)" if name != "clear"
             else " (with --zenoh: and the agents' route)"))
-        _add_vehicles(p)
+        add_vehicle_options(p)
         p.add_argument("--ids", metavar="I,...", help="only these UAV ids")
-        _add_bus(p)
+        add_bus_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,44 +66,11 @@ def run(args: argparse.Namespace) -> int:
     return _flight(args, action)
 
 
-def _say(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
-
-
-def _parse_origin(text: str):
-    from groundstation.errors import GroundStationError
-
-    try:
-        lat, lon, alt = (float(v) for v in text.split(","))
-    except ValueError:
-        raise GroundStationError(f"--origin {text!r}: expected LAT,LON,ALT in degrees and metres AMSL") from None
-    from groundstation.missions import _check_position
-
-    _check_position(lat, lon, alt, "--origin")
-    return (lat, lon, alt)
-
-
-def _open_bus(args: argparse.Namespace):
-    """The swarm bus if ``--zenoh`` was given, else a context that yields None."""
-    import contextlib
-
-    if not getattr(args, "zenoh", None):
-        return contextlib.nullcontext(None)
-    from agent.bus.session import BusError, SwarmBus
-    from agent.errors import AgentError
-    from groundstation.errors import GroundStationError
-
-    try:
-        return SwarmBus(args.zenoh, args.swarm).open()
-    except (BusError, AgentError) as exc:
-        raise GroundStationError(f"--zenoh {args.zenoh}: {exc}") from exc
-
-
 def _upload(args: argparse.Namespace) -> int:
     from groundstation.missions import load_mission
 
     mission = load_mission(args.file)  # refuses a bad file before any vehicle or bus is contacted
-    with _open_bus(args) as bus:
+    with open_bus(args) as bus:
         return _upload_with(args, mission, bus)
 
 
@@ -127,7 +86,7 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
     urls = [] if args.dry_run and not (args.vehicles or args.count) else vehicle_urls(args.vehicles, args.count)
     current = bus.fetch_settings() if bus is not None else {}
     if args.origin:
-        origin = _parse_origin(args.origin)
+        origin = parse_origin(args.origin)
     elif "origin" in current:
         o = current["origin"]
         origin = (o.lat_deg, o.lon_deg, o.alt_m)
@@ -151,7 +110,7 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
     if not speed > 0:
         raise GroundStationError(f"--speed must be a positive number of m/s, got {speed}")
     route = route_setting(mission, origin, speed)
-    _say(f"{args.file}: {len(mission)} item(s); the formation centre's route has "
+    say(f"{args.file}: {len(mission)} item(s); the formation centre's route has "
          f"{len(route.waypoints_ned_m)} waypoint(s) at {speed:g} m/s")
     if args.dry_run:
         for uav_id, offset in enumerate(offsets, start=1):
@@ -160,7 +119,8 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
                   f"{first.lat_deg:.7f}, {first.lon_deg:.7f}, {first.z:g} m")
         return 0
     report = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=_say,
-                                      connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial))
+                                      connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
+                                      signing_key=signing_key(args)))
     for v in report.vehicles:
         line = f"vehicle {v.sysid if v.sysid is not None else '?'} {v.url}: {v.outcome.value}"
         if v.outcome.value == "uploaded":
@@ -170,7 +130,7 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
         print(line)
     if report.exit_code == 0 and bus is not None:
         bus.publish(route)
-        _say(f"route published to the agents of swarm {args.swarm!r} (revision {route.revision})")
+        say(f"route published to the agents of swarm {args.swarm!r} (revision {route.revision})")
     return report.exit_code
 
 
@@ -192,9 +152,9 @@ async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
     from groundstation.mission_protocol import download, flown_items
     from groundstation.missions import format_wpl
 
-    async with _Vehicles(urls, args.timeout, ids=[args.id]) as vehicles:
+    async with _Vehicles(urls, args.timeout, ids=[args.id], signing_key=signing_key(args)) as vehicles:
         if not vehicles.links:
-            _say(f"no vehicle with UAV id {args.id} answered")
+            say(f"no vehicle with UAV id {args.id} answered")
             return 1
         link = vehicles.links[0]
         wire = await download(link)
@@ -203,7 +163,7 @@ async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
         text = format_wpl(items, (home.lat_deg, home.lon_deg, home.z) if home is not None else None)
     if args.out:
         Path(args.out).write_text(text)
-        _say(f"vehicle {args.id}: {len(items)} item(s) written to {args.out}")
+        say(f"vehicle {args.id}: {len(items)} item(s) written to {args.out}")
     else:
         sys.stdout.write(text)
     return 0
@@ -212,10 +172,11 @@ async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
 class _Vehicles:
     """Connect to every URL, keep those that answer (and whose id is wanted), close on exit."""
 
-    def __init__(self, urls: list[str], timeout_s: float, ids: list[int] | None = None) -> None:
+    def __init__(self, urls: list[str], timeout_s: float, ids: list[int] | None = None,
+                 signing_key: bytes | None = None) -> None:
         from groundstation.vehicle_link import VehicleLink
 
-        self._all = [VehicleLink(url) for url in urls]
+        self._all = [VehicleLink(url, signing_key=signing_key) for url in urls]
         self._timeout_s = timeout_s
         self._ids = ids
         self.links = []
@@ -228,7 +189,7 @@ class _Vehicles:
         for link, answer in zip(self._all, answers):
             if isinstance(answer, BaseException):
                 self.missing.append(str(answer))
-                _say(str(answer))
+                say(str(answer))
             elif self._ids is None or link.sysid in self._ids:
                 self.links.append(link)
         return self
@@ -250,13 +211,14 @@ def _flight(args: argparse.Namespace, action: str) -> int:
     if args.zenoh and action != "clear":
         # the agents fly the route in formation: a MISSION_START would take the vehicles off them
         return _flight_on_bus(args, action, ids)
-    code = asyncio.run(_flight_async(vehicle_urls(args.vehicles, args.count), args.timeout, ids, action))
+    code = asyncio.run(_flight_async(vehicle_urls(args.vehicles, args.count), args.timeout, ids, action,
+                                     signing_key(args)))
     if args.zenoh:
         from agent.bus.payloads import RouteSetting
 
-        with _open_bus(args) as bus:
+        with open_bus(args) as bus:
             bus.publish(RouteSetting(waypoints_ned_m=(), speed_mps=0.0))
-        _say(f"empty route published to swarm {args.swarm!r}")
+        say(f"empty route published to swarm {args.swarm!r}")
     return code
 
 
@@ -268,21 +230,22 @@ def _flight_on_bus(args: argparse.Namespace, action: str, ids: list[int] | None)
         setting = FlightSetting(action=action, ids=tuple(ids or ()))
     except PayloadError as exc:
         raise GroundStationError(str(exc)) from exc
-    with _open_bus(args) as bus:
+    with open_bus(args) as bus:
         bus.publish(setting)
     who = "every UAV" if not ids else "UAV(s) " + ",".join(map(str, ids))
     print(f"{action} sent to {who} of swarm {args.swarm!r} (revision {setting.revision})")
     return 0
 
 
-async def _flight_async(urls: list[str], timeout_s: float, ids: list[int] | None, action: str) -> int:
+async def _flight_async(urls: list[str], timeout_s: float, ids: list[int] | None, action: str,
+                        signing_key: bytes | None) -> int:
     from groundstation.mission_flight import ACTIONS
 
-    async with _Vehicles(urls, timeout_s, ids) as vehicles:
+    async with _Vehicles(urls, timeout_s, ids, signing_key) as vehicles:
         if ids is not None:
             absent = sorted(set(ids) - {link.sysid for link in vehicles.links})
             if absent:
-                _say(f"UAV id(s) {absent} did not answer")
+                say(f"UAV id(s) {absent} did not answer")
         results = await asyncio.gather(*(ACTIONS[action](link) for link in vehicles.links), return_exceptions=True)
         failed = bool(vehicles.missing) and ids is None
         for link, result in zip(vehicles.links, results):

@@ -1,0 +1,70 @@
+"""Options and helpers shared by the ground station's vehicle and bus commands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_vehicle_options(p: argparse.ArgumentParser, required: bool = False, timeout_s: float = 5.0) -> None:
+    """--vehicles URL,... | --count N, --timeout S, --signing-key FILE."""
+    g = p.add_mutually_exclusive_group(required=required)
+    g.add_argument("--vehicles", metavar="URL,...", help="vehicle URLs (udpout://127.0.0.1:14560,...)")
+    g.add_argument("--count", type=int, metavar="N", help="N simvehicles on their default ports")
+    p.add_argument("--timeout", type=float, default=timeout_s, metavar="S",
+                   help=f"seconds to wait for each vehicle's heartbeat (default {timeout_s:g})")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes) the vehicles use")
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    if not args.signing_key:
+        return None
+    from agent.vehicle.errors import VehicleError
+    from agent.vehicle.link import load_signing_key
+    from groundstation.errors import GroundStationError
+
+    try:
+        return load_signing_key(args.signing_key)
+    except VehicleError as exc:
+        raise GroundStationError(str(exc)) from exc
+
+
+def add_bus_options(p: argparse.ArgumentParser) -> None:
+    """--zenoh (optional: without it the command uses MAVLink only) and --swarm."""
+    p.add_argument("--zenoh", metavar="FILE|ENDPOINT", help="the swarm's Zenoh router (or a config file)")
+    p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus (default: default)")
+
+
+def say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def parse_origin(text: str):
+    from groundstation.errors import GroundStationError
+
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise GroundStationError(f"--origin {text!r}: expected LAT,LON,ALT in degrees and metres AMSL") from None
+    from groundstation.missions import check_position
+
+    check_position(lat, lon, alt, "--origin")
+    return (lat, lon, alt)
+
+
+def open_bus(args: argparse.Namespace):
+    """The swarm bus if ``--zenoh`` was given, else a context that yields None."""
+    import contextlib
+
+    if not getattr(args, "zenoh", None):
+        return contextlib.nullcontext(None)
+    from agent.bus.session import BusError, SwarmBus
+    from agent.errors import AgentError
+    from groundstation.errors import GroundStationError
+
+    try:
+        return SwarmBus(args.zenoh, args.swarm).open()
+    except (BusError, AgentError) as exc:
+        raise GroundStationError(f"--zenoh {args.zenoh}: {exc}") from exc
+
+

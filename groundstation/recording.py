@@ -1,0 +1,166 @@
+"""Reading a recording back (see :mod:`groundstation.record`) into plain arrays.
+
+Tlogs are read record by record with pymavlink's v2 parser, which says how many bytes the
+frame in hand still needs (``bytes_needed``), so a file cut short by a kill ends cleanly at
+its last complete record. A damaged swarm-log line is skipped and counted, never fatal.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from agent.maths.geodesy import global_to_ned
+from groundstation.record import MANIFEST, SWARM_LOG, TLOG_STAMP, RecordingError
+
+
+def read_tlog(path: str | Path) -> Iterator[tuple[float, object]]:
+    """(timestamp_s, message) for every complete, valid frame of a tlog, in order."""
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    with open(path, "rb") as f:
+        while True:
+            stamp = f.read(TLOG_STAMP.size)
+            if len(stamp) < TLOG_STAMP.size:
+                return
+            t_s = TLOG_STAMP.unpack(stamp)[0] / 1e6
+            msg = None
+            while msg is None:
+                need = mav.bytes_needed()
+                chunk = f.read(need)
+                if len(chunk) < need:
+                    return  # the last record was cut short
+                msg = mav.parse_char(chunk)
+            if msg.get_type() != "BAD_DATA":
+                yield t_s, msg
+
+
+@dataclass(frozen=True)
+class VehicleTrack:
+    """One vehicle's GLOBAL_POSITION_INT samples in the swarm frame, and its mode changes."""
+
+    sysid: int
+    t_s: np.ndarray  # (K,)
+    pos_ned_m: np.ndarray  # (K, 3)
+    vel_ned_mps: np.ndarray  # (K, 3)
+    mode_t_s: np.ndarray  # (M,) times of HEARTBEATs
+    custom_mode: np.ndarray  # (M,)
+
+
+@dataclass(frozen=True)
+class SwarmSeries:
+    """What the swarm log holds: metrics over time and each UAV's controller mode over time."""
+
+    t_s: np.ndarray
+    formation_error_m: np.ndarray  # NaN where unknown
+    aggregation_C: np.ndarray
+    min_separation_m: np.ndarray
+    modes: dict[int, tuple[np.ndarray, list[str]]] = field(default_factory=dict)  # id -> (t, mode)
+    bad_lines: int = 0
+
+
+@dataclass(frozen=True)
+class Recording:
+    directory: Path
+    origin: tuple[float, float, float]
+    tracks: dict[int, VehicleTrack]
+    swarm: SwarmSeries | None
+    manifest: dict
+
+
+def _track(sysid: int, path: Path, origin) -> VehicleTrack:
+    t, lat, lon, alt, vel, mode_t, modes = [], [], [], [], [], [], []
+    for t_s, msg in read_tlog(path):
+        if msg.get_srcSystem() != sysid:
+            continue
+        kind = msg.get_type()
+        if kind == "GLOBAL_POSITION_INT":
+            t.append(t_s)
+            lat.append(msg.lat / 1e7)
+            lon.append(msg.lon / 1e7)
+            alt.append(msg.alt / 1000.0)
+            vel.append((msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            mode_t.append(t_s)
+            modes.append(msg.custom_mode)
+    pos = global_to_ned(np.array(lat), np.array(lon), np.array(alt), origin) if t else np.zeros((0, 3))
+    return VehicleTrack(sysid, np.array(t), pos.reshape(-1, 3), np.array(vel).reshape(-1, 3),
+                        np.array(mode_t), np.array(modes, dtype=int))
+
+
+def _first_position(path: Path, sysid: int) -> tuple[float, float, float] | None:
+    for _t, msg in read_tlog(path):
+        if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == sysid:
+            return (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
+    return None
+
+
+def _swarm_series(path: Path) -> SwarmSeries:
+    t, fe, c, sep = [], [], [], []
+    modes: dict[int, tuple[list[float], list[str]]] = {}
+    bad = 0
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+                if "metrics" in rec:
+                    m = rec["metrics"]
+                    t.append(float(rec["t"]))
+                    fe.append(np.nan if m.get("formation_error_m") is None else float(m["formation_error_m"]))
+                    c.append(float(m["aggregation_C"]))
+                    sep.append(np.nan if m.get("min_separation_m") is None else float(m["min_separation_m"]))
+                elif rec.get("payload", {}).get("type") == "state":
+                    p = rec["payload"]
+                    times, names = modes.setdefault(int(p["sender"]), ([], []))
+                    times.append(float(rec["t"]))
+                    names.append(str(p["mode"]))
+            except (ValueError, KeyError, TypeError, AttributeError):
+                bad += 1  # a line cut by a kill, or one that is not ours
+    return SwarmSeries(np.array(t), np.array(fe), np.array(c), np.array(sep),
+                       {i: (np.array(ts), ns) for i, (ts, ns) in modes.items()}, bad)
+
+
+def load_recording(directory: str | Path, origin=None) -> Recording:
+    """Everything in a recording directory; the origin defaults to the manifest's, else the
+    first position of the lowest UAV id."""
+    d = Path(directory)
+    try:
+        manifest = json.loads((d / MANIFEST).read_text())
+    except FileNotFoundError:
+        raise RecordingError(f"{d} is not a recording: no {MANIFEST}") from None
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"{d / MANIFEST}: {exc}") from exc
+    vehicles = {int(v["sysid"]): d / v["tlog"] for v in manifest.get("vehicles", [])}
+    vehicles = {i: p for i, p in vehicles.items() if p.exists()}
+    if origin is None and manifest.get("origin"):
+        origin = tuple(manifest["origin"])
+    if origin is None:
+        origin = next((o for i in sorted(vehicles) if (o := _first_position(vehicles[i], i))), None)
+    if origin is None:
+        raise RecordingError(f"{d}: no vehicle position recorded, and no origin given")
+    tracks = {i: _track(i, p, origin) for i, p in sorted(vehicles.items())}
+    swarm = _swarm_series(d / SWARM_LOG) if (d / SWARM_LOG).exists() else None
+    return Recording(d, tuple(origin), tracks, swarm, manifest)
+
+
+def common_grid(rec: Recording, period_s: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of every tracked vehicle on one time grid: (T,), (T, N, 3), ids in sorted order.
+
+    Only the span where every vehicle has samples is covered (interpolation, no extrapolation).
+    """
+    tracks = [tr for _i, tr in sorted(rec.tracks.items()) if len(tr.t_s) > 1]
+    if not tracks:
+        return np.zeros(0), np.zeros((0, 0, 3))
+    start = max(tr.t_s[0] for tr in tracks)
+    stop = min(tr.t_s[-1] for tr in tracks)
+    if stop <= start:
+        return np.zeros(0), np.zeros((0, len(tracks), 3))
+    grid = np.arange(start, stop, period_s)
+    pos = np.stack([np.stack([np.interp(grid, tr.t_s, tr.pos_ned_m[:, k]) for k in range(3)], axis=1)
+                    for tr in tracks], axis=1)
+    return grid, pos
