@@ -1,0 +1,205 @@
+"""`groundstation up`: start a local swarm and show its status, or fly a scenario and exit.
+
+Natively it starts a Zenoh router, N simvehicles and N agents (groundstation.swarmspec),
+each with its log in a new run folder, waits until every UAV reports on the bus, and then
+either shows the live status table until Ctrl-C / SIGTERM / ``--duration``, or flies
+``--scenario`` and prints its summary. Leaving, it stops every process it started. A process
+that dies unexpectedly is restarted (like compose's restart policy) and counted.
+
+``--attach`` is the ground station of docker/compose.yaml: the swarm's services are other
+containers, reached by service name; only the ground station's own part runs here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import socket
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+HELP = "start a local swarm (vehicles, agents, Zenoh router) with a live status; or fly a scenario"
+
+READY_TIMEOUT_S = 60.0
+MAX_RESTARTS = 3
+STATUS_PERIOD_S = 1.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicles", type=int, default=11, metavar="N",
+                        help="swarm size (default 11)")
+    parser.add_argument("--scenario", metavar="NAME|FILE",
+                        help="fly this scenario (a shipped name such as 'demo', or a file) and exit")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="without --scenario: stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--json", action="store_true",
+                        help="print the scenario's summary as JSON on stdout (progress on stderr)")
+    parser.add_argument("--speedup", type=float, default=1.0, metavar="F",
+                        help="simulated seconds per wall second, the same for every process "
+                             "(default 1)")
+    parser.add_argument("--link-loss", type=float, metavar="P",
+                        help="override the scenario's per-link loss probability (0..1)")
+    parser.add_argument("--swarm", default="default", metavar="NAME",
+                        help="swarm name on the bus (default 'default')")
+    parser.add_argument("--runs-dir", default="runs", metavar="DIR",
+                        help="where the run folder is made (default ./runs)")
+    parser.add_argument("--free-ports", action="store_true",
+                        help="pick free loopback ports instead of the default ones "
+                             "(14560+10*i for vehicles, 7447 for Zenoh)")
+    parser.add_argument("--attach", action="store_true",
+                        help="do not start the swarm: it runs as docker compose services")
+    parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
+                        help=f"how long each process may take to be ready (default "
+                             f"{READY_TIMEOUT_S:.0f} s)")
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    from groundstation.errors import GroundStationError
+
+    if not 1 <= args.vehicles <= 254:
+        raise GroundStationError(f"--vehicles must be 1..254, got {args.vehicles}")
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
+        raise GroundStationError(f"--speedup must be in (0, 100], got {args.speedup}")
+    if args.link_loss is not None and not 0.0 <= args.link_loss <= 1.0:
+        raise GroundStationError(f"--link-loss must be in [0, 1], got {args.link_loss}")
+    if args.duration is not None and not args.duration > 0:
+        raise GroundStationError(f"--duration must be > 0, got {args.duration}")
+    if args.json and not args.scenario:
+        raise GroundStationError("--json prints a scenario's summary: give --scenario too")
+
+
+def free_ports(count: int, kind: int) -> list[int]:
+    """``count`` distinct free loopback ports of a socket kind (held until all are chosen)."""
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, kind)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _sigterm(_signum, _frame) -> None:
+    # unwinds every `with` block: the bus closes and the supervisor stops its children
+    raise SystemExit(143)
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.bus.session import SwarmBus
+    from groundstation import swarmspec
+    from groundstation.launcher import Supervisor, make_run_dir
+    from groundstation.scenario import load_scenario
+
+    _check_args(args)
+    n = args.vehicles
+    scenario = load_scenario(args.scenario) if args.scenario else load_scenario("demo")
+    origin = (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
+    speedup = f"{args.speedup:g}"
+    if args.attach:
+        net = swarmspec.Addressing.compose(n)
+    elif args.free_ports:
+        net = swarmspec.Addressing.native(tuple(free_ports(n, socket.SOCK_DGRAM)),
+                                          free_ports(1, socket.SOCK_STREAM)[0])
+    else:
+        net = swarmspec.Addressing.native(swarmspec.default_vehicle_ports(n),
+                                          swarmspec.ZENOH_PORT)
+    run_dir = make_run_dir(Path(args.runs_dir), scenario.name if args.scenario else "swarm")
+    log = sys.stderr
+    print(f"run folder {run_dir}", file=log, flush=True)
+
+    previous = signal.signal(signal.SIGTERM, _sigterm)
+    try:
+        with ExitStack() as stack:
+            sup = stack.enter_context(Supervisor(run_dir))
+            if not args.attach:
+                services = swarmspec.swarm_services(n, net, origin=origin, swarm=args.swarm,
+                                                    speedup=speedup)
+                t0 = time.monotonic()
+                for role in ("router", "vehicle", "agent"):
+                    sup.start_all([s.process() for s in services if s.role == role],
+                                  args.ready_timeout)
+                    print(f"{role}s ready", file=log, flush=True)
+                print(f"{len(services)} processes started in {time.monotonic() - t0:.1f} s; "
+                      f"logs in {sup.log_dir}", file=log, flush=True)
+            bus = stack.enter_context(SwarmBus(net.zenoh_endpoint, args.swarm))
+            watchdog = _Watchdog(sup, log)
+            if args.scenario:
+                return _fly(args, scenario, bus, n, run_dir, watchdog)
+            return _status(args, scenario, bus, n, watchdog)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _Watchdog:
+    """Restarts a process of the swarm that died, at most MAX_RESTARTS times each."""
+
+    def __init__(self, sup, log):
+        self.sup = sup
+        self.log = log
+        self.restarts: dict[str, int] = {}
+
+    def check(self, _watch=None) -> None:
+        from groundstation.errors import GroundStationError
+
+        for child in self.sup.exited():
+            count = self.restarts.get(child.name, 0)
+            if count >= MAX_RESTARTS:
+                raise GroundStationError(
+                    f"{child.name} keeps dying (restarted {count} times); log "
+                    f"{child.log_path}:\n{child.tail()}")
+            self.restarts[child.name] = count + 1
+            print(f"{child.name} exited with code {child.popen.returncode}: restarting",
+                  file=self.log, flush=True)
+            self.sup.restart(child)
+
+
+def _fly(args, scenario, bus, n, run_dir, watchdog) -> int:
+    from groundstation.scenario_run import ScenarioRun
+
+    flight = ScenarioRun(scenario, bus, n, args.speedup, link_loss=args.link_loss,
+                         on_tick=watchdog.check)
+    summary = flight.run()
+    summary["restarts"] = dict(watchdog.restarts)
+    summary["run_dir"] = str(run_dir.resolve())
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        print(json.dumps(summary, indent=1), flush=True)
+    return 0 if summary["ok"] else 1
+
+
+def _status(args, scenario, bus, n, watchdog) -> int:
+    """Show the status table until Ctrl-C, SIGTERM or --duration."""
+    import dataclasses
+
+    from agent.bus import payloads as pl
+    from groundstation.status_table import render_status
+
+    states: dict[int, pl.UavState] = {}
+    bus.on_states(lambda s, _t: states.__setitem__(s.id, s))
+    # a swarm that is up is ready to fly: it knows its origin, shape and links
+    settings = [dataclasses.replace(s, revision=pl.new_revision()) for s in scenario.settings(n)]
+    for setting in settings:
+        bus.publish(setting)
+    offsets = next(s for s in settings if isinstance(s, pl.FormationSetting)).offsets_ned_m
+    tty = sys.stdout.isatty()
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    while deadline is None or time.monotonic() < deadline:
+        watchdog.check()
+        table = render_status(dict(states), time.time(), offsets, expected=n)
+        if tty:
+            sys.stdout.write("\x1b[H\x1b[J" + table + "\n(Ctrl-C stops the swarm)\n")
+        else:
+            sys.stdout.write(table + "\n\n")
+        sys.stdout.flush()
+        time.sleep(STATUS_PERIOD_S if deadline is None
+                   else max(0.0, min(STATUS_PERIOD_S, deadline - time.monotonic())))
+    return 0

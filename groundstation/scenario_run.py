@@ -1,0 +1,344 @@
+"""Flying a scenario against a running swarm, and measuring what happened.
+
+The ground station's side of ``groundstation up --scenario``: it sends the scenario's settings
+on the bus, commands takeoff, waits for the shape to form, sends the route, plays the intruder
+tracks, waits for the shape to re-form and lands, while a ``FlightWatch`` fed by every UAV
+state measures separations, intruder distances, collisions and controller modes. Each phase
+waits on the UAV states (never a fixed sleep) up to the scenario's limit for it; a phase that
+runs out of time is reported and the swarm is landed all the same.
+
+Times in the summary are simulated seconds (wall seconds x speedup).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TextIO
+
+import numpy as np
+
+from agent.bus import payloads as pl
+from agent.bus.session import SwarmBus
+from agent.maths import metrics
+from groundstation.scenario import IntruderPlan, Scenario
+
+# A shape counts as formed once its error stays under the threshold this long (simulated s),
+# so a UAV sweeping through its slot on the way does not count.
+FORMED_HOLD_S = 2.0
+# At altitude: within this of the takeoff altitude; landed: below this altitude and disarmed.
+ALT_TOLERANCE_M = 1.0
+LANDED_ALT_M = 0.5
+# The watcher re-evaluates the phase (and moves intruders) at least this often, wall seconds.
+TICK_WALL_S = 0.05
+# Settings must be acknowledged (UavState.revisions) within this many wall seconds.
+SETTINGS_TIMEOUT_WALL_S = 30.0
+
+
+class SimClock:
+    """Simulated seconds since the run began: every process of a run shares ``speedup``."""
+
+    def __init__(self, speedup: float, wall=time.monotonic):
+        self.speedup = float(speedup)
+        self._wall = wall
+        self._t0 = wall()
+
+    def now_s(self) -> float:
+        return (self._wall() - self._t0) * self.speedup
+
+
+@dataclass
+class FlightWatch:
+    """Everything measured from the UAV states (thread-safe: fed on Zenoh threads)."""
+
+    n: int
+    offsets: np.ndarray
+    collision_distance_m: float
+    clock: SimClock
+    states: dict[int, pl.UavState] = field(default_factory=dict)
+    stats: dict[int, pl.UavStats] = field(default_factory=dict)
+    min_separation_m: float = math.inf
+    min_intruder_distance_m: float = math.inf
+    collisions: int = 0
+    intruder_collisions: int = 0
+    avoided_by: set[int] = field(default_factory=set)
+    last_avoid_s: float | None = None
+    route_t0_s: float | None = None  # simulated time the route (and intruder clock) began
+    intruders: tuple[IntruderPlan, ...] = ()
+    airborne: bool = False  # collisions count from takeoff on (homes are spaced anyway)
+
+    def __post_init__(self) -> None:
+        self._cond = threading.Condition()
+        self._close: set[tuple[int, int]] = set()
+        self._close_intruder: set[tuple[int, str]] = set()
+
+    # --- fed by the bus -----------------------------------------------------------------
+
+    def on_state(self, state: pl.UavState, _recv_s: float) -> None:
+        if state.id > self.n:
+            return
+        with self._cond:
+            self.states[state.id] = state
+            self._measure(state)
+            self._cond.notify_all()
+
+    def on_stats(self, stats: pl.UavStats, _recv_s: float) -> None:
+        with self._cond:
+            self.stats[stats.id] = stats
+
+    def _measure(self, s: pl.UavState) -> None:
+        now = self.clock.now_s()
+        if s.mode == "avoid":
+            self.avoided_by.add(s.id)
+        if any(st.mode == "avoid" for st in self.states.values()):
+            self.last_avoid_s = now
+        me = np.asarray(s.pos_ned_m)
+        for other in self.states.values():
+            if other.id == s.id:
+                continue
+            d = float(np.linalg.norm(me - np.asarray(other.pos_ned_m)))
+            self.min_separation_m = min(self.min_separation_m, d)
+            pair = (min(s.id, other.id), max(s.id, other.id))
+            if self._entered(pair, d < self.collision_distance_m, self._close):
+                self.collisions += 1
+        for plan, pos in self.live_intruders(now):
+            d = float(np.linalg.norm(me - pos)) - plan.radius_m  # to the intruder's surface
+            self.min_intruder_distance_m = min(self.min_intruder_distance_m, d)
+            if self._entered((s.id, plan.name), d < self.collision_distance_m,
+                             self._close_intruder):
+                self.collisions += 1
+                self.intruder_collisions += 1
+
+    def _entered(self, pair, close: bool, current: set) -> bool:
+        """True when ``pair`` just came closer than the collision distance while airborne:
+        one collision per approach, a pair counts again only after it has separated."""
+        if not close:
+            current.discard(pair)
+            return False
+        if pair in current:
+            return False
+        current.add(pair)
+        return self.airborne
+
+    # --- read by the phases -------------------------------------------------------------
+
+    def live_intruders(self, now_s: float) -> list[tuple[IntruderPlan, np.ndarray]]:
+        if self.route_t0_s is None:
+            return []
+        out = []
+        for plan in self.intruders:
+            t = now_s - self.route_t0_s - plan.start_s
+            if 0.0 <= t < plan.duration_s:
+                out.append((plan, plan.position_at(t)))
+        return out
+
+    def snapshot(self) -> dict[int, pl.UavState]:
+        with self._cond:
+            return dict(self.states)
+
+    def formation_error_m(self, states: dict[int, pl.UavState]) -> float:
+        if len(states) < self.n:
+            return math.inf
+        pos = np.array([states[i].pos_ned_m for i in range(1, self.n + 1)])
+        return metrics.formation_error(pos[:, : self.offsets.shape[1]], self.offsets)
+
+    def wait(self, timeout_wall_s: float) -> None:
+        """Until the next state arrives (or the timeout)."""
+        with self._cond:
+            self._cond.wait(timeout_wall_s)
+
+    def link_loss(self) -> dict:
+        with self._cond:
+            links = [link for st in self.stats.values() for link in st.links]
+        used = sum(link.used for link in links)
+        dropped = sum(link.dropped for link in links)
+        stale = sum(link.stale for link in links)
+        total = used + dropped + stale
+        return {"dropped": dropped, "stale": stale, "used": used,
+                "measured_p": round(dropped / total, 4) if total else None}
+
+
+@dataclass
+class PhaseResult:
+    name: str
+    ok: bool
+    duration_s: float
+
+
+class ScenarioRun:
+    """One flight of a scenario over ``bus``; ``run()`` returns the summary."""
+
+    def __init__(self, scenario: Scenario, bus: SwarmBus, n: int, speedup: float, *,
+                 link_loss: float | None = None, progress: TextIO = sys.stderr,
+                 on_tick: Callable[[FlightWatch], None] | None = None):
+        self.scenario = scenario
+        self.bus = bus
+        self.n = n
+        self.clock = SimClock(speedup)
+        self.progress = progress
+        self.on_tick = on_tick
+        self.settings = scenario.settings(n)
+        if link_loss is not None:
+            self.settings = [dataclasses.replace(s, loss_p=link_loss)
+                             if isinstance(s, pl.LinksSetting) else s for s in self.settings]
+            if not any(isinstance(s, pl.LinksSetting) for s in self.settings):
+                self.settings.append(pl.LinksSetting(loss_p=link_loss))
+        formation = next(s for s in self.settings if isinstance(s, pl.FormationSetting))
+        self.watch = FlightWatch(n=n, offsets=np.array(formation.offsets_ned_m),
+                                 collision_distance_m=scenario.collision_distance_m,
+                                 clock=self.clock, intruders=scenario.intruders)
+        self.phases: list[PhaseResult] = []
+        self._published_intruders: set[str] = set()
+
+    def say(self, text: str) -> None:
+        print(f"[{self.clock.now_s():7.1f} s] {text}", file=self.progress, flush=True)
+
+    # --- the phases ---------------------------------------------------------------------
+
+    def _until(self, name: str, limit_s: float,
+               done: Callable[[dict], bool] | None = None) -> PhaseResult:
+        """Tick until ``done(states)`` holds or ``limit_s`` simulated seconds pass; with no
+        ``done``, the phase is a hold that succeeds once its time has passed."""
+        start = self.clock.now_s()
+        self.say(f"phase {name} started (limit {limit_s:.0f} s)")
+        while True:
+            self._tick()
+            now = self.clock.now_s()
+            if done is not None and done(self.watch.snapshot()):
+                result = PhaseResult(name, True, now - start)
+                break
+            if now - start >= limit_s:
+                result = PhaseResult(name, done is None, now - start)
+                break
+            self.watch.wait(TICK_WALL_S)
+        self.phases.append(result)
+        self.say(f"phase {name} {'done' if result.ok else 'TIMED OUT'} after "
+                 f"{result.duration_s:.1f} s")
+        return result
+
+    def _tick(self) -> None:
+        now = self.clock.now_s()
+        live = self.watch.live_intruders(now)
+        names = set()
+        for plan, pos in live:
+            vel = plan.vel_ned_mps
+            self.bus.publish(pl.IntruderTrack(name=plan.name, pos_ned_m=pos, vel_ned_mps=vel,
+                                              radius_m=plan.radius_m, stamp_s=time.time()))
+            names.add(plan.name)
+            if plan.name not in self._published_intruders:
+                self.say(f"intruder {plan.name} appears at {np.round(pos, 1).tolist()}")
+        for gone in self._published_intruders - names:
+            self.bus.clear_intruder(gone)
+            self.say(f"intruder {gone} gone")
+        self._published_intruders = names
+        if self.on_tick is not None:
+            self.on_tick(self.watch)
+
+    def _send(self, setting: pl.Setting) -> pl.Setting:
+        setting = dataclasses.replace(setting, revision=pl.new_revision())
+        self.bus.publish(setting)
+        return setting
+
+    def _formed_since(self) -> Callable[[dict], bool]:
+        """A predicate: the shape has held (every UAV in formation mode) for FORMED_HOLD_S."""
+        since: list[float | None] = [None]
+
+        def formed(states: dict) -> bool:
+            ok = (self.watch.formation_error_m(states) < self.scenario.formed_error_m
+                  and all(st.mode == "formation" for st in states.values()))
+            now = self.clock.now_s()
+            if not ok:
+                since[0] = None
+                return False
+            if since[0] is None:
+                since[0] = now
+            return now - since[0] >= FORMED_HOLD_S
+
+        return formed
+
+    def run(self) -> dict:
+        sc, n, watch = self.scenario, self.n, self.watch
+        self.bus.on_states(watch.on_state)
+        self.bus.on_stats(watch.on_stats)
+        wall0 = time.monotonic()
+        result: dict = {"scenario": sc.name, "vehicles": n, "speedup": self.clock.speedup}
+        ok = self._until("reporting", SETTINGS_TIMEOUT_WALL_S * self.clock.speedup,
+                         lambda st: len(st) >= n).ok
+        sent = [self._send(s) for s in self.settings]
+        ok = ok and self._until(
+            "settings", SETTINGS_TIMEOUT_WALL_S * self.clock.speedup,
+            lambda st: len(st) >= n and all(
+                st[i].revisions.get(s.KIND, -1) >= s.revision for i in st for s in sent)).ok
+        formation_time = reform_time = None
+        if ok:
+            t_takeoff = self.clock.now_s()
+            self._send(pl.FlightSetting(action="takeoff", alt_m=sc.takeoff_alt_m))
+            watch.airborne = True
+            ok = self._until("takeoff", sc.durations.takeoff_s, lambda st: len(st) >= n and all(
+                s.armed and abs(-s.pos_ned_m[2] - sc.takeoff_alt_m) < ALT_TOLERANCE_M
+                for s in st.values())).ok
+        if ok:
+            form = self._until("form", sc.durations.form_s, self._formed_since())
+            ok = form.ok
+            if ok:
+                formation_time = self.clock.now_s() - FORMED_HOLD_S - t_takeoff
+        if ok and sc.durations.hover_s > 0:
+            self._until("hover", sc.durations.hover_s)
+        if ok:
+            route = self._send(sc.route)
+            watch.route_t0_s = self.clock.now_s()
+            route_len = float(np.sum(np.linalg.norm(np.diff(
+                np.array(route.waypoints_ned_m), axis=0), axis=1)))
+            fly_s = route_len / route.speed_mps
+            intruders_end = max((p.start_s + p.duration_s for p in sc.intruders), default=0.0)
+            # the route's time plus the intruders' tracks: the disturbance has passed by then
+            self._until("route", min(sc.durations.route_s, max(fly_s, intruders_end)))
+            formed = self._formed_since()
+            reform = self._until("reform", sc.durations.reform_s, lambda st: (
+                not watch.live_intruders(self.clock.now_s()) and formed(st)))
+            if reform.ok and watch.last_avoid_s is not None:
+                reform_time = max(0.0, self.clock.now_s() - FORMED_HOLD_S - watch.last_avoid_s)
+            ok = reform.ok
+        # land whatever happened before: a swarm is never left in the air
+        for name in self._published_intruders:
+            self.bus.clear_intruder(name)
+        self._published_intruders = set()
+        self._send(pl.FlightSetting(action="land"))
+        landed = self._until("land", sc.durations.land_s, lambda st: len(st) >= n and all(
+            not s.armed and -s.pos_ned_m[2] < LANDED_ALT_M for s in st.values())).ok
+        watch.airborne = False
+        avoided = bool(watch.avoided_by) and watch.intruder_collisions == 0
+        result.update({
+            "formed": formation_time is not None,
+            "formation_time_s": _round(formation_time),
+            "reformed": reform_time is not None,
+            "reform_time_s": _round(reform_time),
+            "intruder_avoided": avoided,
+            "uavs_that_avoided": sorted(watch.avoided_by),
+            "min_separation_m": _round(watch.min_separation_m),
+            "min_intruder_distance_m": _round(watch.min_intruder_distance_m),
+            "collisions": watch.collisions,
+            "collision_distance_m": sc.collision_distance_m,
+            "link_loss": {"configured_p": next(
+                (s.loss_p for s in self.settings if isinstance(s, pl.LinksSetting)), 0.0),
+                **watch.link_loss()},
+            "landed": landed,
+            "phases": {p.name: {"ok": p.ok, "duration_s": _round(p.duration_s)}
+                       for p in self.phases},
+            "sim_time_s": _round(self.clock.now_s()),
+            "flight_wall_time_s": _round(time.monotonic() - wall0),
+        })
+        result["ok"] = bool(result["formed"] and result["reformed"] and landed and
+                            watch.collisions == 0 and (avoided or not sc.intruders))
+        return result
+
+
+def _round(value: float | None, digits: int = 2) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return round(float(value), digits)

@@ -1,0 +1,70 @@
+"""FlightWatch's measurements from UAV states (pure logic; states built by hand)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.bus.payloads import UavState
+from groundstation.scenario import IntruderPlan
+from groundstation.scenario_run import FlightWatch
+
+
+class ManualClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def now_s(self):
+        return self.t
+
+
+def state(uav_id, north, east, mode="formation"):
+    return UavState(id=uav_id, seq=0, stamp_s=1.0, pos_ned_m=(north, east, -10.0),
+                    vel_ned_mps=(0.0, 0.0, 0.0), mode=mode, armed=True)
+
+
+def watch(**kw):
+    offsets = np.array([[0.0, 0.0], [0.0, 4.0]])
+    return FlightWatch(n=2, offsets=offsets, collision_distance_m=1.0, clock=ManualClock(), **kw)
+
+
+def test_separation_and_one_collision_per_approach():
+    w = watch()
+    w.airborne = True
+    w.on_state(state(1, 0, 0), 0)
+    w.on_state(state(2, 0, 4), 0)
+    assert w.min_separation_m == 4.0 and w.collisions == 0
+    w.on_state(state(2, 0, 0.5), 0)
+    w.on_state(state(1, 0, 0.1), 0)  # still close: the same approach
+    assert w.collisions == 1 and math.isclose(w.min_separation_m, 0.4)
+    w.on_state(state(2, 0, 3), 0)
+    w.on_state(state(2, 0, 0.2), 0)  # separated, then close again: a second collision
+    assert w.collisions == 2
+
+
+def test_formation_error_needs_every_uav():
+    w = watch()
+    w.on_state(state(1, 10, 10), 0)
+    assert w.formation_error_m(w.snapshot()) == math.inf
+    w.on_state(state(2, 10, 14), 0)
+    assert w.formation_error_m(w.snapshot()) < 1e-9
+
+
+def test_intruder_distance_counts_from_its_surface_while_its_track_is_live():
+    plan = IntruderPlan("x", start_s=5.0, pos_ned_m=(0.0, -10.0, -10.0),
+                        vel_ned_mps=(0.0, 1.0, 0.0), radius_m=1.0, duration_s=20.0)
+    w = watch(intruders=(plan,))
+    w.airborne = True
+    w.on_state(state(1, 0, 0), 0)
+    assert w.min_intruder_distance_m == math.inf  # no route yet: the track has not started
+    w.route_t0_s = 0.0
+    w.clock.t = 10.0  # 5 s into the track: at east -5
+    w.on_state(state(1, 0, 0, mode="avoid"), 0)
+    assert math.isclose(w.min_intruder_distance_m, 4.0) and w.avoided_by == {1}
+    assert w.last_avoid_s == 10.0
+    w.clock.t = 14.5  # at east -0.5: 0.5 m from its surface -> a collision with the intruder
+    w.on_state(state(1, 0, 0), 0)
+    assert w.intruder_collisions == 1 and w.collisions == 1
+    w.clock.t = 30.0  # the track has ended
+    assert w.live_intruders(w.clock.t) == []
