@@ -1,0 +1,348 @@
+"""The running agent: one vehicle over MAVLink, one session on the swarm bus, one control loop.
+
+``Agent(options).run()`` (asyncio) does, until SIGINT/SIGTERM or :meth:`Agent.stop`:
+
+- opens the bus (callbacks handed to the asyncio loop), serves the settings it runs to late
+  joiners, holds its presence token and fetches the swarm's current settings on join;
+- connects its vehicle (``target_sysid`` = its UAV id), retrying for ever while the vehicle is
+  unreachable; meanwhile it publishes its stats with ``vehicle_link_up = false``;
+- every control period ``sigma / speedup`` wall seconds, on absolute deadlines: reads the
+  vehicle state, converts it into the swarm frame, publishes its ``UavState``, and while it
+  flies formation runs :class:`agent.loop.ControlStep` and sends the velocity setpoint;
+- carries out flight commands (the ``flight`` setting) aimed at it;
+- publishes ``UavStats`` once a second.
+
+Leaving (a signal or stop()): the vehicle is told to hold (if it was flying formation), the
+vehicle link and the Zenoh session are closed. A SIGKILLed agent cannot do that: its vehicle's
+setpoints stop and the autopilot holds by itself (ArduCopter GUIDED's timeout, PX4 leaving
+OFFBOARD).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.bus.payloads import (
+    FlightSetting,
+    IntruderTrack,
+    LinkStat,
+    Setting,
+    UavState,
+    UavStats,
+)
+from agent.bus.session import SwarmBus
+from agent.bus.settings import SettingsStore
+from agent.errors import AgentError
+from agent.loop import ControlStep, Obstacle, adsb_obstacle
+from agent.maths.geodesy import global_to_ned
+from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
+from agent.settings import SettingsApplier
+from agent.stats import DeadlineSchedule, Rolling
+
+log = logging.getLogger(__name__)
+
+STATS_PERIOD_S = 1.0  # wall seconds between UavStats
+RECONNECT_WAIT_S = 1.0  # wall seconds between vehicle connection attempts
+CONNECT_TIMEOUT_S = 5.0
+HOLD_ON_EXIT_TIMEOUT_S = 3.0
+FLYING_MODES = ("formation", "avoid")
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    uav_id: int
+    vehicle_url: str
+    zenoh: str
+    swarm: str
+    speedup: float = 1.0
+    signing_key: bytes | None = None
+    stale_after_periods: float = STALE_AFTER_PERIODS
+    seed: int = 0
+
+
+class Agent:
+    def __init__(self, options: AgentOptions) -> None:
+        self.options = options
+        self.uav_id = options.uav_id
+        self.settings = SettingsApplier(options.uav_id)
+        self.store = SettingsStore()
+        self.table: NeighbourTable[UavState] = NeighbourTable(options.uav_id)
+        self.control = ControlStep(options.uav_id, options.speedup, seed=options.seed,
+                                   stale_after_periods=options.stale_after_periods)
+        self.latency_s = Rolling()
+        self.mode = "idle"
+        self.vehicle = None
+        self.bus: SwarmBus | None = None
+        self._intruders: dict[str, Obstacle] = {}
+        self._seq = 0
+        self._hold_alt_m: float | None = None
+        self._flight_done = 0  # revision of the last flight command carried out (or skipped)
+        self._flight_wake = asyncio.Event()
+        self._stop = asyncio.Event()
+        self.ready = asyncio.Event()  # set once on the bus with the swarm's current settings
+        self._schedule: DeadlineSchedule | None = None
+
+    # ------------------------------------------------------------------ bus intake --
+
+    def _on_state(self, state: UavState, _recv_s: float) -> None:
+        self.table.offer(state.id, state)
+
+    def _on_leave(self, uav_id: int) -> None:
+        self.table.forget(uav_id)
+
+    def _on_setting(self, setting: Setting, _recv_s: float | None = None) -> None:
+        if not self.settings.offer(setting):
+            return
+        for kind, running in self.settings.running.items():
+            self.store.offer(running)
+        if setting.KIND == "gains" and self._schedule is not None:
+            self._schedule.retime(self.control.period_s(self.settings.config), time.monotonic())
+        if isinstance(setting, FlightSetting) or self.settings.config.flight is not None:
+            self._flight_wake.set()
+
+    def _on_intruder(self, track: IntruderTrack, _recv_s: float) -> None:
+        self._intruders[track.name] = Obstacle(np.array(track.pos_ned_m), np.array(track.vel_ned_mps),
+                                               track.radius_m, track.stamp_s)
+
+    def _on_intruder_clear(self, name: str, _recv_s: float) -> None:
+        self._intruders.pop(name, None)
+
+    # ------------------------------------------------------------------ main --
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, self.stop)
+        bus = self.bus = SwarmBus(self.options.zenoh, self.options.swarm, loop=loop)
+        bus.open()
+        try:
+            bus.serve_settings(self.store)
+            bus.on_settings(self._on_setting)
+            bus.on_states(self._on_state)
+            bus.on_intruders(self._on_intruder, self._on_intruder_clear)
+            bus.watch_presence(on_leave=self._on_leave)
+            bus.declare_presence(self.uav_id)
+            current = await loop.run_in_executor(
+                None, lambda: bus.fetch_settings(own_id=self.uav_id))
+            for setting in sorted(current.values(), key=lambda s: s.revision):
+                self._on_setting(setting)
+            log.info("agent %d joined swarm %r with settings %s", self.uav_id, bus.swarm,
+                     sorted(self.settings.running))
+            self.ready.set()
+            tasks = [asyncio.create_task(self._vehicle_keeper(), name="vehicle"),
+                     asyncio.create_task(self._control_loop(), name="control"),
+                     asyncio.create_task(self._stats_loop(), name="stats"),
+                     asyncio.create_task(self._flight_worker(), name="flight")]
+            await self._stop.wait()
+            log.info("agent %d stopping", self.uav_id)
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            await self._leave_vehicle()
+        finally:
+            bus.close()
+        return 0
+
+    async def _leave_vehicle(self) -> None:
+        vehicle = self.vehicle
+        if vehicle is None:
+            return
+        try:
+            if vehicle.velocity_control:
+                await asyncio.wait_for(vehicle.hold(), HOLD_ON_EXIT_TIMEOUT_S)
+        except (AgentError, asyncio.TimeoutError) as exc:
+            log.warning("could not put vehicle %d on hold while leaving: %s", self.uav_id, exc)
+        await vehicle.close()
+
+    # ------------------------------------------------------------------ vehicle --
+
+    async def _vehicle_keeper(self) -> None:
+        """Connect the vehicle, retrying for ever; the Vehicle itself recovers a lost link."""
+        from agent.vehicle.vehicle import Vehicle
+
+        while self.vehicle is None:
+            try:
+                self.vehicle = await Vehicle.connect(
+                    self.options.vehicle_url, target_sysid=self.uav_id,
+                    signing_key=self.options.signing_key, speedup=self.options.speedup,
+                    timeout_s=CONNECT_TIMEOUT_S)
+            except AgentError as exc:
+                log.warning("vehicle %d not reachable at %s: %s; retrying", self.uav_id,
+                            self.options.vehicle_url, exc)
+                await asyncio.sleep(RECONNECT_WAIT_S)
+                continue
+            log.info("vehicle %d connected (%s) on %s", self.uav_id, self.vehicle.autopilot.name,
+                     self.options.vehicle_url)
+            self._flight_wake.set()
+
+    def _vehicle_ok(self):
+        """The vehicle's state if the link is up and a position is known, else None."""
+        if self.vehicle is None:
+            return None
+        state = self.vehicle.state
+        if not state.link_alive or not state.has_position:
+            return None
+        return state
+
+    # ------------------------------------------------------------------ flight commands --
+
+    async def _flight_worker(self) -> None:
+        while True:
+            await self._flight_wake.wait()
+            self._flight_wake.clear()
+            cmd = self.settings.config.flight
+            if cmd is None or cmd.revision <= self._flight_done or self.vehicle is None:
+                continue
+            self._flight_done = cmd.revision
+            if not cmd.applies_to(self.uav_id):
+                continue
+            try:
+                await self._fly(cmd)
+            except (AgentError, ValueError) as exc:
+                log.warning("flight command %r failed on UAV %d: %s", cmd.action, self.uav_id, exc)
+
+    async def _fly(self, cmd: FlightSetting) -> None:
+        vehicle = self.vehicle
+        log.info("UAV %d: flight command %s%s", self.uav_id, cmd.action,
+                 f" to {cmd.alt_m:g} m" if cmd.alt_m else "")
+        if cmd.action == "arm":
+            await vehicle.arm()
+        elif cmd.action == "takeoff":
+            state = vehicle.state
+            airborne = state.armed and state.in_air and state.relative_alt_m > 0.5 * cmd.alt_m
+            if not airborne:  # an agent restarted mid-flight rejoins without a second takeoff
+                self.mode = "takeoff"
+                await vehicle.takeoff(cmd.alt_m)
+            await self._start_formation()
+        elif cmd.action == "start":
+            await self._start_formation()
+        elif cmd.action == "pause":
+            pass  # the route leader stops (agent.loop.ControlStep.leader); formation goes on
+        elif cmd.action == "hold":
+            self.mode = "hold"
+            await vehicle.hold()
+        elif cmd.action == "land":
+            self.mode = "land"
+            await vehicle.land()
+        elif cmd.action == "rtl":
+            self.mode = "rtl"
+            await vehicle.rtl()
+
+    async def _start_formation(self) -> None:
+        vehicle = self.vehicle
+        state = vehicle.state
+        if not (state.armed and state.in_air):
+            raise AgentError(f"UAV {self.uav_id} is not flying: take off first")
+        self._hold_alt_m = state.alt_m
+        await vehicle.start_velocity_control()
+        self.mode = "formation"
+
+    # ------------------------------------------------------------------ control loop --
+
+    async def _control_loop(self) -> None:
+        self._schedule = DeadlineSchedule(self.control.period_s(self.settings.config), time.monotonic())
+        while True:
+            delay = self._schedule.next_s - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            try:
+                self._tick()
+            except Exception:  # one bad step must not stop the loop that keeps the UAV flying
+                log.exception("control step failed on UAV %d", self.uav_id)
+            self._schedule.done(time.monotonic())
+
+    def _tick(self) -> None:
+        t0 = time.perf_counter()
+        now_s = time.time()
+        cfg = self.settings.config
+        state = self._vehicle_ok()
+        if state is None:
+            self.control.counters.vehicle_unhealthy_steps += 1
+            if self.vehicle is not None and self.vehicle.state.has_position and cfg.origin is not None:
+                self._publish_state(self.vehicle.state, cfg, now_s, healthy=False, neighbours=())
+            return
+        if cfg.origin is None:
+            return  # positions on the bus are relative to the origin: nothing to say yet
+        pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
+        vel = np.asarray(state.vel_ned_mps, dtype=float)
+        flying = (self.mode in FLYING_MODES and self.vehicle.velocity_control
+                  and cfg.can_fly_formation)
+        neighbours: tuple[int, ...] = ()
+        if flying:
+            out = self.control.step(cfg, now_s, pos, vel, self.table, self._obstacles(cfg, pos),
+                                    hold_alt_m=self._hold_alt_m)
+            self.vehicle.set_velocity_ned(out.vel_ned_mps, alt_m=out.alt_m)
+            self.control.counters.setpoints_sent += 1
+            self.latency_s.add(time.perf_counter() - t0)
+            self.mode = "avoid" if out.avoid else "formation"
+            neighbours = out.neighbours
+        elif self.mode in FLYING_MODES and not self.vehicle.velocity_control:
+            self.mode = "hold"  # the vehicle left velocity control (a mode change from outside)
+        self._publish_state(state, cfg, now_s, healthy=True, neighbours=neighbours, pos=pos)
+
+    def _obstacles(self, cfg, pos) -> list[Obstacle]:
+        out = list(self._intruders.values())
+        for track in self.vehicle.adsb_tracks.values():
+            out.append(adsb_obstacle(track, cfg.origin, float(pos[2])))
+        return out
+
+    def _publish_state(self, state, cfg, now_s, *, healthy, neighbours, pos=None) -> None:
+        if pos is None:
+            pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
+        vel = state.vel_ned_mps if all(math.isfinite(v) for v in state.vel_ned_mps) else (0.0, 0.0, 0.0)
+        msg = UavState(id=self.uav_id, seq=self._seq, stamp_s=now_s, pos_ned_m=pos, vel_ned_mps=vel,
+                       mode=self.mode, armed=state.armed, flight_mode=state.mode[:32],
+                       autopilot=_autopilot_name(state.autopilot), healthy=healthy,
+                       neighbours=neighbours, revisions=self.settings.revisions())
+        self._seq += 1
+        self.bus.publish(msg)
+
+    # ------------------------------------------------------------------ stats --
+
+    def stats(self) -> UavStats:
+        c = self.control.counters
+        cfg = self.settings.config
+        link_up = self._vehicle_ok() is not None
+        return UavStats(
+            id=self.uav_id, stamp_s=time.time(), period_s=self.control.period_s(cfg),
+            steps=self._schedule.steps if self._schedule else 0,
+            missed_deadlines=self._schedule.missed if self._schedule else 0,
+            loop_latency_p50_ms=self.latency_s.median() * 1e3,
+            loop_latency_p99_ms=self.latency_s.p99() * 1e3,
+            neighbour_age_p50_s=self.control.neighbour_age_s.median(),
+            neighbour_age_p99_s=self.control.neighbour_age_s.p99(),
+            bad_payloads=self.bus.counters.bad_payloads,
+            applied_settings=self.settings.applied, rejected_settings=self.settings.rejected,
+            last_rejection=self.settings.last_rejection[:256],
+            setpoints_sent=c.setpoints_sent, vehicle_link_up=link_up,
+            vehicle_unhealthy_steps=c.vehicle_unhealthy_steps,
+            links=tuple(LinkStat(peer_id=j, used=l.used, stale=l.stale, dropped=l.dropped,
+                                 out_of_range=l.out_of_range) for j, l in sorted(c.links.items())),
+        )
+
+    async def _stats_loop(self) -> None:
+        while True:
+            await asyncio.sleep(STATS_PERIOD_S)
+            try:
+                self.bus.publish(self.stats())
+            except Exception:
+                log.exception("publishing stats failed on UAV %d", self.uav_id)
+
+
+def _autopilot_name(name: str) -> str:
+    name = (name or "").lower()
+    return name if name in ("simvehicle", "ardupilot", "px4") else "unknown"
