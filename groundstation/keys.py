@@ -22,7 +22,6 @@ from __future__ import annotations
 import ipaddress
 import json
 import os
-import re
 import secrets
 import shutil
 import subprocess
@@ -31,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from agent.bus import keys as bus_keys
 from groundstation.errors import GroundStationError
 
 GROUNDSTATION_USER = "groundstation"
@@ -39,7 +39,6 @@ SIGNING_KEY_BYTES = 32
 # 127.0.0.1, containers dial the router by its compose service name.
 DEFAULT_HOSTS = ("127.0.0.1", "localhost", "router")
 DEFAULT_ROUTER_PORT = 7447
-_SWARM_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
 class KeysError(GroundStationError, ValueError):
@@ -48,20 +47,6 @@ class KeysError(GroundStationError, ValueError):
 
 def agent_user(uav_id: int) -> str:
     return f"uav-{uav_id}"
-
-
-# --- key space (the strings follow docs/architecture.md, "Bus key space") -------------------
-
-def _uav(swarm: str, uav_id: int | str) -> str:
-    return f"swarm/{swarm}/uav/{uav_id}"
-
-
-def _cmd_all(swarm: str) -> str:
-    return f"swarm/{swarm}/cmd/**"
-
-
-def _intruder_all(swarm: str) -> str:
-    return f"swarm/{swarm}/intruder/**"
 
 
 # --- where the files go ------------------------------------------------------------------------
@@ -171,8 +156,11 @@ class SwarmSecretsSpec:
     def __post_init__(self) -> None:
         if self.vehicles < 1:
             raise KeysError(f"--vehicles must be at least 1, got {self.vehicles}")
-        if not _SWARM_NAME.match(self.swarm):
-            raise KeysError(f"swarm name must be one key chunk of [A-Za-z0-9_.-], got {self.swarm!r}")
+        try:
+            bus_keys.check_name(self.swarm, "swarm name")
+            bus_keys.check_uav_id(self.vehicles)
+        except bus_keys.BusKeyError as exc:
+            raise KeysError(str(exc)) from None
         if self.valid_days < 1:
             raise KeysError(f"certificates must be valid for at least a day, got {self.valid_days}")
         if not self.hosts:
@@ -208,25 +196,30 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
     certificate's common name, so a password alone does not make an agent.
     """
     s = spec.swarm
-    states = f"swarm/{s}/uav/*/state"
-    presence = _uav(s, "*")
+    states, presence = bus_keys.all_states(s), bus_keys.all_presence(s)
+    cmds, intruders, everything = bus_keys.all_cmds(s), bus_keys.all_intruders(s), bus_keys.all_swarm(s)
     rules = [
-        _rule("agent-read", "ingress",
-              ["declare_subscriber"], [states, _cmd_all(s), _intruder_all(s)]),
+        _rule("agent-read", "ingress", ["declare_subscriber"], [states, cmds, intruders]),
         _rule("agent-presence-read", "ingress",
               ["declare_liveliness_subscriber", "liveliness_query"], [presence]),
-        _rule("agent-ask-settings", "ingress", ["query"], [_cmd_all(s)]),
+        _rule("agent-ask-settings", "ingress", ["query"], [cmds]),
         _rule("agent-deliver", "egress",  # a delete clears an intruder track
-              ["put", "delete", "reply"], [states, _cmd_all(s), _intruder_all(s)]),
+              ["put", "delete", "reply"], [states, cmds, intruders]),
         _rule("agent-deliver-presence", "egress", ["liveliness_token"], [presence]),
-        _rule("gs-write", "ingress", ["put", "delete"], [_cmd_all(s), _intruder_all(s)]),
+        # A declared publisher sends only once it knows of a matching subscriber, and a
+        # querier's matching status needs the queryables' declarations: pass them on.
+        _rule("agent-see-readers", "egress", ["declare_subscriber"],
+              [states, bus_keys.all_stats(s)]),
+        _rule("agent-see-settings-sources", "egress", ["declare_queryable"], [cmds]),
+        _rule("gs-write", "ingress", ["put", "delete"], [cmds, intruders]),
         _rule("gs-read", "ingress",
               ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"],
-              [f"swarm/{s}/**"]),
-        _rule("gs-answer-settings", "ingress", ["declare_queryable", "reply"], [_cmd_all(s)]),
-        _rule("gs-answer-settings-out", "egress", ["query"], [_cmd_all(s)]),
+              [everything]),
+        _rule("gs-answer-settings", "ingress", ["declare_queryable", "reply"], [cmds]),
+        _rule("gs-answer-settings-out", "egress", ["query"], [cmds]),
         _rule("gs-deliver", "egress",
-              ["put", "delete", "reply", "liveliness_token"], [f"swarm/{s}/**"]),
+              ["put", "delete", "reply", "liveliness_token", "declare_subscriber",
+               "declare_queryable"], [everything]),
     ]
     subjects = [_subject(GROUNDSTATION_USER, spec.mtls)]
     policies = [{"id": "groundstation", "subjects": [GROUNDSTATION_USER],
@@ -234,16 +227,17 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
     shared_agent_rules = [r["id"] for r in rules if r["id"].startswith("agent-")]
     if spec.agents_answer_settings:
         rules += [
-            _rule("agent-answer-settings", "ingress", ["declare_queryable", "reply"], [_cmd_all(s)]),
-            _rule("agent-answer-settings-out", "egress", ["query"], [_cmd_all(s)]),
+            _rule("agent-answer-settings", "ingress", ["declare_queryable", "reply"], [cmds]),
+            _rule("agent-answer-settings-out", "egress", ["query"], [cmds]),
         ]
         shared_agent_rules += ["agent-answer-settings", "agent-answer-settings-out"]
     for uav_id in spec.uav_ids:
         user = agent_user(uav_id)
         own = f"{user}-own"
         rules.append(_rule(own, "ingress", ["put"],
-                           [f"{_uav(s, uav_id)}/state", f"{_uav(s, uav_id)}/stats"]))
-        rules.append(_rule(f"{user}-presence", "ingress", ["liveliness_token"], [_uav(s, uav_id)]))
+                           [bus_keys.state_key(s, uav_id), bus_keys.stats_key(s, uav_id)]))
+        rules.append(_rule(f"{user}-presence", "ingress", ["liveliness_token"],
+                           [bus_keys.presence_key(s, uav_id)]))
         subjects.append(_subject(user, spec.mtls))
         policies.append({"id": user, "subjects": [user],
                          "rules": [own, f"{user}-presence", *shared_agent_rules]})

@@ -9,6 +9,7 @@ HELP = "make the certificates, passwords, MAVLink signing keys and Zenoh configs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from agent.bus.keys import DEFAULT_SWARM
     from groundstation.keys import DEFAULT_HOSTS, DEFAULT_ROUTER_PORT
 
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
@@ -18,7 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                               "one for the ground station, and one MAVLink signing key per vehicle.")
     init.add_argument("dir", type=Path, metavar="DIR", help="output directory (new or empty)")
     init.add_argument("--vehicles", type=int, required=True, metavar="N", help="UAV ids 1..N")
-    init.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus")
+    init.add_argument("--swarm", default=DEFAULT_SWARM, metavar="NAME",
+                      help=f"swarm name on the bus (default {DEFAULT_SWARM})")
     init.add_argument("--hosts", nargs="+", default=list(DEFAULT_HOSTS), metavar="HOST",
                       help="names and IPs the router certificate is valid for "
                       f"(default: {' '.join(DEFAULT_HOSTS)})")

@@ -1,68 +1,73 @@
-"""Real Zenoh client sessions for the security tests, and an inbox that can be waited on."""
+"""Real swarm-bus clients for the security tests: payload makers and a collector to wait on."""
 
 from __future__ import annotations
 
-import json
 import threading
 import time
-from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
-import zenoh
-
-
-def open_client(config: Path | zenoh.Config) -> zenoh.Session:
-    conf = config if isinstance(config, zenoh.Config) else zenoh.Config.from_file(str(config))
-    return zenoh.open(conf)
+from agent.bus.payloads import FormationSetting, IntruderTrack, Payload, UavState, UavStats, encode, key_for
+from agent.bus.session import SwarmBus
 
 
-def payload(type_: str, sender: str, **fields) -> bytes:
-    """A bus payload shaped as docs/architecture.md describes; the ACL acts on keys, not bodies."""
-    return json.dumps({"v": 1, "type": type_, "sender": sender, **fields}).encode()
+def forge(rogue: SwarmBus, obj: Payload) -> None:
+    """Put `obj` on its key with a plain session put, as an attacker would: a declared
+    publisher sends nothing until it hears of a subscriber, which would hide the router's part."""
+    rogue.session.put(key_for(rogue.swarm, obj), encode(obj))
 
 
-class Inbox:
-    """Collects (key, payload, kind) of every sample a subscriber gets; waits on arrivals."""
+def state(uav_id: int, seq: int, north_m: float = 0.0) -> UavState:
+    return UavState(id=uav_id, seq=seq, stamp_s=time.time(), pos_ned_m=(north_m, 0.0, -10.0),
+                    vel_ned_mps=(0.0, 0.0, 0.0), mode="formation")
+
+
+def stats(uav_id: int, steps: int = 0) -> UavStats:
+    return UavStats(id=uav_id, stamp_s=time.time(), period_s=0.2, steps=steps)
+
+
+def formation(shape: str, revision: int) -> FormationSetting:
+    return FormationSetting(offsets_ned_m=((0.0, 0.0), (-5.0, -5.0), (-5.0, 5.0)), shape=shape,
+                            revision=revision)
+
+
+def intruder(name: str, north_m: float) -> IntruderTrack:
+    return IntruderTrack(name=name, pos_ned_m=(north_m, 0.0, -10.0), vel_ned_mps=(0.0, 0.0, 0.0),
+                         radius_m=1.0, stamp_s=time.time())
+
+
+class Collector:
+    """A bus callback that keeps what it is given (the first argument) and can be waited on."""
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
-        self.samples: list[tuple[str, bytes, str]] = []
+        self._items: list[Any] = []
 
-    def __call__(self, sample: zenoh.Sample) -> None:
+    def __call__(self, item: Any, *_rest: Any) -> None:
         with self._cond:
-            self.samples.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.kind)))
+            self._items.append(item)
             self._cond.notify_all()
 
-    def keys(self) -> set[str]:
+    @property
+    def items(self) -> list[Any]:
         with self._cond:
-            return {key for key, _, _ in self.samples}
+            return list(self._items)
 
-    def bodies(self, key: str) -> list[bytes]:
-        with self._cond:
-            return [body for k, body, _ in self.samples if k == key]
-
-    def samples_of(self, key: str) -> list[tuple[bytes, str]]:
-        with self._cond:
-            return [(body, kind) for k, body, kind in self.samples if k == key]
-
-    def wait_for(self, predicate: Callable[["Inbox"], bool], timeout_s: float = 10.0) -> bool:
+    def wait_for(self, predicate: Callable[[list[Any]], bool], timeout_s: float = 10.0) -> bool:
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while not predicate(self):
+            while not predicate(self._items):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
                 self._cond.wait(left)
             return True
 
-    def wait_key(self, key: str, timeout_s: float = 10.0) -> bool:
-        return self.wait_for(lambda inbox: key in inbox.keys(), timeout_s)
-
-    def send_until_received(self, send: Callable[[], None], key: str, timeout_s: float = 15.0) -> None:
-        """Repeat `send` until `key` arrives: declarations take a moment to reach the router."""
+    def repeat_until(self, send: Callable[[], None], predicate: Callable[[list[Any]], bool],
+                     timeout_s: float = 15.0) -> None:
+        """Repeat `send` until `predicate` holds: declarations take a moment to reach the router."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             send()
-            if self.wait_key(key, timeout_s=0.1):
+            if self.wait_for(predicate, timeout_s=0.1):
                 return
-        raise AssertionError(f"{key} never arrived within {timeout_s} s")
+        raise AssertionError(f"nothing expected arrived within {timeout_s} s")

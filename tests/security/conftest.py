@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from agent.bus.session import SwarmBus
 from groundstation.keys import Endpoint, SecretsLayout, SwarmSecretsSpec, init_secrets
 
-REPO = Path(__file__).resolve().parents[2]
 SWARM = "sec"
 VEHICLES = 3
 
@@ -24,15 +24,15 @@ def free_port() -> int:
 
 
 class RouterProcess:
-    """`python -m tests.security.router_process CONFIG`, stopped by its own handle."""
+    """`groundstation router --config FILE` in its own process, stopped by its own handle."""
 
     def __init__(self, config: Path) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tests.security.router_process", str(config)], cwd=REPO,
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            [sys.executable, "-m", "groundstation.cli", "router", "--config", str(config)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ready = threading.Event()
-        threading.Thread(target=lambda: self.proc.stdout.readline() == "ready\n" and ready.set(),
-                         daemon=True).start()
+        threading.Thread(target=lambda: self.proc.stdout.readline().startswith("router ready")
+                         and ready.set(), daemon=True).start()
         if not ready.wait(30):
             self.stop()
             raise RuntimeError(f"router did not start: {self.proc.stderr.read()[-2000:]}")
@@ -45,8 +45,8 @@ class RouterProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        for stream in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
-            stream.close()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
 
 
 def make_secure_swarm(root: Path, **spec_fields) -> SecretsLayout:
@@ -65,3 +65,16 @@ def router(layout):
     proc = RouterProcess(layout.router_config)
     yield proc
     proc.stop()
+
+
+@pytest.fixture
+def buses(layout, router):
+    """Open buses of the ground station and agents 1..3, each with its own credentials."""
+    opened: dict[str, SwarmBus] = {}
+    try:
+        for user in ("groundstation", "uav-1", "uav-2", "uav-3"):
+            opened[user] = SwarmBus(str(layout.client_config(user)), swarm=SWARM).open()
+        yield opened
+    finally:
+        for bus in opened.values():
+            bus.close()

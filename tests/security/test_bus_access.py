@@ -1,30 +1,33 @@
-"""Who may talk on the swarm bus: a real router opened from `keys init`'s config, real clients.
+"""Who may talk on the swarm bus: `groundstation router --config` opened from `keys init`'s
+router config in its own process, and real `SwarmBus` clients with the generated configs.
 
-Every forged publication is followed by a legitimate one from the same session: one session's
-messages reach the router over one link in order, so once the legitimate one has arrived the
-forged one had its chance, and its absence is a refusal, not a slow delivery.
+Forgeries go out as plain session puts, as an attacker would send them, and each is followed by
+a legitimate put from the same session: one session's messages reach the router over one link
+in order, so once the legitimate one has arrived the forged one had its chance, and its absence
+is a refusal, not a slow delivery.
 """
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import zenoh
 
-from groundstation.keys import GROUNDSTATION_USER, agent_user
-from tests.security.bus_clients import Inbox, open_client, payload
+from agent.bus.payloads import FlightSetting
+from agent.bus.session import BusError, SwarmBus
+from agent.bus.settings import SettingsStore
+from groundstation.keys import agent_user
+from tests.security.bus_clients import Collector, forge, formation, intruder, state, stats
 from tests.security.conftest import SWARM, RouterProcess, make_secure_swarm
 
 pytestmark = pytest.mark.timeout(120)
 
-S = f"swarm/{SWARM}"
+FORGED_REVISION = 2**62  # newer than anything: an agent would apply it at once
 
 
 def _config(layout, user: str) -> zenoh.Config:
     return zenoh.Config.from_file(str(layout.client_config(user)))
-
-
-def _break_nothing(conf, layout):
-    pass
 
 
 def _no_credentials(conf, layout):
@@ -58,8 +61,8 @@ def _no_client_certificate(conf, layout):
     conf.insert_json5("transport/link/tls/connect_private_key", "null")
 
 
-def _certificate_not_from_the_swarm_ca(conf, layout):
-    # A certificate with the right common name, but signed by another CA.
+def _certificate_from_another_ca(conf, layout):
+    # The right common name, signed by another swarm's CA.
     other = make_secure_swarm(layout.root.parent / "other-ca")
     conf.insert_json5("transport/link/tls/connect_certificate", f'"{other.client_cert(agent_user(1))}"')
     conf.insert_json5("transport/link/tls/connect_private_key", f'"{other.client_key(agent_user(1))}"')
@@ -67,176 +70,146 @@ def _certificate_not_from_the_swarm_ca(conf, layout):
 
 @pytest.mark.parametrize("tamper", [
     _no_credentials, _wrong_password, _unknown_user, _other_users_password, _plain_tcp,
-    _no_swarm_ca, _no_client_certificate, _certificate_not_from_the_swarm_ca,
+    _no_swarm_ca, _no_client_certificate, _certificate_from_another_ca,
 ])
 def test_the_router_refuses_a_client_without_valid_credentials(layout, router, tamper):
     conf = _config(layout, agent_user(1))
     tamper(conf, layout)
-    with pytest.raises(zenoh.ZError, match="Unable to connect"):
-        open_client(conf).close()
+    with pytest.raises(BusError, match="Unable to connect"):
+        SwarmBus(conf, swarm=SWARM).open().close()
 
 
 def test_the_untampered_agent_config_connects(layout, router):
-    # The control for the refusals above: the same config without tampering gets in.
-    conf = _config(layout, agent_user(1))
-    _break_nothing(conf, layout)
-    with open_client(conf) as session:
-        assert list(session.info.routers_zid())
+    # The control for the refusals above: the same config, untouched, gets in.
+    with SwarmBus(_config(layout, agent_user(1)), swarm=SWARM) as bus:
+        assert bus.routers()
 
 
-@pytest.fixture
-def sessions(layout, router):
-    opened = {user: open_client(layout.client_config(user))
-              for user in (GROUNDSTATION_USER, *(agent_user(i) for i in (1, 2, 3)))}
-    yield opened
-    for session in opened.values():
-        session.close()
+def _ids(items) -> set[int]:
+    return {item.id for item in items}
 
 
-def test_an_agent_may_publish_only_its_own_state_and_stats(sessions):
-    gs_inbox, neighbour_inbox = Inbox(), Inbox()
-    sessions[GROUNDSTATION_USER].declare_subscriber(f"{S}/**", gs_inbox)
-    sessions["uav-3"].declare_subscriber(f"{S}/uav/*/state", neighbour_inbox)
-    rogue = sessions["uav-1"]
-    own_state = f"{S}/uav/1/state"
-    neighbour_inbox.send_until_received(
-        lambda: rogue.put(own_state, payload("state", "1", seq=0)), own_state)
+def test_an_agent_may_publish_only_its_own_state_and_stats(buses):
+    gs, neighbour, rogue = buses["groundstation"], buses["uav-3"], buses["uav-1"]
+    gs_states, gs_stats, neighbour_states = Collector(), Collector(), Collector()
+    gs.on_states(gs_states)
+    gs.on_stats(gs_stats)
+    neighbour.on_states(neighbour_states)
+    neighbour_states.repeat_until(lambda: rogue.publish(state(1, seq=0)), lambda got: _ids(got) == {1})
+    gs_stats.repeat_until(lambda: rogue.publish(stats(1, steps=0)), lambda got: _ids(got) == {1})
 
-    rogue.put(f"{S}/uav/2/state", payload("state", "2", north_m=500.0))
-    rogue.put(f"{S}/uav/2/stats", payload("stats", "2"))
-    rogue.put(f"{S}/uav/3/state", payload("state", "3", north_m=-500.0))
-    rogue.put(f"{S}/uav/1/stats", payload("stats", "1", seq=1))
-    rogue.put(own_state, payload("state", "1", seq=2))
+    forge(rogue, state(2, seq=0, north_m=500.0))
+    forge(rogue, stats(2))
+    forge(rogue, state(3, seq=0, north_m=-500.0))
+    forge(rogue, stats(1, steps=7))
+    forge(rogue, state(1, seq=99))
 
-    assert gs_inbox.wait_for(lambda i: len(i.bodies(own_state)) and b'"seq": 2' in i.bodies(own_state)[-1])
-    assert neighbour_inbox.wait_for(lambda i: b'"seq": 2' in i.bodies(own_state)[-1])
-    assert gs_inbox.bodies(f"{S}/uav/1/stats") == [payload("stats", "1", seq=1)]
-    for forged in ("uav/2/state", "uav/2/stats", "uav/3/state"):
-        assert f"{S}/{forged}" not in gs_inbox.keys() | neighbour_inbox.keys()
+    for states in (gs_states, neighbour_states):
+        assert states.wait_for(lambda got: any(s.seq == 99 for s in got))
+        assert _ids(states.items) == {1}
+    assert any(s.steps == 7 for s in gs_stats.items) and _ids(gs_stats.items) == {1}
+    assert gs.counters.bad_payloads == neighbour.counters.bad_payloads == 0
 
 
-def test_only_the_ground_station_may_publish_settings_and_intruders(sessions):
-    inboxes = {user: Inbox() for user in ("uav-2", "uav-3")}
-    for user, inbox in inboxes.items():
-        for key in (f"{S}/cmd/**", f"{S}/intruder/**", f"{S}/uav/*/state"):
-            sessions[user].declare_subscriber(key, inbox)
-    gs, rogue = sessions[GROUNDSTATION_USER], sessions["uav-1"]
-    formation, intruder, rogue_state = f"{S}/cmd/formation", f"{S}/intruder/bird", f"{S}/uav/1/state"
-    for inbox in inboxes.values():
-        inbox.send_until_received(lambda: rogue.put(rogue_state, payload("state", "1")), rogue_state)
-        inbox.send_until_received(lambda: gs.put(formation, payload("setting", "gs", revision=1)),
-                                  formation)
+def test_only_the_ground_station_may_publish_settings_and_intruders(buses):
+    gs, rogue = buses["groundstation"], buses["uav-1"]
+    honest = {user: (Collector(), Collector(), Collector(), Collector()) for user in ("uav-2", "uav-3")}
+    for user, (settings, tracks, clears, states) in honest.items():
+        buses[user].on_settings(settings)
+        buses[user].on_intruders(tracks, on_clear=clears)
+        buses[user].on_states(states)
+        states.repeat_until(lambda: rogue.publish(state(1, seq=0)), lambda got: len(got) > 0)
+        settings.repeat_until(lambda: gs.publish(formation("v", revision=1)), lambda got: len(got) > 0)
 
-    rogue.put(formation, payload("setting", "gs", kind="formation", revision=2**62, shape="forged"))
-    rogue.put(intruder, payload("intruder", "gs", north_m=0.0, east_m=0.0))
-    rogue.put(f"{S}/cmd/flight", payload("setting", "gs", kind="flight", command="land", note="forged"))
-    rogue.put(rogue_state, payload("state", "1", seq="after-forgery"))
-    gs.put(intruder, payload("intruder", "gs", north_m=100.0))
-    for inbox in inboxes.values():
-        assert inbox.wait_for(lambda i: b"after-forgery" in i.bodies(rogue_state)[-1])
-        assert inbox.wait_key(intruder)
+    forge(rogue, formation("forged", revision=FORGED_REVISION))
+    forge(rogue, FlightSetting(action="land", revision=FORGED_REVISION))
+    forge(rogue, intruder("bird", north_m=0.0))
+    forge(rogue, state(1, seq=1))
+    gs.publish(intruder("bird", north_m=100.0))
+    for settings, tracks, clears, states in honest.values():
+        assert states.wait_for(lambda got: any(s.seq == 1 for s in got))
+        assert tracks.wait_for(lambda got: len(got) > 0)
     # Clearing a track: the rogue's delete is refused, the ground station's arrives.
-    rogue.delete(intruder)
-    rogue.put(rogue_state, payload("state", "1", seq="after-delete"))
-    for inbox in inboxes.values():
-        assert inbox.wait_for(lambda i: b"after-delete" in i.bodies(rogue_state)[-1])
-    gs.delete(intruder)
+    rogue.clear_intruder("bird")  # a plain session delete
+    forge(rogue, state(1, seq=2))
+    for settings, tracks, clears, states in honest.values():
+        assert states.wait_for(lambda got: any(s.seq == 2 for s in got))
+        assert clears.items == []
+    gs.clear_intruder("bird")
 
-    for inbox in inboxes.values():
-        assert inbox.wait_for(lambda i: len(i.samples_of(intruder)) >= 2)
-        assert inbox.samples_of(intruder) == [(payload("intruder", "gs", north_m=100.0), "SampleKind.PUT"),
-                                              (b"", "SampleKind.DELETE")]
-        assert not any(b"forged" in body for body in inbox.bodies(formation))
-        assert f"{S}/cmd/flight" not in inbox.keys()
-
-
-def test_an_agent_cannot_claim_another_agents_presence(sessions):
-    inbox = Inbox()
-    gs, rogue = sessions[GROUNDSTATION_USER], sessions["uav-1"]
-    gs.liveliness().declare_subscriber(f"{S}/uav/*", inbox)
-    forged = rogue.liveliness().declare_token(f"{S}/uav/2")
-    own = rogue.liveliness().declare_token(f"{S}/uav/1")
-    try:
-        assert inbox.wait_key(f"{S}/uav/1")
-        alive = {str(reply.ok.key_expr) for reply in gs.liveliness().get(f"{S}/uav/*", timeout=5)
-                 if reply.ok is not None}
-        assert alive == {f"{S}/uav/1"}
-        assert f"{S}/uav/2" not in inbox.keys()
-    finally:
-        forged.undeclare()
-        own.undeclare()
+    for user, (settings, tracks, clears, states) in honest.items():
+        assert clears.wait_for(lambda got: got == ["bird"])
+        assert [t.pos_ned_m[0] for t in tracks.items] == [100.0]
+        assert {(s.KIND, s.shape) for s in settings.items} == {("formation", "v")}
+        assert buses[user].counters.bad_payloads == 0
 
 
-def _settings_replies(asker: zenoh.Session) -> list[bytes]:
-    # No consolidation: the default keeps one reply per key, which would hide a forged one.
-    replies = asker.get(f"{S}/cmd/**", timeout=5, consolidation=zenoh.ConsolidationMode.NONE)
-    return [reply.ok.payload.to_bytes() for reply in replies if reply.ok is not None]
+def test_an_agent_cannot_claim_another_agents_presence(buses):
+    gs, rogue = buses["groundstation"], buses["uav-1"]
+    watcher = gs.watch_presence()
+    rogue.declare_presence(2)
+    rogue.declare_presence(1)
+    assert watcher.wait_present({1}, timeout_s=10)
+    assert watcher.members() == frozenset({1})
 
 
-def _answer_late_joiners(rogue: zenoh.Session, gs: zenoh.Session):
-    forged = payload("setting", "gs", kind="formation", revision=2**62, shape="forged")
-    honest = payload("setting", "gs", kind="formation", revision=1, shape="v")
-    queryables = [rogue.declare_queryable(f"{S}/cmd/**",
-                                          lambda q: q.reply(f"{S}/cmd/formation", forged)),
-                  gs.declare_queryable(f"{S}/cmd/**", lambda q: q.reply(f"{S}/cmd/formation", honest))]
-    return forged, honest, queryables
+def _serve_forged_and_honest(rogue: SwarmBus, gs: SwarmBus, rogue_id: int):
+    forged, honest = formation("forged", FORGED_REVISION), formation("v", revision=1)
+    rogue.serve_settings(SettingsStore([forged]))
+    gs.serve_settings(SettingsStore([honest]))
+    # Declarations of one session reach the router in order: once the rogue's presence token
+    # is seen, its queryable has been declared there too.
+    rogue.declare_presence(rogue_id)
+    assert gs.watch_presence().wait_present({rogue_id}, timeout_s=10)
+    return forged, honest
 
 
-def _replies_once_both_could_answer(asker, honest, forged, want_forged: bool) -> list[bytes]:
-    # Declarations take a moment to spread: ask until the expected answers are all there.
-    for _ in range(50):
-        replies = _settings_replies(asker)
-        if honest in replies and (forged in replies or not want_forged):
-            return replies
-    raise AssertionError("the ground station's settings reply never arrived")
+def _fetch_formation(joiner: SwarmBus, joiner_id: int, want) -> object:
+    # Right after a declaration a query may reach nobody: fetch until a formation comes back.
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        got = joiner.fetch_settings(own_id=joiner_id, timeout_s=2).get("formation")
+        if got == want:
+            return got
+    raise AssertionError(f"the late joiner never fetched {want}")
 
 
-def test_a_late_joiner_gets_settings_only_from_the_ground_station(sessions):
-    gs, rogue, joiner = sessions[GROUNDSTATION_USER], sessions["uav-1"], sessions["uav-3"]
-    forged, honest, queryables = _answer_late_joiners(rogue, gs)
-    try:
-        replies = _replies_once_both_could_answer(joiner, honest, forged, want_forged=False)
-        # Ask again after the rogue's declaration has had every chance to spread.
-        replies += _settings_replies(joiner)
-        assert forged not in replies
-    finally:
-        for q in queryables:
-            q.undeclare()
+def test_a_late_joiner_takes_settings_only_from_the_ground_station(buses):
+    gs, rogue, joiner = buses["groundstation"], buses["uav-1"], buses["uav-3"]
+    forged, honest = _serve_forged_and_honest(rogue, gs, rogue_id=1)
+    assert _fetch_formation(joiner, 3, want=honest) == honest
+    assert joiner.fetch_settings(own_id=3, timeout_s=2)["formation"] == honest
 
 
 def test_with_agents_answering_settings_a_stolen_agent_credential_can_forge_them(tmp_path):
-    # The trade-off of `--agents-answer-settings`, shown, and the control that the test above
-    # would see a forged reply if the router let it through.
+    # The trade-off of `--agents-answer-settings`, shown; and the control that the test above
+    # would see the forged setting if the router let the rogue's reply through.
     layout = make_secure_swarm(tmp_path / "swarm", agents_answer_settings=True)
     router = RouterProcess(layout.router_config)
     try:
-        with open_client(layout.groundstation_config) as gs, \
-                open_client(layout.agent_config(1)) as rogue, \
-                open_client(layout.agent_config(3)) as joiner:
-            forged, honest, queryables = _answer_late_joiners(rogue, gs)
-            replies = _replies_once_both_could_answer(joiner, honest, forged, want_forged=True)
-            assert forged in replies
-            for q in queryables:
-                q.undeclare()
+        with SwarmBus(str(layout.groundstation_config), swarm=SWARM) as gs, \
+                SwarmBus(str(layout.agent_config(1)), swarm=SWARM) as rogue, \
+                SwarmBus(str(layout.agent_config(3)), swarm=SWARM) as joiner:
+            forged, _ = _serve_forged_and_honest(rogue, gs, rogue_id=1)
+            assert _fetch_formation(joiner, 3, want=forged) == forged
     finally:
         router.stop()
 
 
-def test_a_password_bound_to_another_agents_certificate_grants_nothing(layout, sessions):
-    # mTLS: the ACL subject is user name AND certificate common name, so uav-1's stolen
-    # password used with uav-2's certificate (or the reverse) may publish nothing.
+def test_a_password_with_another_agents_certificate_grants_nothing(layout, buses):
+    # mTLS: an ACL subject is user name AND certificate common name, so uav-1's stolen
+    # password with uav-2's certificate may publish neither uav-1's nor uav-2's state.
     conf = _config(layout, agent_user(1))
     conf.insert_json5("transport/link/tls/connect_certificate", f'"{layout.client_cert("uav-2")}"')
     conf.insert_json5("transport/link/tls/connect_private_key", f'"{layout.client_key("uav-2")}"')
-    inbox = Inbox()
-    sessions[GROUNDSTATION_USER].declare_subscriber(f"{S}/uav/**", inbox)
-    honest = sessions["uav-1"]
-    with open_client(conf) as mixed:
-        # Interleave: each honest arrival comes after a mixed-identity put that was sent first.
+    seen = Collector()
+    buses["groundstation"].on_states(seen)
+    honest = buses["uav-1"]
+    with SwarmBus(conf, swarm=SWARM) as mixed:
+        # Interleaved: each honest state is sent after two mixed-identity ones.
         for n in range(20):
-            for uav in ("1", "2"):
-                mixed.put(f"{S}/uav/{uav}/state", payload("state", uav, seq=f"mixed-{n}"))
-            honest.put(f"{S}/uav/1/state", payload("state", "1", seq=f"honest-{n}"))
-            assert inbox.wait_for(lambda i: any(f"honest-{n}".encode() in b
-                                                for b in i.bodies(f"{S}/uav/1/state")))
-    assert not any(b"mixed" in body for _, body, _ in inbox.samples)
+            forge(mixed, state(1, seq=1000 + n))
+            forge(mixed, state(2, seq=1000 + n))
+            forge(honest, state(1, seq=n))
+            assert seen.wait_for(lambda got: any(s.seq == n for s in got))
+    assert all(s.id == 1 and s.seq < 1000 for s in seen.items)

@@ -15,7 +15,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from groundstation.keys import (GROUNDSTATION_USER, SIGNING_KEY_BYTES, CryptographyIssuer, Endpoint,
                                 KeysError, OpensslIssuer, SecretsLayout, SwarmSecretsSpec,
                                 agent_user, init_secrets)
-from tests.security.bus_clients import Inbox, open_client, payload
+from agent.bus.session import SwarmBus
+from tests.security.bus_clients import Collector, state
 from tests.security.conftest import SWARM, RouterProcess, free_port
 
 pytestmark = pytest.mark.timeout(120)
@@ -118,19 +119,21 @@ def test_a_swarm_made_by_either_issuer_flies_its_traffic_through_the_router(tmp_
     assert layout.client_cert("uav-1").exists() == mtls
     router = RouterProcess(layout.router_config)
     try:
-        with open_client(layout.groundstation_config) as gs, open_client(layout.agent_config(2)) as agent:
-            inbox = Inbox()
-            gs.declare_subscriber(f"swarm/{SWARM}/uav/*/state", inbox)
-            key = f"swarm/{SWARM}/uav/2/state"
-            inbox.send_until_received(lambda: agent.put(key, payload("state", "2")), key)
+        with SwarmBus(str(layout.groundstation_config), swarm=SWARM) as gs, \
+                SwarmBus(str(layout.agent_config(2)), swarm=SWARM) as agent:
+            seen = Collector()
+            gs.on_states(seen)
+            seen.repeat_until(lambda: agent.publish(state(2, seq=0)), lambda got: len(got) > 0)
+            assert seen.items[0].id == 2
     finally:
         router.stop()
 
 
 @pytest.mark.parametrize("fields, message", [
     ({"vehicles": 0}, "at least 1"),
-    ({"swarm": "a/b"}, "one key chunk"),
-    ({"swarm": "**"}, "one key chunk"),
+    ({"vehicles": 255}, "invalid UAV id 255"),
+    ({"swarm": "a/b"}, "invalid swarm name"),
+    ({"swarm": "**"}, "invalid swarm name"),
     ({"valid_days": 0}, "at least a day"),
     ({"hosts": ()}, "at least one host"),
 ])
