@@ -36,8 +36,26 @@ ALT_TOLERANCE_M = 1.0
 LANDED_ALT_M = 0.5
 # The watcher re-evaluates the phase (and moves intruders) at least this often, wall seconds.
 TICK_WALL_S = 0.05
-# Settings must be acknowledged (UavState.revisions) within this many wall seconds.
+# Settings must be acknowledged (UavState.revisions) within this many wall seconds, and are
+# published again this often until they are.
 SETTINGS_TIMEOUT_WALL_S = 30.0
+RESEND_WALL_S = 2.0
+
+
+class Every:
+    """Calls ``action`` when at least ``period_s`` wall seconds passed since the last call;
+    returns False so it can sit in front of a predicate with ``or``."""
+
+    def __init__(self, period_s: float, action: Callable[[], object]):
+        self.period_s = period_s
+        self.action = action
+        self._last = time.monotonic()
+
+    def __call__(self) -> bool:
+        if time.monotonic() - self._last >= self.period_s:
+            self._last = time.monotonic()
+            self.action()
+        return False
 
 
 class SimClock:
@@ -71,6 +89,7 @@ class FlightWatch:
     route_t0_s: float | None = None  # simulated time the route (and intruder clock) began
     intruders: tuple[IntruderPlan, ...] = ()
     airborne: bool = False  # collisions count from takeoff on (homes are spaced anyway)
+    present: set[int] = field(default_factory=set)  # UAV ids whose agents are on the bus
 
     def __post_init__(self) -> None:
         self._cond = threading.Condition()
@@ -86,6 +105,15 @@ class FlightWatch:
             self.states[state.id] = state
             self._measure(state)
             self._cond.notify_all()
+
+    def on_join(self, uav_id: int) -> None:
+        with self._cond:
+            self.present.add(uav_id)
+            self._cond.notify_all()
+
+    def on_leave(self, uav_id: int) -> None:
+        with self._cond:
+            self.present.discard(uav_id)
 
     def on_stats(self, stats: pl.UavStats, _recv_s: float) -> None:
         with self._cond:
@@ -267,13 +295,16 @@ class ScenarioRun:
         self.bus.on_stats(watch.on_stats)
         wall0 = time.monotonic()
         result: dict = {"scenario": sc.name, "vehicles": n, "speedup": self.clock.speedup}
-        ok = self._until("reporting", SETTINGS_TIMEOUT_WALL_S * self.clock.speedup,
-                         lambda st: len(st) >= n).ok
+        self.bus.watch_presence(watch.on_join, watch.on_leave)
+        limit_s = SETTINGS_TIMEOUT_WALL_S * self.clock.speedup
+        ok = self._until("presence", limit_s, lambda st: len(watch.present) >= n).ok
+        # agents publish states once they know the origin: settings first, then their
+        # acknowledgement (UavState.revisions); re-sent now and then for any that missed them
         sent = [self._send(s) for s in self.settings]
-        ok = ok and self._until(
-            "settings", SETTINGS_TIMEOUT_WALL_S * self.clock.speedup,
-            lambda st: len(st) >= n and all(
-                st[i].revisions.get(s.KIND, -1) >= s.revision for i in st for s in sent)).ok
+        resend = Every(RESEND_WALL_S, lambda: [self.bus.publish(s) for s in sent])
+        ok = ok and self._until("settings", limit_s, lambda st: resend() or (
+            len(st) >= n and all(st[i].revisions.get(s.KIND, -1) >= s.revision
+                                 for i in st for s in sent))).ok
         formation_time = reform_time = None
         if ok:
             t_takeoff = self.clock.now_s()

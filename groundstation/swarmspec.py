@@ -34,7 +34,7 @@ COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for 
 # ready lines each program prints once it serves (see docs/architecture.md)
 ROUTER_READY = r"^router ready on "
 VEHICLE_READY = r"sysid \d+ .*udp"
-AGENT_READY = r"swarm-agent \d+ .*ready"
+AGENT_READY = r"^swarm-agent \d+ ready on swarm "
 
 
 @dataclass(frozen=True)
@@ -160,6 +160,21 @@ def swarm_services(n: int, net: Addressing, *, origin: tuple[float, float, float
             healthcheck=_probe("presence", "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
                                "--id", str(uav_id))))
     return services
+
+
+RECORDER_READY = r"^recording \d+ vehicle"
+
+
+def recorder_service(n: int, net: Addressing, *, out_dir: str, swarm: str,
+                     origin: tuple[float, float, float]) -> Service:
+    """The ground station's recorder: a .tlog per vehicle and the swarm log of the bus."""
+    return Service(
+        "recorder", "recorder",
+        ("groundstation", "record", "--out", out_dir,
+         "--vehicles", ",".join(net.vehicle_url(i) for i in range(1, n + 1)),
+         "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
+         "--origin", ",".join(repr(c) for c in origin)),
+        RECORDER_READY)
 
 
 def groundstation_service(n: int, net: Addressing, *, scenario: str, swarm: str,

@@ -27,6 +27,7 @@ HELP = "start a local swarm (vehicles, agents, Zenoh router) with a live status;
 READY_TIMEOUT_S = 60.0
 MAX_RESTARTS = 3
 STATUS_PERIOD_S = 1.0
+RESEND_S = 2.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -118,20 +119,24 @@ def run(args: argparse.Namespace) -> int:
     try:
         with ExitStack() as stack:
             sup = stack.enter_context(Supervisor(run_dir))
+            t0 = time.monotonic()
             if not args.attach:
                 services = swarmspec.swarm_services(n, net, origin=origin, swarm=args.swarm,
                                                     speedup=speedup)
-                t0 = time.monotonic()
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)
                     print(f"{role}s ready", file=log, flush=True)
-                print(f"{len(services)} processes started in {time.monotonic() - t0:.1f} s; "
-                      f"logs in {sup.log_dir}", file=log, flush=True)
+            recorder = sup.start(swarmspec.recorder_service(
+                n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
+                origin=origin).process())
+            sup.wait_ready([recorder], args.ready_timeout)
+            print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
+                  f"logs in {sup.log_dir}", file=log, flush=True)
             bus = stack.enter_context(SwarmBus(net.zenoh_endpoint, args.swarm))
             watchdog = _Watchdog(sup, log)
             if args.scenario:
-                return _fly(args, scenario, bus, n, run_dir, watchdog)
+                return _fly(args, scenario, bus, n, run_dir, watchdog, recorder)
             return _status(args, scenario, bus, n, watchdog)
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -160,7 +165,7 @@ class _Watchdog:
             self.sup.restart(child)
 
 
-def _fly(args, scenario, bus, n, run_dir, watchdog) -> int:
+def _fly(args, scenario, bus, n, run_dir, watchdog, recorder) -> int:
     from groundstation.scenario_run import ScenarioRun
 
     flight = ScenarioRun(scenario, bus, n, args.speedup, link_loss=args.link_loss,
@@ -168,6 +173,10 @@ def _fly(args, scenario, bus, n, run_dir, watchdog) -> int:
     summary = flight.run()
     summary["restarts"] = dict(watchdog.restarts)
     summary["run_dir"] = str(run_dir.resolve())
+    # the recording is complete once its recorder has stopped; the figures come from it
+    watchdog.sup.stop_child(recorder)
+    summary["recording"] = str((run_dir / "recording").resolve())
+    summary["figures"] = _figures(run_dir)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     if args.json:
         print(json.dumps(summary), flush=True)
@@ -176,19 +185,50 @@ def _fly(args, scenario, bus, n, run_dir, watchdog) -> int:
     return 0 if summary["ok"] else 1
 
 
+def _figures(run_dir: Path) -> list[str]:
+    """Plots of the recording into ``run_dir/figures``; their paths."""
+    from groundstation.plots import plot_recording
+
+    written = plot_recording(run_dir / "recording", run_dir / "figures")
+    return [str(Path(p).resolve()) for p in written]
+
+
 def _status(args, scenario, bus, n, watchdog) -> int:
     """Show the status table until Ctrl-C, SIGTERM or --duration."""
     import dataclasses
+    import threading
 
     from agent.bus import payloads as pl
+    from groundstation.errors import GroundStationError
     from groundstation.status_table import render_status
 
     states: dict[int, pl.UavState] = {}
-    bus.on_states(lambda s, _t: states.__setitem__(s.id, s))
-    # a swarm that is up is ready to fly: it knows its origin, shape and links
+    reporting = threading.Condition()
+
+    def on_state(state: pl.UavState, _recv_s: float) -> None:
+        with reporting:
+            states[state.id] = state
+            reporting.notify_all()
+
+    t0 = time.monotonic()
+    bus.on_states(on_state)
+    # a swarm that is up is ready to fly: it knows its origin, shape and links (and agents
+    # publish their states only once they know the origin)
     settings = [dataclasses.replace(s, revision=pl.new_revision()) for s in scenario.settings(n)]
-    for setting in settings:
-        bus.publish(setting)
+    deadline = time.monotonic() + args.ready_timeout
+    while True:
+        for setting in settings:  # again for an agent that missed them: same revision, no-op
+            bus.publish(setting)
+        with reporting:
+            if reporting.wait_for(lambda: len(states) >= n,
+                                  min(RESEND_S, max(0.0, deadline - time.monotonic()))):
+                break
+        if time.monotonic() >= deadline:
+            raise GroundStationError(
+                f"only {len(states)} of {n} UAVs report on the bus after "
+                f"{args.ready_timeout:.0f} s; see the agents' logs")
+    print(f"swarm up: all {n} UAVs reporting {time.monotonic() - t0:.1f} s after the bus "
+          "opened", file=sys.stderr, flush=True)
     offsets = next(s for s in settings if isinstance(s, pl.FormationSetting)).offsets_ned_m
     tty = sys.stdout.isatty()
     deadline = None if args.duration is None else time.monotonic() + args.duration
