@@ -210,11 +210,19 @@ def _setup_signing(mav, key: bytes, link_id: int) -> None:
 
 
 def load_signing_key(path: str | Path) -> bytes:
-    """A signing key file: exactly 32 raw bytes (docs/security.md)."""
+    """A signing key file: 32 raw bytes (docs/security.md), or 64 hex digits as simvehicle
+    also accepts."""
     try:
-        key = Path(path).read_bytes()
+        data = Path(path).read_bytes()
     except OSError as exc:
-        raise VehicleError(f"cannot read signing key {path}: {exc}") from exc
-    if len(key) != SIGNING_KEY_BYTES:
-        raise VehicleError(f"signing key {path} holds {len(key)} bytes; a MAVLink 2 key is {SIGNING_KEY_BYTES} raw bytes")
-    return key
+        raise VehicleError(f"cannot read signing key {path}: {exc.strerror}") from exc
+    text = data.strip()
+    if len(text) == 2 * SIGNING_KEY_BYTES:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == SIGNING_KEY_BYTES:
+        return data
+    raise VehicleError(f"signing key {path}: expected {SIGNING_KEY_BYTES} raw bytes or "
+                       f"{2 * SIGNING_KEY_BYTES} hex digits, found {len(data)} bytes")

@@ -80,6 +80,7 @@ POSITION_STALE_S = 3.0  # heartbeats but no position this long: ask for the stre
 ADSB_EXPIRE_S = 10.0
 MODE_CONFIRM_S = 3.0
 ARM_RETRY_PERIOD_S = 1.0
+RESTORE_TIMEOUT_S = 15.0  # a rebooted vehicle takes a few seconds before it accepts modes
 DEFAULT_SETPOINT_RATE_HZ = 20.0
 # wall-second floors so that high speedups do not turn scheduling jitter into failures
 MIN_LINK_TIMEOUT_WALL_S = 1.0
@@ -471,9 +472,9 @@ class Vehicle:
         log.info("vehicle %d: restoring mode %s (now %s)", self.sysid, wanted, self.mode)
         try:
             if self._velocity_control:
-                await self._enter_velocity_mode()
+                await self._until_accepted(self._enter_velocity_mode, RESTORE_TIMEOUT_S, wanted)
             else:
-                await self._set_mode(wanted)
+                await self._until_accepted(lambda: self._set_mode(wanted), RESTORE_TIMEOUT_S, wanted)
         except VehicleError as exc:
             log.warning("vehicle %d: could not restore mode %s: %s", self.sysid, wanted, exc)
 
@@ -568,17 +569,21 @@ class Vehicle:
         ``timeout_s`` vehicle seconds; returns once the HEARTBEAT says armed."""
         if self._armed:
             return
+        await self._until_accepted(lambda: self.commands.long(CMD_ARM_DISARM, (1,)), timeout_s, "arming")
+        await self.wait_for(lambda s: s.armed, self._wall(MODE_CONFIRM_S, MIN_CONFIRM_WALL_S), "armed")
+
+    async def _until_accepted(self, action, timeout_s: float, what: str):
+        """Run ``action()`` until the vehicle stops refusing it (a vehicle that just booted
+        refuses arming and position modes until its GPS and EKF are ready)."""
         deadline = self._loop.time() + self._wall(timeout_s, 2.0)
         while True:
             try:
-                await self.commands.long(CMD_ARM_DISARM, (1,))
-                break
+                return await action()
             except CommandRejected as exc:
                 if exc.result == MAV_RESULT_UNSUPPORTED or self._loop.time() >= deadline:
                     raise
-                log.info("vehicle %d: arming refused (%s); retrying", self.sysid, exc)
+                log.info("vehicle %d: %s refused (%s); retrying", self.sysid, what, exc)
                 await asyncio.sleep(self._wall(ARM_RETRY_PERIOD_S, 0.1))
-        await self.wait_for(lambda s: s.armed, self._wall(MODE_CONFIRM_S, MIN_CONFIRM_WALL_S), "armed")
 
     async def disarm(self, *, force: bool = False) -> None:
         """Disarm (``force`` also in flight: the vehicle falls). Stops velocity control."""
@@ -597,7 +602,7 @@ class Vehicle:
         await self._stop_velocity_control()
         self._wanted_mode = None  # the autopilot's own takeoff sequence decides the modes now
         if autopilot.takeoff_mode is not None:
-            await self._set_mode(autopilot.takeoff_mode)
+            await self._until_accepted(lambda: self._set_mode(autopilot.takeoff_mode), 15.0, autopilot.takeoff_mode)
         if not self._armed:
             pre_arm = autopilot.pre_arm_mode(self.mode)
             if pre_arm is not None:

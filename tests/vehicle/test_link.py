@@ -207,3 +207,18 @@ def test_a_forged_future_timestamp_cannot_lock_out_the_genuine_sender():
 def test_signing_key_must_be_32_bytes():
     with pytest.raises(ValueError, match="32"):
         MavlinkLink("udpout://127.0.0.1:14560", signing_key=b"short")
+
+
+def test_signing_key_files_raw_or_hex(tmp_path):
+    from agent.vehicle.errors import VehicleError
+    from agent.vehicle.link import load_signing_key
+
+    (tmp_path / "raw.key").write_bytes(KEY)
+    (tmp_path / "hex.key").write_text(KEY.hex() + "\n")
+    (tmp_path / "bad.key").write_bytes(b"too short")
+    assert load_signing_key(tmp_path / "raw.key") == KEY
+    assert load_signing_key(tmp_path / "hex.key") == KEY
+    with pytest.raises(VehicleError, match="32 raw bytes"):
+        load_signing_key(tmp_path / "bad.key")
+    with pytest.raises(VehicleError, match="cannot read"):
+        load_signing_key(tmp_path / "missing.key")
