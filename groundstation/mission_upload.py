@@ -25,7 +25,7 @@ import numpy as np
 
 from groundstation.errors import GroundStationError
 from groundstation.mission_protocol import (
-    MissionTransferError, Progress, differences, download, flown_items, upload, wire_items,
+    ITEM_TIMEOUT_S, MissionTransferError, Progress, differences, download, flown_items, upload, wire_items,
 )
 from groundstation.missions import Mission, offset_copy
 from groundstation.vehicle_link import VehicleLink, VehicleLinkError
@@ -68,7 +68,7 @@ class OffsetError(GroundStationError, ValueError):
 Say = Callable[[str], None]
 
 
-async def _verified_upload(link: VehicleLink, wire, say: Say, label: str) -> None:
+async def _verified_upload(link: VehicleLink, wire, say: Say, label: str, timeout_s: float) -> None:
     last_print = [-1]
 
     def progress(p: Progress) -> None:
@@ -78,8 +78,8 @@ async def _verified_upload(link: VehicleLink, wire, say: Say, label: str) -> Non
             last_print[0] = p.done // step
             say(f"{label}: {p.done}/{p.total} items sent")
 
-    await upload(link, wire, progress)
-    back = await download(link)
+    await upload(link, wire, progress, timeout_s=timeout_s)
+    back = await download(link, timeout_s=timeout_s)
     diff = differences(flown_items(wire, link.is_ardupilot), flown_items(back, link.is_ardupilot))
     if diff:
         raise MissionTransferError(f"{link.url}: read-back differs: " + "; ".join(diff[:3]))
@@ -94,6 +94,7 @@ async def upload_swarm(
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     all_or_nothing: bool = True,
     signing_key: bytes | None = None,
+    item_timeout_s: float = ITEM_TIMEOUT_S,
 ) -> SwarmUploadReport:
     """Give every vehicle its offset copy of ``mission`` (row ``sysid - 1`` of the offsets)."""
     offsets = np.asarray(offsets_ned_m, dtype=float)
@@ -106,7 +107,7 @@ async def upload_swarm(
         async def prepare(link: VehicleLink, res: VehicleResult):
             await link.wait_heartbeat(connect_timeout_s)
             res.sysid = link.sysid
-            backup = await download(link)
+            backup = await download(link, timeout_s=item_timeout_s)
             say(f"vehicle {link.sysid} ({link.url}): connected, old mission has "
                 f"{len(flown_items(backup, link.is_ardupilot))} item(s)")
             return backup
@@ -134,7 +135,7 @@ async def upload_swarm(
         done = [0]
 
         async def install(link: VehicleLink, res: VehicleResult, wire) -> None:
-            await _verified_upload(link, wire, say, f"vehicle {link.sysid}")
+            await _verified_upload(link, wire, say, f"vehicle {link.sysid}", item_timeout_s)
             res.outcome, res.items = Outcome.UPLOADED, len(flown_items(wire, link.is_ardupilot))
             done[0] += 1
             say(f"vehicle {link.sysid}: verified ({done[0]}/{len(links)} vehicles done)")
@@ -155,7 +156,7 @@ async def upload_swarm(
             async def restore(i: int) -> None:
                 link, res = links[i], report.vehicles[i]
                 try:
-                    await _verified_upload(link, backups[i], say, f"vehicle {link.sysid} (restore)")
+                    await _verified_upload(link, backups[i], say, f"vehicle {link.sysid} (restore)", item_timeout_s)
                 except (GroundStationError, OSError) as exc:
                     res.outcome = Outcome.UNKNOWN
                     res.error = (res.error + "; " if res.error else "") + f"restore failed: {_describe(exc)}"
