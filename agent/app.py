@@ -222,12 +222,14 @@ class Agent:
         if cmd.action == "arm":
             await vehicle.arm()
         elif cmd.action == "takeoff":
-            state = vehicle.state
-            airborne = state.armed and state.in_air and state.relative_alt_m > 0.5 * cmd.alt_m
-            if not airborne:  # an agent restarted mid-flight rejoins without a second takeoff
+            # Climb, then hold there: formation flight begins with "start", all UAVs at once.
+            # An agent restarted mid-flight finds its UAV airborne and does not take off again.
+            if not self._airborne(vehicle.state, 0.5 * cmd.alt_m):
                 self.mode = "takeoff"
                 await vehicle.takeoff(cmd.alt_m)
-            await self._start_formation()
+            if self.mode in FLYING_MODES and vehicle.velocity_control:
+                return  # already flying formation: a repeated takeoff changes nothing
+            self.mode = "hold"
         elif cmd.action == "start":
             await self._start_formation()
         elif cmd.action == "pause":
@@ -242,10 +244,14 @@ class Agent:
             self.mode = "rtl"
             await vehicle.rtl()
 
+    @staticmethod
+    def _airborne(state, min_alt_m: float = 1.0) -> bool:
+        return state.armed and state.relative_alt_m > min_alt_m  # NaN (no position) -> False
+
     async def _start_formation(self) -> None:
         vehicle = self.vehicle
         state = vehicle.state
-        if not (state.armed and state.in_air):
+        if not self._airborne(state):
             raise AgentError(f"UAV {self.uav_id} is not flying: take off first")
         self._hold_alt_m = state.alt_m
         await vehicle.start_velocity_control()

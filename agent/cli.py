@@ -3,7 +3,7 @@
     swarm-agent --id I --vehicle URL [--zenoh FILE|ENDPOINT] [--swarm NAME] [--speedup F]
                 [--signing-key FILE]
 
-It prints ``agent I ready`` (flushed) once it is on the bus, and exits 0 on SIGINT/SIGTERM
+It prints ``swarm-agent I ready on swarm NAME (vehicle URL)`` (flushed) once it is on the bus, and exits 0 on SIGINT/SIGTERM
 after putting its vehicle on hold and closing its Zenoh session; bad arguments exit 2 with a
 message saying what is wrong.
 """
@@ -84,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
 async def _run(agent) -> int:
     async def announce() -> None:
         await agent.ready.wait()
-        print(f"agent {agent.uav_id} ready", flush=True)
+        print(f"swarm-agent {agent.uav_id} ready on swarm {agent.options.swarm} "
+              f"(vehicle {agent.options.vehicle_url})", flush=True)
 
     ready = asyncio.create_task(announce())
     try:
