@@ -26,16 +26,21 @@ def free_port() -> int:
 class RouterProcess:
     """`groundstation router --config FILE` in its own process, stopped by its own handle."""
 
-    def __init__(self, config: Path) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "groundstation.cli", "router", "--config", str(config)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def __init__(self, config: Path, *, _args: tuple[str, ...] = ()) -> None:
+        args = _args or ("--config", str(config))
+        self.proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "router", *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ready = threading.Event()
         threading.Thread(target=lambda: self.proc.stdout.readline().startswith("router ready")
                          and ready.set(), daemon=True).start()
         if not ready.wait(30):
             self.stop()
             raise RuntimeError(f"router did not start: {self.proc.stderr.read()[-2000:]}")
+
+    @classmethod
+    def listening(cls, endpoint: str) -> "RouterProcess":
+        """A plain (insecure) router on `endpoint`."""
+        return cls(Path(), _args=("--listen", endpoint))
 
     def stop(self) -> None:
         if self.proc.poll() is None:
