@@ -1,0 +1,103 @@
+"""``simvehicle``: run one or many simulated multirotors on MAVLink 2 / UDP.
+
+At start it prints one line per vehicle (flushed), for example::
+
+    simvehicle ready sysid=1 url=udpout://127.0.0.1:14560 autopilot=ardupilot instance=0
+
+``url`` is what a client passes to connect. SIGTERM or Ctrl-C stop it cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from agent.maths.geodesy import ned_to_global
+from simvehicle.config import (
+    BASE_PORT, DEFAULT_HOME, PORT_STRIDE, SPACING_EAST_M, VehicleConfig, flavour_named,
+    load_signing_key, parse_home, parse_udp_url,
+)
+from simvehicle.errors import ConfigError
+from simvehicle.server import Server
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="simvehicle", description=__doc__.split("\n")[0].split(": ", 1)[1])
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--instance", type=int, default=0, metavar="I",
+                       help="serve instance I: sysid I+1 on udp 127.0.0.1:(14560+10*I)")
+    which.add_argument("--count", type=int, metavar="N", help="serve instances 0..N-1 in this process")
+    p.add_argument("--listen", metavar="URL",
+                   help="udp://HOST:PORT of the first vehicle (the others at +10 ports each; port 0: any free port)")
+    p.add_argument("--sysid", type=int, metavar="S", help="sysid of the first vehicle (default instance+1)")
+    p.add_argument("--home", metavar="LAT,LON,ALT",
+                   help="where the first vehicle stands (default ArduPilot's CMAC); others 5 m east of each other")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="F", help="simulated seconds per wall second")
+    p.add_argument("--autopilot", default="ardupilot", choices=("ardupilot", "px4"),
+                   help="firmware to behave like")
+    p.add_argument("--gcs", metavar="URL", help="udpout://HOST:PORT to stream to as well, as SITL does for 14550")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex digits or 32 bytes); unsigned traffic is refused")
+    p.add_argument("--seed", type=int, default=0, help="seed of wind and sensor noise")
+    return p
+
+
+def configs_from_args(args: argparse.Namespace) -> list[VehicleConfig]:
+    """The vehicles the command line asks for; raises ConfigError on bad input."""
+    if args.count is not None:
+        if not 1 <= args.count <= 1000:
+            raise ConfigError(f"--count {args.count}: between 1 and 1000")
+        instances = list(range(args.count))
+    else:
+        if not 0 <= args.instance <= 254:
+            raise ConfigError(f"--instance {args.instance}: between 0 and 254")
+        instances = [args.instance]
+    first = instances[0]
+    if args.listen:
+        host, port = parse_udp_url(args.listen, ("udp", "udpin"))
+    else:
+        host, port = "127.0.0.1", BASE_PORT + PORT_STRIDE * first
+    sysid0 = args.sysid if args.sysid is not None else first + 1
+    if not (1 <= sysid0 and sysid0 + len(instances) - 1 <= 255):
+        raise ConfigError(f"sysids {sysid0}..{sysid0 + len(instances) - 1}: must lie within 1..255")
+    lat, lon, alt = parse_home(args.home) if args.home else DEFAULT_HOME
+    gcs = parse_udp_url(args.gcs, ("udpout", "udp")) if args.gcs else None
+    if gcs is not None and gcs[1] == 0:
+        raise ConfigError(f"--gcs {args.gcs}: needs a port")
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    flavour = flavour_named(args.autopilot)
+    if port != 0 and port + PORT_STRIDE * (len(instances) - 1) > 65535:
+        raise ConfigError(f"ports from {port} for {len(instances)} vehicles exceed 65535")
+    configs = []
+    for k, instance in enumerate(instances):
+        h_lat, h_lon, h_alt = ned_to_global([0.0, SPACING_EAST_M * k, 0.0], (lat, lon, alt))
+        configs.append(VehicleConfig(
+            instance=instance, sysid=sysid0 + k, flavour=flavour,
+            home=(float(h_lat), float(h_lon), float(h_alt)),
+            listen=(host, port + PORT_STRIDE * k if port else 0), gcs=gcs, signing_key=key))
+    return configs
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if not args.speedup > 0.0:
+            raise ConfigError(f"--speedup {args.speedup}: must be positive")
+        server = Server(configs_from_args(args), speedup=args.speedup, seed=args.seed)
+    except ConfigError as exc:
+        print(f"simvehicle: error: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    for line in server.ready_lines():
+        print(line, flush=True)
+    try:
+        server.run()
+    finally:
+        server.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""The peers a vehicle answers: every address that sent a datagram recently.
+
+Like ArduPilot's UDP server port, but a peer that stays quiet for ``timeout_s`` (wall clock)
+is forgotten, so a vehicle does not stream to clients that went away. Permanent peers (the
+``--gcs`` target) are never forgotten. Each peer has its own parser, so a broken datagram
+from one can never mix with another's bytes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+Address = tuple[str, int]
+CLIENT_TIMEOUT_S = 10.0
+
+
+@dataclass
+class Client:
+    address: Address
+    parser: Any
+    last_heard_s: float
+    permanent: bool = False
+    # (srcSystem, srcComponent) pairs seen from this peer: a heartbeat marks a GCS.
+    systems: set[tuple[int, int]] = field(default_factory=set)
+
+
+class ClientTable:
+    def __init__(self, timeout_s: float = CLIENT_TIMEOUT_S) -> None:
+        self.timeout_s = timeout_s
+        self._clients: dict[Address, Client] = {}
+
+    def __len__(self) -> int:
+        return len(self._clients)
+
+    def get(self, address: Address) -> Client | None:
+        return self._clients.get(address)
+
+    def add(self, client: Client) -> Client:
+        self._clients[client.address] = client
+        return client
+
+    def addresses(self) -> list[Address]:
+        return list(self._clients)
+
+    def expire(self, now_s: float) -> list[Address]:
+        """Forget peers quiet for longer than the timeout; returns the forgotten addresses."""
+        gone = [a for a, c in self._clients.items()
+                if not c.permanent and now_s - c.last_heard_s > self.timeout_s]
+        for address in gone:
+            del self._clients[address]
+        return gone
