@@ -23,7 +23,9 @@ class PresenceWatcher:
     """Members of one swarm (UAV ids with a live token), with join/leave callbacks.
 
     Built by ``SwarmBus.watch_presence``. Tokens that exist already are reported as joins at
-    declaration. Two processes with the same id count as one member until both are gone.
+    declaration. Ids must be unique on a bus: Zenoh (1.10) merges tokens with the same key,
+    so with two holders of one id, whether the first one leaving reports a leave is not
+    defined (measured both ways).
     """
 
     def __init__(
@@ -34,7 +36,7 @@ class PresenceWatcher:
         on_join: PresenceCallback | None = None,
         on_leave: PresenceCallback | None = None,
     ) -> None:
-        self._counts: dict[int, int] = {}
+        self._members: set[int] = set()
         self._cond = threading.Condition()
         self._deliver = deliver
         self._on_join = on_join
@@ -48,38 +50,31 @@ class PresenceWatcher:
         try:
             parsed = keys.parse_key(str(sample.key_expr))
         except keys.BusKeyError:
-            self.bad_keys += 1
-            return
-        if parsed.topic != "presence":
+            parsed = None
+        if parsed is None or parsed.topic != "presence" or parsed.uav_id is None:
             self.bad_keys += 1
             return
         uav_id = parsed.uav_id
-        assert uav_id is not None
-        event: PresenceCallback | None = None
+        joined = sample.kind == zenoh.SampleKind.PUT
         with self._cond:
-            before = self._counts.get(uav_id, 0)
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._counts[uav_id] = before + 1
-                if before == 0:
-                    event = self._on_join
-            elif before > 0:
-                if before == 1:
-                    del self._counts[uav_id]
-                    event = self._on_leave
-                else:
-                    self._counts[uav_id] = before - 1
+            changed = (uav_id not in self._members) if joined else (uav_id in self._members)
+            if joined:
+                self._members.add(uav_id)
+            else:
+                self._members.discard(uav_id)
             self._cond.notify_all()
-        if event is not None:
+        event = self._on_join if joined else self._on_leave
+        if changed and event is not None:
             self._deliver(event, uav_id)
 
     def members(self) -> frozenset[int]:
         with self._cond:
-            return frozenset(self._counts)
+            return frozenset(self._members)
 
     def wait_for(self, predicate: Callable[[frozenset[int]], bool], timeout_s: float) -> bool:
         """Block until ``predicate(members)`` holds; False on timeout."""
         with self._cond:
-            return self._cond.wait_for(lambda: predicate(frozenset(self._counts)), timeout_s)
+            return self._cond.wait_for(lambda: predicate(frozenset(self._members)), timeout_s)
 
     def wait_present(self, ids: set[int] | frozenset[int], timeout_s: float) -> bool:
         return self.wait_for(lambda m: set(ids) <= m, timeout_s)

@@ -57,6 +57,8 @@ log = logging.getLogger(__name__)
 
 #: How long ``fetch_settings`` keeps asking by default. A reply normally comes within a few ms.
 FETCH_TIMEOUT_S = 2.0
+#: The error reply of a member that holds no settings yet.
+NO_SETTINGS = b"no settings held"
 
 _open_buses: weakref.WeakSet[SwarmBus] = weakref.WeakSet()
 
@@ -101,6 +103,7 @@ class SwarmBus:
         self._entities: list[Any] = []  # subscribers, queryables, tokens: kept referenced
         self._watchers: list[PresenceWatcher] = []
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
+        self._own_watcher: PresenceWatcher | None = None
         self._old_sigterm: Any = None
 
     # --- lifetime ----------------------------------------------------------------------
@@ -124,6 +127,7 @@ class SwarmBus:
         self._publishers.clear()
         self._entities.clear()
         self._watchers.clear()
+        self._own_watcher = None
         self._tokens.clear()
         session.close()
 
@@ -190,7 +194,8 @@ class SwarmBus:
         try:
             callback(*args)
         except Exception:
-            self.counters.callback_errors += 1
+            with self._lock:
+                self.counters.callback_errors += 1
             log.exception("bus callback %r failed", callback)
 
     def _bad(self, key: str, exc: Exception) -> None:
@@ -279,7 +284,15 @@ class SwarmBus:
         return watcher
 
     def present_ids(self, timeout_s: float = 1.0) -> frozenset[int]:
-        """One-shot: the UAV ids whose tokens are alive now."""
+        """The UAV ids whose tokens are alive now.
+
+        Measured with zenoh 1.10.2 clients: a liveliness ``get`` in a session that also has a
+        liveliness subscriber can answer from that subscriber's incomplete local view and
+        miss tokens that exist. So this takes the union of a ``get`` and the bus's own
+        watcher (declared on first use), read after the get has finished.
+        """
+        if self._own_watcher is None:
+            self._own_watcher = self.watch_presence()
         ids = set()
         for reply in self.session.liveliness().get(keys.all_presence(self.swarm), timeout=timeout_s):
             sample = reply.ok
@@ -291,7 +304,7 @@ class SwarmBus:
                 continue
             if parsed.topic == "presence" and parsed.uav_id is not None:
                 ids.add(parsed.uav_id)
-        return frozenset(ids)
+        return frozenset(ids | self._own_watcher.members())
 
     # --- settings distribution ----------------------------------------------------------
 
@@ -301,10 +314,16 @@ class SwarmBus:
         def on_query(query: zenoh.Query) -> None:
             with query:  # the query finishes for the asker only once every Query is dropped
                 asked = query.key_expr
+                replied = False
                 for kind, setting in store.snapshot().items():
                     key = keys.cmd_key(self.swarm, kind)
                     if asked.intersects(key):
                         query.reply(key, encode(setting))
+                        replied = True
+                if not replied:
+                    # An error reply tells the asker this member answered and holds nothing,
+                    # so it does not wait for it.
+                    query.reply_err(NO_SETTINGS)
 
         self._entities.append(self.session.declare_queryable(keys.all_cmds(self.swarm), on_query))
 
@@ -351,6 +370,8 @@ class SwarmBus:
 
     def _fetch_round(self, querier: zenoh.Querier, found: list[Setting], responders: set[str]) -> None:
         for reply in querier.get():  # iterates until every queryable finished or the timeout
+            if reply.replier_id is not None:  # it answered, maybe with nothing or garbage
+                responders.add(str(reply.replier_id.zid))
             sample = reply.ok
             if sample is None:
                 continue
@@ -360,8 +381,6 @@ class SwarmBus:
             except PayloadError as exc:
                 self._bad(key, exc)
                 continue
-            if reply.replier_id is not None:
-                responders.add(str(reply.replier_id.zid))
             found.append(setting)  # type: ignore[arg-type]
 
 

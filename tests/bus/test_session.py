@@ -1,0 +1,185 @@
+"""SwarmBus over real Zenoh sessions through a real router: round trips, receive times,
+bad payloads counted and dropped, asyncio handover, failing callbacks contained."""
+
+from __future__ import annotations
+
+import asyncio
+import queue
+import threading
+import time
+
+import pytest
+
+from agent.bus import keys
+from agent.bus import payloads as p
+from agent.bus.session import BusError, SwarmBus
+
+S = "unit"
+TIMEOUT_S = 30.0
+
+
+def _state(uav_id: int, seq: int) -> p.UavState:
+    return p.UavState(
+        id=uav_id, seq=seq, stamp_s=time.time(), pos_ned_m=[seq, 0, -10], vel_ned_mps=[1, 0, 0], mode="formation"
+    )
+
+
+def _publish_until(bus: SwarmBus, make, received: queue.Queue, timeout_s: float = TIMEOUT_S):
+    """Publish ``make(i)`` until the first one arrives (a fresh subscription takes a moment
+    to reach the publisher), then return what arrived."""
+    deadline = time.monotonic() + timeout_s
+    i = 0
+    while time.monotonic() < deadline:
+        bus.publish(make(i))
+        try:
+            return received.get(timeout=0.05)
+        except queue.Empty:
+            i += 1
+    raise AssertionError("nothing arrived")
+
+
+def test_states_and_stats_round_trip_with_receive_time(router):
+    with SwarmBus(router, S) as a, SwarmBus(router, S) as b:
+        states: queue.Queue = queue.Queue()
+        stats: queue.Queue = queue.Queue()
+        b.on_states(lambda obj, recv_s: states.put((obj, recv_s)))
+        b.on_stats(lambda obj, recv_s: stats.put((obj, recv_s)))
+        first, recv_s = _publish_until(a, lambda i: _state(3, i), states)
+        assert isinstance(first, p.UavState) and first.id == 3 and first.mode == "formation"
+        assert first.stamp_s <= recv_s <= time.time()
+        sent = [_state(3, 1000 + i) for i in range(20)]
+        for s in sent:
+            a.publish(s)
+        got = []
+        while len(got) < 20:
+            obj, _ = states.get(timeout=TIMEOUT_S)
+            if obj.seq >= 1000:
+                got.append(obj)
+        assert got == sent  # same order, unchanged (express, reliable, one publisher)
+        one = p.UavStats(id=3, stamp_s=time.time(), period_s=0.1, steps=10, links=[p.LinkStat(peer_id=4, used=9)])
+        a.publish(one)
+        obj, _ = stats.get(timeout=TIMEOUT_S)
+        assert obj == one
+        assert stats.empty() and b.counters.bad_payloads == 0
+
+
+def test_bad_payloads_are_counted_and_dropped_good_ones_pass(router):
+    with SwarmBus(router, S) as a, SwarmBus(router, S) as b:
+        states: queue.Queue = queue.Queue()
+        b.on_states(lambda obj, recv_s: states.put(obj))
+        _publish_until(a, lambda i: _state(5, i), states)
+        while not states.empty():
+            states.get()
+        bad = [
+            (keys.state_key(S, 5), b"not json"),
+            (keys.state_key(S, 5), p.encode(_state(6, 1))),  # id 6 on UAV 5's key
+            (keys.state_key(S, 5), p.encode(_state(5, 1)).replace(b'"v":1', b'"v":9')),
+            (keys.state_key(S, 5), b" " * (p.MAX_PAYLOAD_BYTES + 10)),
+        ]
+        for key, data in bad:
+            a.session.put(key, data)
+        good = _state(5, 77)
+        a.publish(good)  # after the bad ones on the same route: arrives last
+        assert states.get(timeout=TIMEOUT_S) == good
+        assert b.counters.bad_payloads == len(bad)
+        assert "swarm/unit/uav/5/state" in b.counters.last_bad
+        assert states.empty()
+
+
+def test_other_swarms_are_not_heard(router):
+    with SwarmBus(router, "red") as red, SwarmBus(router, "blue") as blue, SwarmBus(router, "blue") as blue2:
+        heard_red: queue.Queue = queue.Queue()
+        heard_blue: queue.Queue = queue.Queue()
+        red.on_states(lambda obj, r: heard_red.put(obj))
+        blue2.on_states(lambda obj, r: heard_blue.put(obj))
+        _publish_until(blue, lambda i: _state(1, i), heard_blue)
+        assert heard_red.empty()
+
+
+def test_settings_and_intruders_with_clear(router):
+    with SwarmBus(router, S) as gs, SwarmBus(router, S) as agent:
+        settings: queue.Queue = queue.Queue()
+        tracks: queue.Queue = queue.Queue()
+        cleared: queue.Queue = queue.Queue()
+        agent.on_settings(lambda obj, r: settings.put(obj))
+        agent.on_intruders(lambda obj, r: tracks.put(obj), lambda name, r: cleared.put(name))
+        gains = _publish_until(gs, lambda i: p.GainsSetting(k1=0.4, k2=0.5 + i * 1e-3, sigma_s=0.1), settings)
+        assert isinstance(gains, p.GainsSetting)
+        formation = p.FormationSetting(offsets_ned_m=[[0, 0], [-2, 2], [-2, -2]], shape="v", spacing_m=2.0)
+        gs.publish(formation)
+        assert settings.get(timeout=TIMEOUT_S) == formation
+        track = p.IntruderTrack(name="hawk", pos_ned_m=[50, 0, -10], vel_ned_mps=[-5, 0, 0], radius_m=1.0, stamp_s=time.time())
+        gs.publish(track)
+        assert tracks.get(timeout=TIMEOUT_S) == track
+        gs.clear_intruder("hawk")
+        assert cleared.get(timeout=TIMEOUT_S) == "hawk"
+
+
+def test_failing_callback_is_contained(router):
+    with SwarmBus(router, S) as a, SwarmBus(router, S) as b:
+        seen: queue.Queue = queue.Queue()
+
+        def flaky(obj, recv_s):
+            seen.put(obj.seq)
+            if obj.seq % 2 == 0:
+                raise RuntimeError("handler bug")
+
+        b.on_states(flaky)
+        first = _publish_until(a, lambda i: _state(2, i), seen)
+        for seq in range(1000, 1010):
+            a.publish(_state(2, seq))
+        got = [first]
+        while got[-1] != 1009:
+            got.append(seen.get(timeout=TIMEOUT_S))
+        assert got[-10:] == list(range(1000, 1010))  # every sample after a failure still came
+        assert b.counters.callback_errors == sum(1 for seq in got if seq % 2 == 0)
+
+
+def test_asyncio_handover_runs_callbacks_on_the_loop(router):
+    async def main():
+        loop = asyncio.get_running_loop()
+        loop_thread = threading.get_ident()
+        got: asyncio.Queue = asyncio.Queue()  # not thread-safe: only usable on the loop thread
+        threads = set()
+
+        def on_state(obj, recv_s):
+            threads.add(threading.get_ident())
+            got.put_nowait(obj)
+
+        with SwarmBus(router, S) as sender, SwarmBus(router, S, loop=loop) as bus:
+            bus.on_states(on_state)
+            deadline = loop.time() + TIMEOUT_S
+            seq = 0
+            while True:
+                sender.publish(_state(9, seq))
+                try:
+                    obj = await asyncio.wait_for(got.get(), 0.05)
+                    break
+                except TimeoutError:
+                    seq += 1
+                    assert loop.time() < deadline
+            assert obj.id == 9
+        assert threads == {loop_thread}
+
+    asyncio.run(main())
+
+
+def test_closed_bus_refuses_use_and_close_is_idempotent(router):
+    bus = SwarmBus(router, S).open()
+    assert bus.is_open and bus.routers()
+    bus.close()
+    bus.close()
+    with pytest.raises(BusError, match="not open"):
+        bus.publish(_state(1, 0))
+
+
+def test_unreachable_router_is_a_clear_error():
+    from tests.bus.conftest import free_endpoint
+
+    with pytest.raises(BusError, match="cannot open"):
+        SwarmBus(free_endpoint(), S).open()
+
+
+def test_bad_swarm_name_is_refused_before_connecting(router):
+    with pytest.raises(keys.BusKeyError):
+        SwarmBus(router, "a/b")
