@@ -15,9 +15,11 @@ A scenario is a JSON object (see ``scenarios/demo.json``)::
                                       optional: absent means what the agents already run)
     route                             {waypoints_ned_m: [[n, e], ...], speed_mps}: the path of
                                       the formation's centre, flown after the V has formed
-    intruders                         [{name, start_s, pos_ned_m, vel_ned_mps, radius_m,
-                                      duration_s}]: straight tracks; start_s counts from the
-                                      start of the route, in simulated seconds
+    intruders                         [{name, start_s, pos_ned_m | cross_after_s,
+                                      vel_ned_mps, radius_m, duration_s}]: straight tracks;
+                                      start_s counts from the start of the route, in
+                                      simulated seconds; cross_after_s aims the track at the
+                                      formation (see IntruderPlan)
     durations                         simulated seconds: the most each phase may take
                                       (takeoff_s, form_s, route_s, reform_s, land_s), and
                                       hover_s, the time held in formation before the route
@@ -32,6 +34,7 @@ Every mistake is reported with the file and the field (``demo.json: route.speed_
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from importlib import resources
@@ -57,17 +60,33 @@ class ScenarioError(GroundStationError, ValueError):
 
 @dataclass(frozen=True)
 class IntruderPlan:
-    """A straight intruder track, ``start_s`` simulated seconds after the route starts."""
+    """A straight intruder track, ``start_s`` simulated seconds after the route starts.
+
+    Either ``pos_ned_m`` (where it starts) is given, or ``cross_after_s``: then it starts
+    where it reaches the formation's centre that many seconds later, the formation keeping
+    its velocity of that moment, so it crosses the formation however the swarm flies.
+    """
 
     name: str
     start_s: float
-    pos_ned_m: tuple[float, float, float]
     vel_ned_mps: tuple[float, float, float]
     radius_m: float
     duration_s: float
+    pos_ned_m: tuple[float, float, float] | None = None
+    cross_after_s: float | None = None
+
+    def placed(self, centre_ned_m, formation_vel_ned_mps) -> "IntruderPlan":
+        """This plan with its start position fixed (aimed plans: from the formation's centre
+        and velocity at the start time)."""
+        if self.pos_ned_m is not None:
+            return self
+        start = (np.asarray(centre_ned_m, dtype=float)
+                 + (np.asarray(formation_vel_ned_mps, dtype=float)
+                    - np.asarray(self.vel_ned_mps)) * self.cross_after_s)
+        return dataclasses.replace(self, pos_ned_m=tuple(float(c) for c in start))
 
     def position_at(self, t_s: float) -> np.ndarray:
-        """Position ``t_s`` simulated seconds after the track starts."""
+        """Position ``t_s`` simulated seconds after the track starts (placed plans only)."""
         return np.asarray(self.pos_ned_m) + t_s * np.asarray(self.vel_ned_mps)
 
 
@@ -214,18 +233,27 @@ def _intruders(items: Any, source: str) -> tuple[IntruderPlan, ...]:
         path = f"intruders[{i}]"
         if not isinstance(item, dict):
             raise _err(source, path, "must be an object")
-        unknown = set(item) - {"name", "start_s", "pos_ned_m", "vel_ned_mps", "radius_m",
-                               "duration_s"}
+        unknown = set(item) - {"name", "start_s", "pos_ned_m", "cross_after_s", "vel_ned_mps",
+                               "radius_m", "duration_s"}
         if unknown:
             raise _err(source, path, f"unknown field(s) {', '.join(sorted(unknown))}")
+        if ("pos_ned_m" in item) == ("cross_after_s" in item):
+            raise _err(source, path, "give exactly one of pos_ned_m (a fixed start) or "
+                       "cross_after_s (aimed at the formation)")
         # the bus payload checks name, vectors and radius the way agents will
         track = _payload(pl.IntruderTrack, {}, source, path, name=item.get("name"),
-                         pos_ned_m=item.get("pos_ned_m"), vel_ned_mps=item.get("vel_ned_mps"),
+                         pos_ned_m=item.get("pos_ned_m", (0.0, 0.0, 0.0)),
+                         vel_ned_mps=item.get("vel_ned_mps"),
                          radius_m=item.get("radius_m", 0.0), stamp_s=0.0)
+        cross = (None if "cross_after_s" not in item
+                 else _number(item, "cross_after_s", source, path, gt=0.0))
         out.append(IntruderPlan(
             name=track.name, start_s=_number(item, "start_s", source, path, lo=0.0),
-            pos_ned_m=track.pos_ned_m, vel_ned_mps=track.vel_ned_mps, radius_m=track.radius_m,
-            duration_s=_number(item, "duration_s", source, path, gt=0.0)))
+            vel_ned_mps=track.vel_ned_mps, radius_m=track.radius_m,
+            duration_s=_number(item, "duration_s", source, path, gt=0.0),
+            pos_ned_m=track.pos_ned_m if cross is None else None, cross_after_s=cross))
+        if cross is not None and not np.any(track.vel_ned_mps):
+            raise _err(source, f"{path}.vel_ned_mps", "an aimed intruder must move")
     names = [p.name for p in out]
     if len(set(names)) != len(names):
         raise _err(source, "intruders", "names must be unique")

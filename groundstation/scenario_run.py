@@ -90,6 +90,7 @@ class FlightWatch:
     intruders: tuple[IntruderPlan, ...] = ()
     airborne: bool = False  # collisions count from takeoff on (homes are spaced anyway)
     present: set[int] = field(default_factory=set)  # UAV ids whose agents are on the bus
+    placed: dict[str, IntruderPlan] = field(default_factory=dict)  # tracks with a start
 
     def __post_init__(self) -> None:
         self._cond = threading.Condition()
@@ -121,9 +122,11 @@ class FlightWatch:
 
     def _measure(self, s: pl.UavState) -> None:
         now = self.clock.now_s()
-        if s.mode == "avoid":
+        # avoidance from the route on is the intruder's doing (before it, UAVs may avoid
+        # each other while the shape forms: that is not what the summary reports)
+        if self.route_t0_s is not None and s.mode == "avoid":
             self.avoided_by.add(s.id)
-        if any(st.mode == "avoid" for st in self.states.values()):
+        if self.route_t0_s is not None and any(st.mode == "avoid" for st in self.states.values()):
             self.last_avoid_s = now
         me = np.asarray(s.pos_ned_m)
         for other in self.states.values():
@@ -155,15 +158,36 @@ class FlightWatch:
 
     # --- read by the phases -------------------------------------------------------------
 
+    def place_intruders(self, now_s: float) -> list[IntruderPlan]:
+        """Fix the start of every track due by now (aimed ones at the formation as it is);
+        returns the ones placed by this call."""
+        if self.route_t0_s is None:
+            return []
+        due = [p for p in self.intruders if p.name not in self.placed
+               and now_s - self.route_t0_s >= p.start_s]
+        if not due:
+            return []
+        states = self.snapshot()
+        centre = np.mean([st.pos_ned_m for st in states.values()], axis=0)
+        vel = np.mean([st.vel_ned_mps for st in states.values()], axis=0)
+        placed = [p.placed(centre, vel) for p in due]
+        with self._cond:
+            self.placed.update({p.name: p for p in placed})
+        return placed
+
     def live_intruders(self, now_s: float) -> list[tuple[IntruderPlan, np.ndarray]]:
         if self.route_t0_s is None:
             return []
         out = []
-        for plan in self.intruders:
+        for plan in list(self.placed.values()):
             t = now_s - self.route_t0_s - plan.start_s
             if 0.0 <= t < plan.duration_s:
                 out.append((plan, plan.position_at(t)))
         return out
+
+    def intruders_done(self, now_s: float) -> bool:
+        """Every track has been placed and has ended."""
+        return len(self.placed) == len(self.intruders) and not self.live_intruders(now_s)
 
     def snapshot(self) -> dict[int, pl.UavState]:
         with self._cond:
@@ -251,6 +275,9 @@ class ScenarioRun:
 
     def _tick(self) -> None:
         now = self.clock.now_s()
+        for plan in self.watch.place_intruders(now):
+            self.say(f"intruder {plan.name} placed at {np.round(plan.pos_ned_m, 1).tolist()}, "
+                     f"moving {list(plan.vel_ned_mps)} m/s")
         live = self.watch.live_intruders(now)
         names = set()
         for plan, pos in live:
@@ -258,8 +285,6 @@ class ScenarioRun:
             self.bus.publish(pl.IntruderTrack(name=plan.name, pos_ned_m=pos, vel_ned_mps=vel,
                                               radius_m=plan.radius_m, stamp_s=time.time()))
             names.add(plan.name)
-            if plan.name not in self._published_intruders:
-                self.say(f"intruder {plan.name} appears at {np.round(pos, 1).tolist()}")
         for gone in self._published_intruders - names:
             self.bus.clear_intruder(gone)
             self.say(f"intruder {gone} gone")
@@ -307,17 +332,19 @@ class ScenarioRun:
                                  for i in st for s in sent))).ok
         formation_time = reform_time = None
         if ok:
-            t_takeoff = self.clock.now_s()
+            # agents climb and hold; "start" then begins formation flight for all at once
             self._send(pl.FlightSetting(action="takeoff", alt_m=sc.takeoff_alt_m))
             watch.airborne = True
             ok = self._until("takeoff", sc.durations.takeoff_s, lambda st: len(st) >= n and all(
                 s.armed and abs(-s.pos_ned_m[2] - sc.takeoff_alt_m) < ALT_TOLERANCE_M
                 for s in st.values())).ok
         if ok:
+            t_start = self.clock.now_s()
+            self._send(pl.FlightSetting(action="start"))
             form = self._until("form", sc.durations.form_s, self._formed_since())
             ok = form.ok
             if ok:
-                formation_time = self.clock.now_s() - FORMED_HOLD_S - t_takeoff
+                formation_time = self.clock.now_s() - FORMED_HOLD_S - t_start
         if ok and sc.durations.hover_s > 0:
             self._until("hover", sc.durations.hover_s)
         if ok:
@@ -331,9 +358,13 @@ class ScenarioRun:
             self._until("route", min(sc.durations.route_s, max(fly_s, intruders_end)))
             formed = self._formed_since()
             reform = self._until("reform", sc.durations.reform_s, lambda st: (
-                not watch.live_intruders(self.clock.now_s()) and formed(st)))
-            if reform.ok and watch.last_avoid_s is not None:
-                reform_time = max(0.0, self.clock.now_s() - FORMED_HOLD_S - watch.last_avoid_s)
+                watch.intruders_done(self.clock.now_s()) and formed(st)))
+            if reform.ok:
+                # from the end of the disturbance: the last avoidance, else the last track's end
+                ends = [watch.route_t0_s + p.start_s + p.duration_s for p in sc.intruders]
+                disturbed_until = (watch.last_avoid_s if watch.last_avoid_s is not None
+                                   else max(ends, default=watch.route_t0_s))
+                reform_time = max(0.0, self.clock.now_s() - FORMED_HOLD_S - disturbed_until)
             ok = reform.ok
         # land whatever happened before: a swarm is never left in the air
         for name in self._published_intruders:

@@ -72,7 +72,7 @@ def render_status(states: Mapping[int, UavState], now_s: float,
         north, east, down = s.pos_ned_m
         rows.append((
             str(uav_id), s.autopilot, s.flight_mode or "-", "yes" if s.armed else "no", s.mode,
-            _num(north), _num(east), _num(-down), _num(float(np.linalg.norm(s.vel_ned_mps))),
+            _num(north), _num(east), _num(0.0 - down), _num(float(np.linalg.norm(s.vel_ned_mps))),
             str(len(s.neighbours)), "ok" if s.healthy else "UNHEALTHY",
             _num(max(0.0, now_s - s.stamp_s)),
         ))

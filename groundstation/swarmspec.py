@@ -33,7 +33,7 @@ COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for 
 
 # ready lines each program prints once it serves (see docs/architecture.md)
 ROUTER_READY = r"^router ready on "
-VEHICLE_READY = r"sysid \d+ .*udp"
+VEHICLE_READY = r"^simvehicle ready sysid=\d+ "
 AGENT_READY = r"^swarm-agent \d+ ready on swarm "
 
 

@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)
-                    print(f"{role}s ready", file=log, flush=True)
+                    print(f"{role} processes ready", file=log, flush=True)
             recorder = sup.start(swarmspec.recorder_service(
                 n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
                 origin=origin).process())
@@ -176,6 +176,7 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder) -> int:
     # the recording is complete once its recorder has stopped; the figures come from it
     watchdog.sup.stop_child(recorder)
     summary["recording"] = str((run_dir / "recording").resolve())
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))  # kept if plots fail
     summary["figures"] = _figures(run_dir)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     if args.json:

@@ -60,6 +60,7 @@ def test_intruder_distance_counts_from_its_surface_while_its_track_is_live():
     assert w.min_intruder_distance_m == math.inf  # no route yet: the track has not started
     w.route_t0_s = 0.0
     w.clock.t = 10.0  # 5 s into the track: at east -5
+    assert w.place_intruders(w.clock.t) == [plan] and not w.intruders_done(w.clock.t)
     w.on_state(state(1, 0, 0, mode="avoid"), 0)
     assert math.isclose(w.min_intruder_distance_m, 4.0) and w.avoided_by == {1}
     assert w.last_avoid_s == 10.0
@@ -67,4 +68,13 @@ def test_intruder_distance_counts_from_its_surface_while_its_track_is_live():
     w.on_state(state(1, 0, 0), 0)
     assert w.intruder_collisions == 1 and w.collisions == 1
     w.clock.t = 30.0  # the track has ended
-    assert w.live_intruders(w.clock.t) == []
+    assert w.live_intruders(w.clock.t) == [] and w.intruders_done(w.clock.t)
+
+
+def test_an_aimed_intruder_meets_the_moving_formation_centre():
+    plan = IntruderPlan("aimed", start_s=0.0, vel_ned_mps=(0.0, 4.0, 0.0), radius_m=1.0,
+                        duration_s=20.0, cross_after_s=5.0)
+    centre, formation_vel = np.array([10.0, 3.0, -10.0]), np.array([2.0, 0.0, 0.0])
+    placed = plan.placed(centre, formation_vel)
+    np.testing.assert_allclose(placed.position_at(5.0), centre + 5.0 * formation_vel)
+    assert placed.placed(centre * 0, formation_vel) == placed  # placed once, then fixed

@@ -39,10 +39,9 @@ def test_demo_is_shipped_and_describes_the_papers_v():
     assert len(topo.edges) == 10 and topo.n == 11
     assert [s.KIND for s in demo.settings(11)] == [
         "origin", "formation", "topology", "gains", "avoidance", "links"]
-    # the intruder's straight track crosses the route's line (east = 0) while it is live
+    # the intruder is aimed at the formation's centre, which it reaches while its track lives
     (crosser,) = demo.intruders
-    t_cross = -crosser.pos_ned_m[1] / crosser.vel_ned_mps[1]
-    assert 0 < t_cross < crosser.duration_s
+    assert crosser.pos_ned_m is None and 0 < crosser.cross_after_s < crosser.duration_s
 
 
 def test_a_scenario_scales_to_another_swarm_size():
@@ -69,6 +68,8 @@ def test_a_scenario_file_by_path(tmp_path):
     ("avoidance.c_mm", 3.0, r"avoidance: .*c_mm"),
     ("intruders.0.vel_ned_mps", [1, 2], r"intruders\[0\]: IntruderTrack\.vel_ned_mps: expected 3"),
     ("intruders.0.duration_s", 0, r"intruders\[0\]\.duration_s: must be > 0"),
+    ("intruders.0.pos_ned_m", [0, 0, -10], r"intruders\[0\]: give exactly one of pos_ned_m"),
+    ("intruders.0.vel_ned_mps", [0, 0, 0], r"intruders\[0\]\.vel_ned_mps: an aimed intruder must move"),
     ("durations.land_s", KeyError, r"durations\.land_s: missing"),
     ("vehicles", 0, r"vehicles: must be an integer 1\.\.254"),
     ("colour", "red", r"unknown field\(s\) colour"),
