@@ -1,37 +1,64 @@
 """Starting, pausing and clearing the mission on one vehicle, the way each autopilot wants it.
 
 - start: MAV_CMD_MISSION_START. ArduCopter switches itself to AUTO on it; PX4 to AUTO.MISSION.
-- pause: ArduCopter pauses in AUTO with MAV_CMD_DO_PAUSE_CONTINUE(0); PX4 has no pause
-  inside a mission, so it is switched to AUTO.LOITER (hold), which is what QGC does.
+- pause: ArduCopter (4.1 on) pauses in AUTO with MAV_CMD_DO_PAUSE_CONTINUE(0); where that is
+  refused, and on PX4, which has no pause inside a mission, the vehicle is switched to its
+  hold mode (LOITER, else BRAKE; PX4 AUTO.LOITER), as QGC does. ``mission start`` resumes.
 - clear: MISSION_CLEAR_ALL, then a download to see that nothing is left.
 """
 
 from __future__ import annotations
 
+import asyncio
 from typing import Awaitable, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.errors import GroundStationError
 from groundstation.mission_protocol import clear, download, flown_items
-from groundstation.vehicle_link import VehicleLink
+from agent.vehicle.autopilots import autopilot_for
+from groundstation.vehicle_link import CommandRefused, VehicleLink, VehicleLinkError
 
-PX4_MAIN_AUTO = 4
-PX4_SUB_LOITER = 3
+READY_WAIT_S = 15.0
+READY_POLL_S = 0.5
+
+
+async def _until_ready(link: VehicleLink, command: int, *params: float) -> None:
+    """A command that a vehicle still getting ready (no GPS fix yet) refuses as TEMPORARILY
+    REJECTED is tried again, for a while, as an operator would."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + READY_WAIT_S
+    while True:
+        try:
+            await link.command(command, *params)
+            return
+        except CommandRefused as exc:
+            if exc.result != mavlink2.MAV_RESULT_TEMPORARILY_REJECTED or loop.time() > deadline:
+                raise
+        await asyncio.sleep(READY_POLL_S)
 
 
 async def start(link: VehicleLink) -> str:
-    await link.command(mavlink2.MAV_CMD_MISSION_START, 0, 0)
+    await _until_ready(link, mavlink2.MAV_CMD_MISSION_START, 0, 0)
     return "mission started"
 
 
 async def pause(link: VehicleLink) -> str:
     if link.is_ardupilot:
-        await link.command(mavlink2.MAV_CMD_DO_PAUSE_CONTINUE, 0)
-    else:
-        await link.command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                        PX4_MAIN_AUTO, PX4_SUB_LOITER)
-    return "mission paused (holding)"
+        try:
+            await link.command(mavlink2.MAV_CMD_DO_PAUSE_CONTINUE, 0)
+            return "mission paused"
+        except VehicleLinkError:
+            pass  # older firmware, or not in AUTO: hold instead
+    autopilot = autopilot_for(link.autopilot or 0)
+    refused = []
+    for mode in autopilot.hold_modes:
+        try:
+            await _until_ready(link, mavlink2.MAV_CMD_DO_SET_MODE, *autopilot.do_set_mode_params(mode))
+            return f"holding in {mode}"
+        except VehicleLinkError as exc:
+            refused.append(str(exc))
+    raise GroundStationError("cannot pause: " + "; ".join(refused))
 
 
 async def clear_mission(link: VehicleLink) -> str:

@@ -18,7 +18,7 @@ from typing import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from agent.vehicle.commands import CommandSender
-from agent.vehicle.errors import CommandError, LinkUrlError
+from agent.vehicle.errors import CommandError, CommandRejected, LinkUrlError
 from agent.vehicle.link import MavlinkLink
 from agent.vehicle.urls import parse_url
 from groundstation.errors import GroundStationError
@@ -32,6 +32,14 @@ HEARTBEAT_PERIOD_S = 1.0
 
 class VehicleLinkError(GroundStationError):
     """A vehicle that cannot be reached or does not answer."""
+
+
+class CommandRefused(VehicleLinkError):
+    """The vehicle answered a command with a result other than ACCEPTED (``result``)."""
+
+    def __init__(self, text: str, result: int) -> None:
+        super().__init__(text)
+        self.result = result
 
 
 class BadVehicleUrl(VehicleLinkError, ValueError):
@@ -69,7 +77,9 @@ class VehicleLink:
             raise BadVehicleUrl(str(exc)) from exc
         self.url = self._link.url
         self._link.add_listener(self._on_msg)
-        self._commands = CommandSender(self._link, lambda: (self.sysid or 0, self.compid or 1))
+        self.last_statustext = ""  # explains a refused command
+        self._commands = CommandSender(self._link, lambda: (self.sysid or 0, self.compid or 1),
+                                       detail=lambda: self.last_statustext)
         self._on_frame = on_frame
         self._heartbeat_task: asyncio.Task | None = None
         self._queue: asyncio.Queue = asyncio.Queue(maxsize=4096)
@@ -112,6 +122,8 @@ class VehicleLink:
         if (msg.get_type() == "HEARTBEAT" and self.sysid is None and msg.get_srcComponent() == 1
                 and msg.type != mavlink2.MAV_TYPE_GCS):
             self.sysid, self.compid, self.autopilot = msg.get_srcSystem(), 1, msg.autopilot
+        if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == self.sysid:
+            self.last_statustext = str(msg.text).rstrip("\x00")
         if self._queue.full():
             self._queue.get_nowait()  # nobody is waiting for old traffic
         self._queue.put_nowait(msg)
@@ -155,8 +167,10 @@ class VehicleLink:
         """COMMAND_LONG to the autopilot, accepted, or VehicleLinkError saying why not."""
         if self.sysid is None:
             raise VehicleLinkError(f"{self.url}: not connected (no heartbeat seen yet)")
+        name = mavlink2.enums["MAV_CMD"][command].name if command in mavlink2.enums["MAV_CMD"] else str(command)
         try:
             await self._commands.long(command, params, timeout_s=timeout_s, retries=retries)
+        except CommandRejected as exc:
+            raise CommandRefused(f"{self.url}: {name}: {exc}", exc.result) from exc
         except CommandError as exc:
-            name = mavlink2.enums["MAV_CMD"][command].name if command in mavlink2.enums["MAV_CMD"] else str(command)
             raise VehicleLinkError(f"{self.url}: {name}: {exc}") from exc

@@ -118,7 +118,7 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
             print(f"UAV {uav_id}: offset N {offset[0]:+.1f} E {offset[1]:+.1f} m, first waypoint "
                   f"{first.lat_deg:.7f}, {first.lon_deg:.7f}, {first.z:g} m")
         return 0
-    report = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=_say,
+    report = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
                                       connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
                                       signing_key=signing_key(args)))
     for v in report.vehicles:
