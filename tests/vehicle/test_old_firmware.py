@@ -1,0 +1,96 @@
+"""Fallbacks for older firmware, against a scripted autopilot on a real UDP socket.
+
+The scripted autopilot refuses SET_MESSAGE_INTERVAL and DO_SET_MODE as UNSUPPORTED (as
+ArduPilot before 4.0 did) and only streams after REQUEST_DATA_STREAM; it changes mode on the
+legacy SET_MODE message. It can fall silent and "reboot" to test lost-link recovery.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from agent.vehicle import Vehicle
+from tests.vehicle.mavpeer import Frames, UdpPeer
+
+SYSID = 4
+LOITER = 5
+
+
+class OldArduCopter(UdpPeer):
+    def __init__(self, key: bytes | None = None) -> None:
+        super().__init__(key)
+        self.frames = Frames(sysid=SYSID)
+        self.custom_mode = 0
+        self.streaming = False
+        self.silent = False
+        self.client = None
+        self.seen: dict[str, int] = {}
+        self._task = None
+
+    def datagram_received(self, data, addr) -> None:
+        self.client = addr
+        for msg in self.parser.parse_buffer(data) or []:
+            kind = msg.get_type()
+            self.seen[kind] = self.seen.get(kind, 0) + 1
+            if self.silent:
+                continue
+            if kind == "COMMAND_LONG":
+                ack = self.frames.mav.command_ack_encode(msg.command, 3, 0, 0, msg.get_srcSystem(),
+                                                         msg.get_srcComponent())  # UNSUPPORTED
+                self._send(ack)
+            elif kind == "REQUEST_DATA_STREAM" and msg.req_stream_id == 6 and msg.start_stop:
+                self.streaming = True
+            elif kind == "SET_MODE" and msg.target_system == SYSID:
+                self.custom_mode = msg.custom_mode
+
+    def _send(self, msg) -> None:
+        if self.client is not None:
+            self.transport.sendto(self.frames.pack(msg), self.client)
+
+    async def run(self) -> None:
+        boot_ms = 0
+        while True:
+            await asyncio.sleep(0.05)
+            boot_ms += 50
+            if self.silent:
+                continue
+            mav = self.frames.mav
+            self._send(mav.heartbeat_encode(2, 3, 1, self.custom_mode, 4))
+            if self.streaming:
+                self._send(mav.global_position_int_encode(boot_ms, -353632610, 1491652300, 584000, 0,
+                                                          0, 0, 0, 0))
+
+    def reboot(self) -> None:
+        self.custom_mode = 0
+        self.streaming = False  # a rebooted ArduPilot streams nothing until asked again
+
+
+def test_stream_and_mode_fallbacks_and_recovery_after_a_silent_reboot():
+    async def run():
+        fc = await OldArduCopter.open()
+        task = asyncio.create_task(fc.run())
+        vehicle = await Vehicle.connect(f"udpout://127.0.0.1:{fc.port}", timeout_s=10)
+        try:
+            assert vehicle.autopilot.name == "ardupilot"
+            await vehicle.wait_for(lambda s: s.has_position, 5, "position via REQUEST_DATA_STREAM")
+            assert fc.seen["REQUEST_DATA_STREAM"] >= 1 and fc.seen["COMMAND_LONG"] >= 1
+
+            await vehicle.set_mode("LOITER")  # DO_SET_MODE unsupported -> SET_MODE
+            assert vehicle.state.mode == "LOITER" and fc.custom_mode == LOITER
+
+            fc.silent = True
+            await vehicle.wait_for(lambda s: not s.link_alive, 10, "link lost")
+            assert vehicle.state.heartbeat_age_s >= 1.0
+            requests_before = fc.seen["REQUEST_DATA_STREAM"]
+            fc.reboot()
+            fc.silent = False
+            state = await vehicle.wait_for(lambda s: s.link_alive and s.mode == "LOITER", 10,
+                                           "link back and LOITER restored")
+            assert fc.seen["REQUEST_DATA_STREAM"] > requests_before  # streams asked for again
+            assert fc.streaming and state.has_position
+        finally:
+            await vehicle.close()
+            task.cancel()
+            fc.close()
+
+    asyncio.run(run())
