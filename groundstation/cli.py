@@ -20,6 +20,17 @@ COMMANDS: dict[str, str] = {
     "keys": "groundstation.commands.keys",
     "mission": "groundstation.commands.mission",
     "record": "groundstation.commands.record",
+    "plot": "groundstation.commands.plot",
+    "formation": "groundstation.commands.formation",
+    "topology": "groundstation.commands.topology",
+    "gains": "groundstation.commands.gains",
+    "avoidance": "groundstation.commands.avoidance",
+    "links": "groundstation.commands.links",
+    "arm": "groundstation.commands.flight",
+    "takeoff": "groundstation.commands.flight",
+    "land": "groundstation.commands.flight",
+    "rtl": "groundstation.commands.flight",
+    "hold": "groundstation.commands.flight",
 }
 
 
@@ -28,7 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_path in COMMANDS.items():
         module = importlib.import_module(module_path)
-        cmd_parser = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        # A module may serve several subcommands (HELP a dict by name, args.command says which).
+        text = module.HELP[name] if isinstance(module.HELP, dict) else module.HELP
+        cmd_parser = sub.add_parser(name, help=text, description=text)
         module.add_arguments(cmd_parser)
         cmd_parser.set_defaults(_run=module.run)
     return parser

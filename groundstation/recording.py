@@ -61,6 +61,7 @@ class SwarmSeries:
     aggregation_C: np.ndarray
     min_separation_m: np.ndarray
     modes: dict[int, tuple[np.ndarray, list[str]]] = field(default_factory=dict)  # id -> (t, mode)
+    formations: list[tuple[float, np.ndarray]] = field(default_factory=list)  # (t, offsets (N, dim))
     bad_lines: int = 0
 
 
@@ -103,6 +104,7 @@ def _first_position(path: Path, sysid: int) -> tuple[float, float, float] | None
 def _swarm_series(path: Path) -> SwarmSeries:
     t, fe, c, sep = [], [], [], []
     modes: dict[int, tuple[list[float], list[str]]] = {}
+    formations: list[tuple[float, np.ndarray]] = []
     bad = 0
     with open(path, encoding="utf-8", errors="replace") as f:
         for line in f:
@@ -119,10 +121,13 @@ def _swarm_series(path: Path) -> SwarmSeries:
                     times, names = modes.setdefault(int(p["sender"]), ([], []))
                     times.append(float(rec["t"]))
                     names.append(str(p["mode"]))
+                elif rec.get("payload", {}).get("type") == "formation":
+                    formations.append((float(rec["t"]), np.array(rec["payload"]["offsets_ned_m"], dtype=float)))
             except (ValueError, KeyError, TypeError, AttributeError):
                 bad += 1  # a line cut by a kill, or one that is not ours
+    formations.sort(key=lambda tf: tf[0])
     return SwarmSeries(np.array(t), np.array(fe), np.array(c), np.array(sep),
-                       {i: (np.array(ts), ns) for i, (ts, ns) in modes.items()}, bad)
+                       {i: (np.array(ts), ns) for i, (ts, ns) in modes.items()}, formations, bad)
 
 
 def load_recording(directory: str | Path, origin=None) -> Recording:
@@ -148,19 +153,53 @@ def load_recording(directory: str | Path, origin=None) -> Recording:
     return Recording(d, tuple(origin), tracks, swarm, manifest)
 
 
-def common_grid(rec: Recording, period_s: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
-    """Positions of every tracked vehicle on one time grid: (T,), (T, N, 3), ids in sorted order.
+@dataclass(frozen=True)
+class Gridded:
+    """Every tracked vehicle on one time grid (only where all have samples: no extrapolation)."""
 
-    Only the span where every vehicle has samples is covered (interpolation, no extrapolation).
-    """
+    ids: list[int]
+    t_s: np.ndarray  # (T,) Unix seconds
+    pos_ned_m: np.ndarray  # (T, N, 3)
+    vel_ned_mps: np.ndarray  # (T, N, 3)
+
+
+def on_grid(rec: Recording, period_s: float = 0.2) -> Gridded:
     tracks = [tr for _i, tr in sorted(rec.tracks.items()) if len(tr.t_s) > 1]
     if not tracks:
-        return np.zeros(0), np.zeros((0, 0, 3))
+        raise RecordingError(f"{rec.directory}: no vehicle has two positions recorded")
     start = max(tr.t_s[0] for tr in tracks)
     stop = min(tr.t_s[-1] for tr in tracks)
-    if stop <= start:
-        return np.zeros(0), np.zeros((0, len(tracks), 3))
+    if stop - start < period_s:
+        raise RecordingError(f"{rec.directory}: the vehicles' recordings do not overlap in time")
     grid = np.arange(start, stop, period_s)
-    pos = np.stack([np.stack([np.interp(grid, tr.t_s, tr.pos_ned_m[:, k]) for k in range(3)], axis=1)
-                    for tr in tracks], axis=1)
-    return grid, pos
+
+    def interp(arrays) -> np.ndarray:
+        return np.stack([np.stack([np.interp(grid, tr.t_s, a[:, k]) for k in range(3)], axis=1)
+                         for tr, a in zip(tracks, arrays)], axis=1)
+
+    return Gridded([tr.sysid for tr in tracks], grid, interp([tr.pos_ned_m for tr in tracks]),
+                   interp([tr.vel_ned_mps for tr in tracks]))
+
+
+def latest_at(times: np.ndarray, values: list, grid: np.ndarray, before=None) -> list:
+    """For each grid time the last value logged at or before it (``before`` until the first)."""
+    idx = np.searchsorted(np.asarray(times), grid, side="right") - 1
+    return [values[k] if k >= 0 else before for k in idx]
+
+
+def modes_on_grid(swarm: SwarmSeries, ids: list[int], grid: np.ndarray) -> np.ndarray:
+    """(T, N) controller mode names ("" where a UAV had reported none yet)."""
+    cols = []
+    for uav_id in ids:
+        times, names = swarm.modes.get(uav_id, (np.zeros(0), []))
+        cols.append(latest_at(times, names, grid, before=""))
+    return np.array(cols, dtype=object).T.reshape(len(grid), len(ids))
+
+
+def offsets_on_grid(swarm: SwarmSeries | None, grid: np.ndarray):
+    """The formation offsets in force at each grid time (the first known before any), or None."""
+    if swarm is None or not swarm.formations:
+        return None
+    times = np.array([t for t, _ in swarm.formations])
+    values = [f for _, f in swarm.formations]
+    return latest_at(times, values, grid, before=values[0])
