@@ -9,7 +9,6 @@ through the :class:`FlightEvents` it is given; it does no I/O itself.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -33,7 +32,6 @@ LAND_SLOW_BELOW_M = 10.0    # final descent at the land speed below this height
 AIRBORNE_ABOVE_M = 0.3      # landed detection: below this and not climbing
 TOUCHDOWN_CONFIRM_S = 1.0
 MAX_YAW_RATE_RADPS = math.radians(90.0)
-OFFBOARD_WINDOW_S = 1.0
 
 
 class FlightEvents(Protocol):
@@ -89,10 +87,11 @@ class FlightController:
         self._yaw_rate_cmd: float | None = None
         self._takeoff_down_m: float | None = None
         self._last_setpoint_s = -math.inf
-        self._setpoint_times: deque[float] = deque(maxlen=3)
+        self._last_any_setpoint_s = -math.inf  # applied or not (PX4 watches the stream)
         self._setpoint_needs_refresh = False   # velocity/accel setpoints expire
         self._accel_only = False
-        self.last_setpoint: Setpoint | None = None
+        self.last_setpoint: Setpoint | None = None      # the last one applied
+        self._received_setpoint: Setpoint | None = None
         self._mode_before_auto: Mode | None = None
         self._ground_since_s: float | None = None
         self._touchdown_since_s: float | None = None
@@ -224,6 +223,8 @@ class FlightController:
             self._hold_here()
             self._setpoint_needs_refresh = False
             self._accel_only = False
+            if self.flavour.offboard_min_rate_hz is not None and self._received_setpoint is not None:
+                self.setpoint(self._received_setpoint)  # PX4 flies the stream it was offered
         elif b is Behaviour.AUTO:
             self._item_started = False
             if self.mission_state in (MISSION_STATE_NO_MISSION, MISSION_STATE_COMPLETE):
@@ -415,12 +416,13 @@ class FlightController:
 
     # ------------------------------------------------------------------ setpoints
     def _setpoint_stream_alive(self) -> bool:
-        times = self._setpoint_times
-        return len(times) == times.maxlen and times[0] >= self.time_s - OFFBOARD_WINDOW_S
+        # PX4 offers OFFBOARD while setpoints come faster than 2 Hz: the last one is recent.
+        return self.time_s - self._last_any_setpoint_s <= 1.0 / self.flavour.offboard_min_rate_hz
 
     def setpoint(self, sp: Setpoint) -> bool:
         """A SET_POSITION_TARGET_*; returns True when it is applied."""
-        self._setpoint_times.append(self.time_s)
+        self._last_any_setpoint_s = self.time_s
+        self._received_setpoint = sp
         if self.mode.behaviour is not Behaviour.GUIDED or not self.armed:
             return False
         if self.flavour.name == "ardupilot" and (not self.auto_armed or self._takeoff_down_m is not None):

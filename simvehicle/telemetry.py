@@ -215,6 +215,16 @@ def autopilot_version(v: SimVehicle) -> None:
         0x1209, 0x5741, uid & 0xFFFFFFFFFFFFFFFF, [0] * 18)
 
 
+# EKF_STATUS_REPORT flags: attitude, velocity h/v, position h rel/abs, v abs/agl, predicted h rel/abs
+EKF_GOOD = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 256 | 512
+
+
+def ekf_status_report(v: SimVehicle) -> None:
+    ok = v.flight.gps_fix
+    v.mav.ekf_status_report_send(EKF_GOOD if ok else 1, 0.05, 0.1 if ok else 1.0, 0.1 if ok else 1.0,
+                                 0.05, 0.0, 0.0)
+
+
 def adsb_vehicles(v: SimVehicle) -> None:
     v.send_adsb_tracks()
 
@@ -237,4 +247,5 @@ SENDERS: dict[int, Callable[["SimVehicle"], None]] = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
     M.MAVLINK_MSG_ID_ADSB_VEHICLE: adsb_vehicles,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: ekf_status_report,
 }

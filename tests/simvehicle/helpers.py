@@ -1,0 +1,188 @@
+"""Real clients and real vehicles for the simvehicle tests.
+
+``MavClient``: a pymavlink MAVLink 2 endpoint on its own loopback socket, sending to one
+vehicle and waiting on messages with generous timeouts. ``running_server``: vehicles
+in-process on a thread (for units of logic). ``SimProcess``: ``simvehicle`` as a real process
+on free ports, stopped by its own handle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from simvehicle.cli import build_parser, configs_from_args
+from simvehicle.server import Server
+
+READY_RE = re.compile(r"simvehicle ready sysid=(\d+) url=udpout://([\d.]+):(\d+) autopilot=(\w+)")
+WAIT_S = 20.0
+
+
+class MavClient:
+    """A GCS-like pymavlink client talking to one vehicle at ``port``."""
+
+    def __init__(self, port: int, src_system: int = 255, src_component: int = 190,
+                 signing_key: bytes | None = None, host: str = "127.0.0.1") -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.address = (host, port)
+        client = self
+
+        class _Out:
+            def write(self, buf: bytes) -> None:
+                client.sock.sendto(bytes(buf), client.address)
+
+        self.mav = mavlink2.MAVLink(_Out(), srcSystem=src_system, srcComponent=src_component)
+        self.mav.robust_parsing = True
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        self.received: list = []
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> "MavClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def poll(self) -> list:
+        """Messages that have arrived so far (non-blocking beyond one short wait)."""
+        out = []
+        try:
+            while True:
+                data = self.sock.recv(65535)
+                out.extend(self.mav.parse_buffer(data) or [])
+                self.sock.settimeout(0.0)
+        except (socket.timeout, BlockingIOError):
+            pass
+        finally:
+            self.sock.settimeout(0.1)
+        self.received.extend(out)
+        return out
+
+    def wait(self, mtype: str | set[str], cond=lambda m: True, timeout_s: float = WAIT_S):
+        """The next message of ``mtype`` satisfying ``cond``; AssertionError after the timeout."""
+        types = {mtype} if isinstance(mtype, str) else set(mtype)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for m in self.poll():
+                if m.get_type() in types and cond(m):
+                    return m
+        raise AssertionError(f"no {sorted(types)} matching within {timeout_s} s")
+
+    def absent(self, mtype: str, during_s: float) -> bool:
+        """True if no ``mtype`` arrives during ``during_s`` (for 'not streamed' checks)."""
+        deadline = time.monotonic() + during_s
+        while time.monotonic() < deadline:
+            if any(m.get_type() == mtype for m in self.poll()):
+                return False
+        return True
+
+    def hello(self) -> object:
+        """Introduce ourselves with a GCS heartbeat and wait for the vehicle's."""
+        self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        return self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1)
+
+    def command(self, command: int, *params: float, target: int = 1, timeout_s: float = WAIT_S):
+        """COMMAND_LONG and its COMMAND_ACK."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(target, 1, command, 0, *p)
+        return self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+
+    def set_mode(self, custom_mode: int, target: int = 1):
+        self.mav.set_mode_send(target, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        return self.wait("COMMAND_ACK", lambda m: m.command == mavlink2.MAVLINK_MSG_ID_SET_MODE)
+
+    def stream_all(self, hz: int = 10, target: int = 1) -> None:
+        self.mav.request_data_stream_send(target, 1, mavlink2.MAV_DATA_STREAM_ALL, hz, 1)
+
+
+@contextlib.contextmanager
+def running_server(*args: str, speedup: float = 1.0, seed: int = 0):
+    """Vehicles of ``simvehicle ARGS`` in this process on a thread, on free ports."""
+    cfgs = configs_from_args(build_parser().parse_args(["--listen", "udp://127.0.0.1:0", *args]))
+    server = Server(cfgs, speedup=speedup, seed=seed).start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def port_of(server: Server, index: int = 0) -> int:
+    return server.endpoints()[index][2]
+
+
+class SimProcess:
+    """``simvehicle ARGS --listen udp://127.0.0.1:0`` as a real process."""
+
+    def __init__(self, *args: str, count: int = 1, ready_timeout_s: float = 30.0) -> None:
+        argv = [sys.executable, "-m", "simvehicle.cli", "--listen", "udp://127.0.0.1:0", *args]
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.ports: list[int] = []
+        self.sysids: list[int] = []
+        self.stderr_lines: list[str] = []
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=self._pump, args=(self.proc.stdout, lines), daemon=True).start()
+        threading.Thread(target=self._collect, args=(self.proc.stderr,), daemon=True).start()
+        deadline = time.monotonic() + ready_timeout_s
+        try:
+            while len(self.ports) < count:
+                line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
+                if line is None:
+                    raise RuntimeError(f"simvehicle exited: {''.join(self.stderr_lines)[-2000:]}")
+                m = READY_RE.search(line)
+                if m:
+                    self.sysids.append(int(m.group(1)))
+                    self.ports.append(int(m.group(3)))
+        except BaseException:
+            self.stop()
+            raise
+
+    @staticmethod
+    def _pump(stream, lines: queue.Queue) -> None:
+        with contextlib.suppress(ValueError, OSError):
+            for line in stream:
+                lines.put(line)
+        lines.put(None)
+
+    def _collect(self, stream) -> None:
+        with contextlib.suppress(ValueError, OSError):
+            for line in stream:
+                self.stderr_lines.append(line)
+
+    @property
+    def port(self) -> int:
+        return self.ports[0]
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def __enter__(self) -> "SimProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
