@@ -27,10 +27,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "tcp", "127.0.0.1:7447"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-1:
     <<: *image
     command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976971,8.5454945,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2"]
@@ -38,10 +38,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-2:
     <<: *image
     command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976971,8.5455608,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3"]
@@ -49,10 +49,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-3:
     <<: *image
     command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976971,8.5456272,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4"]
@@ -60,10 +60,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-4:
     <<: *image
     command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976971,8.5456935,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5"]
@@ -71,10 +71,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-5:
     <<: *image
     command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5454945,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6"]
@@ -82,10 +82,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-6:
     <<: *image
     command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5455608,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7"]
@@ -93,10 +93,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-7:
     <<: *image
     command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5456272,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8"]
@@ -104,10 +104,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-8:
     <<: *image
     command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5456935,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9"]
@@ -115,10 +115,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-9:
     <<: *image
     command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976073,8.5454945,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10"]
@@ -126,10 +126,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-10:
     <<: *image
     command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976073,8.5455608,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11"]
@@ -137,10 +137,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   vehicle-11:
     <<: *image
     command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976073,8.5456272,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12"]
@@ -148,10 +148,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
   agent-1:
     <<: *image
     command: ["swarm-agent", "--id", "1", "--vehicle", "udpout://vehicle-1:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
@@ -159,10 +159,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "1"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -175,10 +175,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "2"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -191,10 +191,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "3"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -207,10 +207,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "4"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -223,10 +223,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "5"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -239,10 +239,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "6"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -255,10 +255,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "7"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -271,10 +271,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "8"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -287,10 +287,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "9"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -303,10 +303,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "10"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy
@@ -319,10 +319,10 @@ services:
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "presence", "--zenoh", "tcp/router:7447", "--swarm", "default", "--id", "11"]
-      interval: 3s
-      timeout: 5s
-      retries: 10
-      start_period: 10s
+      interval: 10s
+      timeout: 10s
+      retries: 6
+      start_period: 30s
     depends_on:
       router:
         condition: service_healthy

@@ -14,8 +14,7 @@ import argparse
 import socket
 import sys
 import time
-
-from agent.vehicle.urls import parse_url
+from urllib.parse import urlsplit
 
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -23,12 +22,15 @@ MAV_AUTOPILOT_INVALID = 8
 
 def mavlink(url: str, timeout_s: float) -> bool:
     """True when the vehicle at a udpout:// URL answers our heartbeat with MAVLink."""
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+    from pymavlink.dialects.v20 import common as mavlink2
 
-    link = parse_url(url)
+    # a healthcheck runs every few seconds in every container: no heavier import than this
+    parts = urlsplit(url)
+    if parts.scheme != "udpout" or not parts.hostname or not parts.port:
+        raise SystemExit(f"probe mavlink: expected udpout://HOST:PORT, got {url!r}")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.settimeout(timeout_s)
-        sock.connect((link.host, link.port))
+        sock.connect((parts.hostname, parts.port))
         mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
         mav.robust_parsing = True
         sock.send(mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav))

@@ -243,8 +243,8 @@ def render_compose(services: list[Service], n: int) -> str:
         if s.healthcheck:
             lines += ["    healthcheck:",
                       "      test: " + _flow(("CMD", *s.healthcheck)),
-                      "      interval: 3s", "      timeout: 5s", "      retries: 10",
-                      "      start_period: 10s"]
+                      "      interval: 10s", "      timeout: 10s", "      retries: 6",
+                      "      start_period: 30s"]
         if s.depends_on:
             lines.append("    depends_on:")
             for dep in s.depends_on:
