@@ -489,9 +489,12 @@ class Vehicle:
                 await self.commands.long(CMD_SET_MESSAGE_INTERVAL, (request.msg_id, interval_us),
                                          timeout_s=0.5, retries=2)
             except CommandError as exc:
+                log.debug("vehicle %d: SET_MESSAGE_INTERVAL(%d): %s", self.sysid, request.msg_id, exc)
+                if isinstance(exc, CommandTimeout):
+                    interval_ok = False  # no answer at all: the rest would time out as well
+                    break
                 if request.essential:
                     interval_ok = False
-                log.debug("vehicle %d: SET_MESSAGE_INTERVAL(%d): %s", self.sysid, request.msg_id, exc)
         if not interval_ok:
             self._request_data_streams()
         asked_at = self._loop.time()
