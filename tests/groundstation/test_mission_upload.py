@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from agent.maths.shapes import make_shape
@@ -235,3 +236,41 @@ def test_clear_start_and_pause(swarm, tmp_path):
     cleared = gs("mission", "clear", "--vehicles", ",".join(urls))
     assert cleared.returncode == 0, cleared.stdout + cleared.stderr
     assert flown(urls, {1, 2}) == {1: [], 2: [], 3: []}
+
+
+def test_with_the_bus_the_swarms_formation_is_used_and_the_agents_get_the_route(swarm, tmp_path):
+    import queue
+
+    from agent.bus.session import SwarmBus
+    from groundstation.missions import route_ned
+    from tests.groundstation.swarm_feed import OFFSETS, SWARM, Router, SwarmFeed
+
+    apm, px4 = swarm
+    urls = apm.urls + px4.urls
+    router = Router()
+    feed = SwarmFeed(router.endpoint)  # serves the swarm's origin and formation, as agents do
+    heard: queue.Queue = queue.Queue()
+    listener = SwarmBus(router.endpoint, SWARM).open()
+    try:
+        listener.on_settings(lambda setting, _recv_s: heard.put(setting))
+        path = _write(tmp_path / "route.waypoints", WPL)
+        done = gs("mission", "upload", str(path), "--vehicles", ",".join(urls), "--zenoh", router.endpoint,
+                  "--swarm", SWARM)
+        assert done.returncode == 0, done.stderr
+        route = heard.get(timeout=10)
+        assert route.KIND == "route"
+        mission = parse_mission(WPL)
+        assert np.allclose(route.waypoints_ned_m, route_ned(mission, HOME)) and route.speed_mps == 6.0
+        got = flown(urls, {1, 2})
+        for uav_id in (1, 2, 3):
+            want = list(offset_copy(mission, OFFSETS[uav_id - 1], HOME).items)
+            assert differences(want, got[uav_id]) == [], uav_id
+
+        paused = gs("mission", "pause", "--zenoh", router.endpoint, "--swarm", SWARM, "--ids", "2")
+        assert paused.returncode == 0, paused.stderr
+        flight = heard.get(timeout=10)
+        assert (flight.KIND, flight.action, flight.ids) == ("flight", "pause", (2,))
+    finally:
+        listener.close()
+        feed.close()
+        router.close()
