@@ -189,10 +189,14 @@ class Vehicle:
                 hint = f"; {stats.bad_frames} malformed frames"
             wanted = f"sysid {target_sysid}" if target_sysid else "any autopilot"
             raise ConnectTimeout(f"no HEARTBEAT from {wanted} on {link.url} within {timeout_s:g} s{hint}") from None
+        except BaseException:  # UnsupportedAutopilot, cancellation
+            await vehicle.close()
+            raise
+        try:
+            await vehicle._request_streams()
         except BaseException:
             await vehicle.close()
             raise
-        await vehicle._request_streams()
         vehicle._spawn(vehicle._request_once())
         return vehicle
 
@@ -267,7 +271,11 @@ class Vehicle:
     def on_adsb(self, callback: Callable[[AdsbTrack], None]) -> Callable[[], None]:
         """Call ``callback(track)`` for every ADSB_VEHICLE report; returns a remover."""
         self._adsb_callbacks.append(callback)
-        return lambda: self._adsb_callbacks.remove(callback) if callback in self._adsb_callbacks else None
+
+        def remove() -> None:
+            if callback in self._adsb_callbacks:
+                self._adsb_callbacks.remove(callback)
+        return remove
 
     @property
     def setpoint(self) -> VelocitySetpoint:

@@ -94,3 +94,35 @@ def test_stream_and_mode_fallbacks_and_recovery_after_a_silent_reboot():
             fc.close()
 
     asyncio.run(run())
+
+
+def test_heartbeats_of_other_kinds_of_system_are_not_taken_for_the_autopilot():
+    """A ground station's heartbeat (MAV_AUTOPILOT_INVALID) is ignored; a flight controller
+    of a family without quirks here is refused with a clear error."""
+    import pytest
+
+    from agent.vehicle import ConnectTimeout, UnsupportedAutopilot
+
+    async def run():
+        peer = await UdpPeer.open()
+
+        async def answer(autopilot: int) -> None:
+            frames = Frames(sysid=9)
+            while True:
+                if peer.addrs:
+                    peer.transport.sendto(frames.heartbeat(autopilot=autopilot), peer.addrs[-1])
+                await asyncio.sleep(0.05)
+
+        task = asyncio.create_task(answer(8))  # a GCS
+        try:
+            with pytest.raises(ConnectTimeout, match="none a HEARTBEAT from a matching autopilot"):
+                await Vehicle.connect(f"udpout://127.0.0.1:{peer.port}", timeout_s=1.0)
+            task.cancel()
+            task = asyncio.create_task(answer(0))  # MAV_AUTOPILOT_GENERIC
+            with pytest.raises(UnsupportedAutopilot, match="MAV_AUTOPILOT 0"):
+                await Vehicle.connect(f"udpout://127.0.0.1:{peer.port}", timeout_s=5.0)
+        finally:
+            task.cancel()
+            peer.close()
+
+    asyncio.run(run())

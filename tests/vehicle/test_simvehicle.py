@@ -29,7 +29,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
 
 AUTOPILOTS = ("ardupilot", "px4")
 VELOCITY_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
-SPEEDUP = 4.0
+SPEEDUP = 3.0  # fast, yet PX4's 1 s offboard loss is 0.33 s wall: room for a loaded machine
 
 
 @pytest.fixture
