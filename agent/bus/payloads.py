@@ -73,14 +73,18 @@ def spec(default: Any = MISSING, *, factory: Any = MISSING, **checks: Any) -> An
 
 
 _NONE = type(None)
-_HINTS: dict[type, dict[str, Any]] = {}
+_SCHEMAS: dict[type, tuple[tuple[str, Any, dict[str, Any], str], ...]] = {}
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    hints = _HINTS.get(cls)
-    if hints is None:
-        hints = _HINTS[cls] = typing.get_type_hints(cls)
-    return hints
+def _schema(cls: type) -> tuple[tuple[str, Any, dict[str, Any], str], ...]:
+    """(name, type, checks, path) of each field of ``cls``, computed once per class."""
+    schema = _SCHEMAS.get(cls)
+    if schema is None:
+        hints = typing.get_type_hints(cls)
+        schema = _SCHEMAS[cls] = tuple(
+            (f.name, hints[f.name], dict(f.metadata), f"{cls.__name__}.{f.name}") for f in fields(cls)
+        )
+    return schema
 
 
 def _fail(path: str, msg: str) -> typing.NoReturn:
@@ -89,6 +93,13 @@ def _fail(path: str, msg: str) -> typing.NoReturn:
 
 def _norm(value: Any, tp: Any, checks: dict[str, Any], path: str) -> Any:
     """``value`` as a canonical instance of type ``tp`` satisfying ``checks``, or PayloadError."""
+    # fast paths for what JSON gives (a decode runs this for every number it holds)
+    if tp is float and type(value) is float:
+        if not math.isfinite(value):
+            _fail(path, f"must be finite, got {value}")
+        return _range(value, checks, path) if checks else value
+    if tp is int and type(value) is int and not checks.get("uav_id"):
+        return _range(value, checks, path) if checks else value
     origin = typing.get_origin(tp)
     if origin in (Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not _NONE]
@@ -202,11 +213,8 @@ class _Checked:
     """Mixin: validate and canonicalise every field at construction."""
 
     def __post_init__(self) -> None:
-        name = type(self).__name__
-        hints = _hints(type(self))
-        for f in fields(self):  # type: ignore[arg-type]
-            value = _norm(getattr(self, f.name), hints[f.name], dict(f.metadata), f"{name}.{f.name}")
-            object.__setattr__(self, f.name, value)
+        for name, tp, checks, path in _schema(type(self)):
+            object.__setattr__(self, name, _norm(getattr(self, name), tp, checks, path))
         self._check()
 
     def _check(self) -> None:

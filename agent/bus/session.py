@@ -38,6 +38,7 @@ import zenoh
 
 from agent.bus import keys
 from agent.bus.payloads import (
+    SETTING_TYPES,
     IntruderTrack,
     Payload,
     PayloadError,
@@ -60,6 +61,7 @@ FETCH_TIMEOUT_S = 2.0
 #: The error reply of a member that holds no settings yet.
 NO_SETTINGS = b"no settings held"
 
+_SETTING_CLASSES = tuple(SETTING_TYPES.values())
 _open_buses: weakref.WeakSet[SwarmBus] = weakref.WeakSet()
 
 
@@ -171,13 +173,20 @@ class SwarmBus:
         data = encode(obj)
         pub = self._publishers.get(key)
         if pub is None:
-            # Express: states are small and periodic; batching would only add latency.
-            pub = self._publishers[key] = self.session.declare_publisher(key, express=True)
+            # Express: no batching, which would only add latency. States, stats and tracks
+            # are periodic, so under congestion the newest matters and old ones may drop;
+            # a setting is sent once and must not be dropped: it blocks instead.
+            congestion = zenoh.CongestionControl.BLOCK if isinstance(obj, _SETTING_CLASSES) else zenoh.CongestionControl.DROP
+            pub = self._publishers[key] = self.session.declare_publisher(
+                key, express=True, congestion_control=congestion
+            )
         pub.put(data)
 
     def clear_intruder(self, name: str) -> None:
         """Withdraw intruder track ``name`` (a delete on its key)."""
-        self.session.delete(keys.intruder_key(self.swarm, name))
+        self.session.delete(
+            keys.intruder_key(self.swarm, name), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
 
     # --- subscriptions -----------------------------------------------------------------
 
@@ -241,9 +250,7 @@ class SwarmBus:
 
     def on_settings(self, callback: Callable[[Setting, float], None]) -> None:
         """Every setting put on ``swarm/<s>/cmd/<kind>`` from now on (any kind)."""
-        from agent.bus.payloads import SETTING_TYPES
-
-        self._subscribe(keys.all_cmds(self.swarm), tuple(SETTING_TYPES.values()), callback)
+        self._subscribe(keys.all_cmds(self.swarm), _SETTING_CLASSES, callback)
 
     def on_intruders(
         self,

@@ -72,15 +72,17 @@ def client_config(spec: str) -> zenoh.Config:
         conf = _base("client")
         conf["connect"] = {"endpoints": [check_endpoint(spec)]}
         return _from_dict(conf)
+    if not os.path.isfile(spec):
+        raise ZenohConfigError(
+            f"{spec!r} is neither a Zenoh endpoint (e.g. {DEFAULT_ENDPOINT}) nor an existing config file"
+        )
     return config_file(spec)
 
 
 def config_file(path: str) -> zenoh.Config:
     """The Zenoh JSON5 config in ``path``, with multicast scouting off unless it says otherwise."""
     if not os.path.isfile(path):
-        raise ZenohConfigError(
-            f"{path!r} is neither a Zenoh endpoint (e.g. {DEFAULT_ENDPOINT}) nor an existing config file"
-        )
+        raise ZenohConfigError(f"{path}: no such Zenoh config file")
     try:
         conf = zenoh.Config.from_file(path)
     except Exception as exc:  # zenoh raises ZError (or ValueError) with the parser's message

@@ -9,6 +9,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from agent.bus import keys
 from agent.bus import payloads as p
@@ -68,19 +69,18 @@ def test_bad_payloads_are_counted_and_dropped_good_ones_pass(router):
         states: queue.Queue = queue.Queue()
         b.on_states(lambda obj, recv_s: states.put(obj))
         _publish_until(a, lambda i: _state(5, i), states)
-        while not states.empty():
-            states.get()
         bad = [
             (keys.state_key(S, 5), b"not json"),
             (keys.state_key(S, 5), p.encode(_state(6, 1))),  # id 6 on UAV 5's key
             (keys.state_key(S, 5), p.encode(_state(5, 1)).replace(b'"v":1', b'"v":9')),
             (keys.state_key(S, 5), b" " * (p.MAX_PAYLOAD_BYTES + 10)),
         ]
-        for key, data in bad:
-            a.session.put(key, data)
-        good = _state(5, 77)
-        a.publish(good)  # after the bad ones on the same route: arrives last
-        assert states.get(timeout=TIMEOUT_S) == good
+        good = _state(5, 10_000)
+        # all express and blocking (never dropped under congestion), so they arrive in order
+        for key, data in bad + [(keys.state_key(S, 5), p.encode(good))]:
+            a.session.put(key, data, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        while (obj := states.get(timeout=TIMEOUT_S)) != good:
+            assert obj.seq < 10_000  # warm-up samples still in flight
         assert b.counters.bad_payloads == len(bad)
         assert "swarm/unit/uav/5/state" in b.counters.last_bad
         assert states.empty()
@@ -107,7 +107,8 @@ def test_settings_and_intruders_with_clear(router):
         assert isinstance(gains, p.GainsSetting)
         formation = p.FormationSetting(offsets_ned_m=[[0, 0], [-2, 2], [-2, -2]], shape="v", spacing_m=2.0)
         gs.publish(formation)
-        assert settings.get(timeout=TIMEOUT_S) == formation
+        while (obj := settings.get(timeout=TIMEOUT_S)) != formation:
+            assert isinstance(obj, p.GainsSetting)  # warm-up samples still in flight
         track = p.IntruderTrack(name="hawk", pos_ned_m=[50, 0, -10], vel_ned_mps=[-5, 0, 0], radius_m=1.0, stamp_s=time.time())
         gs.publish(track)
         assert tracks.get(timeout=TIMEOUT_S) == track
