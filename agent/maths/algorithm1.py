@@ -8,7 +8,10 @@ equals that UAV's row of the full call (see agent.maths.avoidance for what "sens
 
 Switching with hysteresis (Remark 2 warns of chatter at distance c): a UAV enters avoidance
 when an obstacle's surface is closer than c and returns to formation only when every obstacle
-is at least c + hysteresis away.
+is at least c + hysteresis away. Another UAV inside the internal safe distance c0 is an
+obstacle too (Algorithm 1 asks "is an obstacle detected?"): the formation controller alone
+would fly two UAVs through each other while re-forming, so a UAV with a neighbour inside c0,
+now or within the look-ahead (see agent.maths.avoidance), runs (17), whose a_i3 pushes it out.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.maths.avoidance import AvoidanceParams, avoidance_input, obstacle_distance
+from agent.maths.avoidance import AvoidanceParams, avoidance_input, crowded, keep_clear, obstacle_distance
 from agent.maths.errors import ParameterError
 from agent.maths.formation import formation_input
 from agent.maths.limits import VehicleLimits, clamp_velocity
@@ -73,6 +76,7 @@ class StepResult:
     u: np.ndarray  # (N, dim) controller output u(t) before the limits
     avoid: np.ndarray  # (N,) bool, True where the avoidance controller ran
     obstacle_dist_m: np.ndarray = field(default=None)  # (N,) to the nearest obstacle surface
+    crowded: np.ndarray = field(default=None)  # (N,) bool, another UAV inside c0 (now or soon)
 
 
 def select_avoid(prev_avoid, obstacle_dist_m, c_m: float, hysteresis_m: float) -> np.ndarray:
@@ -98,14 +102,20 @@ def control_step(x, v, f, w, prev_avoid, obstacles: Obstacles | None, gains,
         obstacles = Obstacles.none(dim)
     dist = obstacle_distance(x, obstacles.pos_m, obstacles.radius_m)
     if avoid_params is None:
-        avoid = np.zeros(n, dtype=bool)
+        avoid = near = np.zeros(n, dtype=bool)
     else:
         prev = np.zeros(n, dtype=bool) if prev_avoid is None else prev_avoid
-        avoid = select_avoid(prev, dist, avoid_params.c_m, avoid_params.hysteresis_m)
-    if avoid.any():
-        rows = np.flatnonzero(avoid)
-        u_avoid = avoidance_input(x, v, w, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m,
-                                  avoid_params, rng, noise=noise, rows=rows)
-        u[rows] = u_avoid[rows]
+        near = crowded(x, v, avoid_params)
+        evade = select_avoid(prev, dist, avoid_params.c_m, avoid_params.hysteresis_m)
+        avoid = evade | near
+        if evade.any():
+            rows = np.flatnonzero(evade)
+            u_avoid = avoidance_input(x, v, w, obstacles.pos_m, obstacles.vel_mps,
+                                      obstacles.radius_m, avoid_params, rng, noise=noise,
+                                      rows=rows, sigma=sigma)
+            u[rows] = u_avoid[rows]
+        only_near = near & ~evade
+        if only_near.any():
+            u[only_near] = keep_clear(x, v, u, avoid_params)[only_near]
     v_cmd = clamp_velocity(v, v + sigma * u, sigma, limits, x)
-    return StepResult(v_cmd=v_cmd, u=u, avoid=avoid, obstacle_dist_m=dist)
+    return StepResult(v_cmd=v_cmd, u=u, avoid=avoid, obstacle_dist_m=dist, crowded=near)

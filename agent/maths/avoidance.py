@@ -6,12 +6,13 @@ Decisions where the paper leaves room (see DESIGN.md):
 
 - a_i1, away from an obstacle within c. Read literally, "-a v_obs" (v_obs the obstacle's unit
   velocity) pushes a UAV that sits in front of an oncoming obstacle back towards it. We use a
-  direction that always opens the distance: the unit vector from the obstacle to the UAV, plus,
-  when the UAV is ahead of the obstacle's motion, the unit vector that leaves the obstacle's
-  line of travel sideways (so a UAV does not try to outrun a faster obstacle along its path).
-  Its dot product with the obstacle-to-UAV direction is always positive.
+  direction that never closes the distance: the unit vector from the obstacle to the UAV when
+  the obstacle is moving away (relative to the UAV), and, when the UAV is ahead of the
+  obstacle's relative motion, the unit vector that leaves the obstacle's relative line of travel
+  sideways (so a UAV does not try to outrun a faster obstacle along its path but widens the
+  miss distance). Its dot product with the obstacle-to-UAV direction is never negative.
   ``tests/maths/test_avoidance.py`` flies both readings against an oncoming obstacle.
-- a_i2 = phi_a mean_j(w_ij v_j/|v_j|) + phi_p P_i + phi_n e_i. The alignment term averages over
+- a_i2's heading = phi_a mean_j(w_ij v_j/|v_j|) + phi_p P_i + phi_n e_i. The alignment term averages over
   the communication neighbours of W(t), as in the paper. P_i is Pearce et al. (PNAS 2014)'s
   projection term over the UAVs the focal UAV senses (every other row within
   ``sense_radius_m``): each sensed UAV of radius ``body_radius_m`` at distance d shades the
@@ -23,8 +24,20 @@ Decisions where the paper leaves room (see DESIGN.md):
   so the 3-D term is exact too (to rounding; the test states the agreement with brute-force
   sampling). No boundary (no neighbours, or a fully shaded view) gives P_i = 0.
   e_i is a random unit vector per UAV drawn from ``rng`` (or given as ``noise``).
-- a_i3: the unit vector of the sum of unit vectors away from every UAV closer than c0.
-- The sum s of up to three unit vectors is a direction, not an acceleration a vehicle can fly:
+  a_i2 is a heading: Pearce's model, like Vicsek's, sets each bird's direction of flight at
+  constant speed. Used as an acceleration it would speed every avoiding UAV up along its
+  neighbours' heading without end (to the speed limit), scattering the swarm. So a UAV applies
+  it as the acceleration that turns its velocity to that heading at unchanged speed within one
+  control period, (|v_i| a2_hat - v_i) / sigma, expressed in units of accel_mps2 and capped at
+  length 1 like the other two terms.
+- a_i3: the unit vector of the sum of unit vectors away from every UAV that is, or within
+  ``lookahead_s`` at the current velocities will be, closer than c0 (directions taken at the
+  closest approach). Read literally ("d < c0" now), the push comes too late at sample times:
+  two UAVs closing at 5 m/s cross a 1.5 m safety zone within one 0.5 s control period.
+  ``lookahead_s = 0`` is the literal reading.
+- Priorities: a_i2 (a preference) loses any component against a_i1 or a_i3 (safety), so that
+  aligning with the neighbours never undoes an escape; then the sum s of the three terms (each
+  of length at most 1) is a direction, not an acceleration a vehicle can fly:
   u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration limit.
 
 A local call (the agent: itself at row 0, others after) gives row 0 the same u as the full
@@ -55,11 +68,12 @@ class AvoidanceParams:
     phi_a/phi_p/phi_n: weights of alignment, projection and noise (sum to 1); hysteresis_m: a
     UAV in avoidance returns to formation only once the obstacle is c + hysteresis away;
     sense_radius_m: how far a UAV senses other UAVs for the projection term; body_radius_m:
-    a UAV's radius (the size of the shadow it casts).
+    a UAV's radius (the size of the shadow it casts); lookahead_s: how far ahead the internal
+    safe distance is checked at the current velocities.
     """
 
-    c_m: float = 8.0
-    c0_m: float = 1.5
+    c_m: float = 12.0
+    c0_m: float = 2.5
     accel_mps2: float = 3.0
     phi_a: float = 0.6
     phi_p: float = 0.3
@@ -67,6 +81,7 @@ class AvoidanceParams:
     hysteresis_m: float = 2.0
     sense_radius_m: float = 20.0
     body_radius_m: float = 0.5
+    lookahead_s: float = 1.5
 
     def __post_init__(self) -> None:
         values = {name: getattr(self, name) for name in self.__dataclass_fields__}
@@ -76,8 +91,9 @@ class AvoidanceParams:
         for name in ("c_m", "c0_m", "accel_mps2", "sense_radius_m", "body_radius_m"):
             if values[name] <= 0:
                 raise ParameterError(f"avoidance {name} must be positive, got {values[name]!r}")
-        if self.hysteresis_m < 0:
-            raise ParameterError(f"avoidance hysteresis_m must be >= 0, got {self.hysteresis_m!r}")
+        for name in ("hysteresis_m", "lookahead_s"):
+            if values[name] < 0:
+                raise ParameterError(f"avoidance {name} must be >= 0, got {values[name]!r}")
         phis = (self.phi_a, self.phi_p, self.phi_n)
         if any(p < 0 or p > 1 for p in phis) or abs(sum(phis) - 1.0) > 1e-9:
             raise ParameterError(f"phi_a + phi_p + phi_n must be 1 with each in [0, 1], got {phis}")
@@ -86,6 +102,11 @@ class AvoidanceParams:
 def _unit(vec: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(vec, axis=-1, keepdims=True)
     return np.divide(vec, norm, out=np.zeros_like(vec), where=norm > 1e-12)
+
+
+def _cap_length(vec: np.ndarray, cap: float) -> np.ndarray:
+    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+    return vec * np.minimum(1.0, cap / np.maximum(norm, 1e-300))
 
 
 def _side_vector(direction: np.ndarray) -> np.ndarray:
@@ -111,9 +132,11 @@ def obstacle_distance(x, obstacle_pos, obstacle_radius_m) -> np.ndarray:
     return dist.min(axis=1)
 
 
-def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float) -> np.ndarray:
+def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float,
+                     v=None) -> np.ndarray:
     """The unit vector a_i1 (N, dim): the sum over obstacles within c of the away-and-sideways
-    direction described in the module docstring, normalised; zero for UAVs with none within c."""
+    direction described in the module docstring, normalised; zero for UAVs with none within c.
+    With the UAVs' velocities ``v`` the obstacle's motion is taken relative to each UAV."""
     x = np.asarray(x, dtype=float)
     dim = x.shape[1]
     pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
@@ -123,7 +146,8 @@ def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: floa
     radius = np.broadcast_to(np.asarray(obstacle_radius_m, dtype=float), (len(pos),))
     rel = x[:, None, :] - pos[None, :, :]  # (N, M, dim) obstacle -> UAV
     dist = np.linalg.norm(rel, axis=2)
-    heading = np.broadcast_to(_unit(vel)[None, :, :], rel.shape)
+    rel_vel = vel[None, :, :] - (0.0 if v is None else np.asarray(v, dtype=float)[:, None, :])
+    heading = np.broadcast_to(_unit(rel_vel), rel.shape)
     side = _side_vector(heading)
     away = np.where(dist[..., None] > 1e-9, rel / np.maximum(dist, 1e-300)[..., None], side)
     along = np.sum(rel * heading, axis=2, keepdims=True)
@@ -131,7 +155,7 @@ def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: floa
     lat_norm = np.linalg.norm(lateral, axis=2, keepdims=True)
     lateral = np.where(lat_norm > 1e-6, lateral / np.maximum(lat_norm, 1e-300), side)
     ahead = along > 0
-    direction = away + np.where(ahead, lateral, 0.0)
+    direction = np.where(ahead, lateral, away)
     within = (dist - radius[None, :]) < c_m
     return _unit(np.sum(np.where(within[..., None], _unit(direction), 0.0), axis=1))
 
@@ -183,6 +207,37 @@ def _sensed_pairs(x: np.ndarray, rows: np.ndarray, radius_m: float):
     other = sdm["j"].astype(int)
     keep = focal != other
     return focal[keep], other[keep], sdm["v"][keep]
+
+
+def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s: float):
+    """Relative position (P, dim) at the closest approach within [0, horizon_s] of pairs moving
+    at constant relative velocity, and its length."""
+    speed2 = np.sum(rel_vel * rel_vel, axis=1)
+    t = np.divide(-np.sum(rel_pos * rel_vel, axis=1), speed2, out=np.zeros(len(speed2)),
+                  where=speed2 > 1e-12)
+    t = np.clip(t, 0.0, horizon_s)
+    closest = rel_pos + rel_vel * t[:, None]
+    return closest, np.linalg.norm(closest, axis=1)
+
+
+def crowded(x, v, params: AvoidanceParams) -> np.ndarray:
+    """(N,) bool: UAVs with another UAV inside c0 now or within ``lookahead_s`` (as a_i3 sees it)."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    n = len(x)
+    out = np.zeros(n, dtype=bool)
+    if n < 2:
+        return out
+    reach = params.c0_m + 2.0 * params.lookahead_s * float(np.max(np.linalg.norm(v, axis=1)))
+    pairs = cKDTree(x).query_pairs(reach, output_type="ndarray")
+    if len(pairs) == 0:
+        return out
+    i, j = pairs[:, 0], pairs[:, 1]
+    _, dist = closest_approach(x[i] - x[j], v[i] - v[j], params.lookahead_s)
+    close = dist < params.c0_m
+    out[i[close]] = True
+    out[j[close]] = True
+    return out
 
 
 def _shadow_half_angle(dist: np.ndarray, body_radius_m: float) -> np.ndarray:
@@ -291,12 +346,49 @@ def projection_term(x, focal, other, body_radius_m: float) -> np.ndarray:
     raise ParameterError(f"positions must be 2-D or 3-D, got dim={dim}")
 
 
+def _without_component_against(vec: np.ndarray, safe: np.ndarray) -> np.ndarray:
+    """vec without its component opposite to the unit (or zero) vectors ``safe``: a lower
+    priority term may steer sideways but never undo the safety term."""
+    against = np.minimum(np.sum(vec * safe, axis=-1, keepdims=True), 0.0)
+    return vec - against * safe
+
+
+def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarray:
+    """a_i3 (N, dim): per focal UAV, the unit vector of the sum of the unit vectors away from
+    each of its ``other`` UAVs (pairs focal[k], other[k]) that comes inside c0 within the
+    look-ahead, taken at the closest approach; zero if none."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    rel_closest, dist_closest = closest_approach(x[focal] - x[other], v[focal] - v[other],
+                                                 params.lookahead_s)
+    close = dist_closest < params.c0_m
+    # at a (near) exact hit the closest-approach direction vanishes: push away from where it is now
+    away = np.where(dist_closest[close, None] > 1e-6, rel_closest[close],
+                    x[focal[close]] - x[other[close]])
+    push = np.zeros_like(x)
+    np.add.at(push, focal[close], _unit(away))
+    return _unit(push)
+
+
+def keep_clear(x, v, u_formation, params: AvoidanceParams) -> np.ndarray:
+    """(N, dim): the formation input, capped to the acceleration limit, plus a_i3 at the
+    acceleration limit, the sum scaled like (17): for UAVs with no obstacle near but another
+    UAV inside c0, so they keep re-forming while they clear each other."""
+    x = np.asarray(x, dtype=float)
+    focal, other, _ = _sensed_pairs(x, np.arange(len(x)), params.sense_radius_m)
+    a3 = repulsion_direction(x, v, params, focal, other)
+    s = a3 + _without_component_against(
+        _cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
+    return s * (params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0))
+
+
 def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
                     params: AvoidanceParams, rng: np.random.Generator | None,
-                    noise=None, rows=None) -> np.ndarray:
+                    noise=None, rows=None, sigma: float = 1.0) -> np.ndarray:
     """Control inputs u (N, dim) of (17) for the UAVs in ``rows`` (all by default; other rows
     are zero). Obstacles are (M, dim) positions and velocities and (M,) radii (M may be 0).
-    ``noise`` (N, dim) overrides the random unit vectors drawn from ``rng``."""
+    ``noise`` (N, dim) overrides the random unit vectors drawn from ``rng``; ``sigma`` is the
+    control period over which a_i2 turns the velocity."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     w = np.asarray(w, dtype=float)
@@ -306,13 +398,13 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     if len(rows) == 0:
         return u
 
-    a1 = escape_direction(x[rows], obstacle_pos, obstacle_vel, obstacle_radius_m, params.c_m)
+    a1 = escape_direction(x[rows], obstacle_pos, obstacle_vel, obstacle_radius_m, params.c_m, v[rows])
 
     w_rows = w[rows]
     n_nbrs = np.count_nonzero(w_rows, axis=1)
     align = np.divide(w_rows @ _unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
-    focal, other, dist = _sensed_pairs(x, rows, params.sense_radius_m)
+    focal, other, _ = _sensed_pairs(x, rows, params.sense_radius_m)
     projection = projection_term(x, focal, other, params.body_radius_m)[rows]
     if noise is not None:
         e = _unit(np.asarray(noise, dtype=float).reshape(n, dim)[rows])
@@ -322,14 +414,14 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
         e = _unit(rng.standard_normal((len(rows), dim)))
     else:
         e = np.zeros((len(rows), dim))
-    a2 = _unit(params.phi_a * align + params.phi_p * projection + params.phi_n * e)
+    heading = _unit(params.phi_a * align + params.phi_p * projection + params.phi_n * e)
+    v_rows = v[rows]
+    speed = np.linalg.norm(v_rows, axis=1, keepdims=True)
+    a2 = _cap_length((speed * heading - v_rows) / (sigma * params.accel_mps2), 1.0)
 
-    close = dist < params.c0_m
-    push = np.zeros((n, dim))
-    np.add.at(push, focal[close], _unit(x[focal[close]] - x[other[close]]))
-    a3 = _unit(push[rows])
+    a3 = repulsion_direction(x, v, params, focal, other)[rows]
 
-    s = a1 + a2 + a3
+    s = a1 + a3 + _without_component_against(_without_component_against(a2, a1), a3)
     scale = params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0)
     u[rows] = s * scale
     return u

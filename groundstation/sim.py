@@ -1,0 +1,250 @@
+"""Lock-step swarm simulator: N UAVs in one process, one Algorithm 1 step for all per slot.
+
+This is the reference the distributed stack is compared against: it calls the same
+``agent.maths.algorithm1.control_step`` as every agent, on the whole swarm at once, with the
+paper's model (1): x(t+1) = x(t) + sigma v(t), v(t+1) = the clamped v(t) + sigma u(t).
+W(t) comes from the link model (a pure function of seed, link and slot, as in the agents).
+Everything random derives from the seed, so a run is reproducible.
+
+Scenarios (Section IV):
+- ``fixed`` (IV-A): random initial positions and velocities, fixed W.
+- ``switching`` (IV-B): the same over an Assumption-1 schedule (T = 4 slots, kappa = 2).
+- ``intruder`` (IV-C): the swarm flies north in formation; an obstacle crosses its path from
+  east to west; UAVs within c switch to avoidance, then re-form.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from agent.maths import metrics
+from agent.maths.algorithm1 import Gains, Obstacles, control_step
+from agent.maths.avoidance import AvoidanceParams
+from agent.maths.limits import VehicleLimits
+from agent.maths.links import LinkProfile, masked_adjacency
+from agent.maths.topology import edges as topology_edges
+from agent.maths.topology import validate_adjacency
+
+SCENARIOS = ("fixed", "switching", "intruder")
+DEFAULT_TOLERANCE_M = 0.1
+
+
+@dataclass(frozen=True, eq=False)
+class Intruder:
+    """An obstacle flying a straight line: position start_m + vel_mps * t (t in seconds)."""
+
+    start_m: np.ndarray
+    vel_mps: np.ndarray
+    radius_m: float = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class SimConfig:
+    offsets: np.ndarray  # (N, dim) formation offsets f
+    w: np.ndarray  # (N, N) adjacency of the configured topology
+    x0: np.ndarray  # (N, dim) initial positions
+    v0: np.ndarray  # (N, dim) initial velocities
+    sigma: float
+    gains: Gains
+    steps: int
+    seed: int = 0
+    links: LinkProfile = field(default_factory=LinkProfile)
+    avoidance: AvoidanceParams | None = None
+    limits: VehicleLimits | None = None
+    intruders: tuple[Intruder, ...] = ()
+    tolerance_m: float = DEFAULT_TOLERANCE_M  # formation error counted as converged
+    collision_distance_m: float = 1.0  # UAV-UAV centre distance counted as a collision
+    body_radius_m: float = 0.5  # UAV radius, for UAV-intruder collisions
+    scenario: str = "custom"
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    config: SimConfig
+    time_s: np.ndarray  # (T+1,)
+    positions: np.ndarray  # (T+1, N, dim)
+    velocities: np.ndarray  # (T+1, N, dim)
+    avoid: np.ndarray  # (T+1, N) bool: the controller each UAV ran at that step (last: none)
+    intruder_pos: np.ndarray  # (T+1, M, dim)
+    formation_error: np.ndarray  # (T+1,) metres
+    velocity_disagreement: np.ndarray  # (T+1,) m/s
+    aggregation: np.ndarray  # (T+1,) metres, C(t) of Section III-B
+    min_separation: np.ndarray  # (T+1,) metres, UAV-UAV centre distance
+    min_intruder_distance: np.ndarray  # (T+1,) metres, UAV centre to intruder surface
+    links_up_fraction: np.ndarray  # (T,) share of W's links up at each slot
+    collision_pairs: int  # distinct UAV-UAV pairs that ever came within collision_distance_m
+    intruder_collisions: int  # distinct UAV-intruder pairs that ever touched
+
+    def converged_step(self) -> int | None:
+        """First step after which the formation error stays below the tolerance."""
+        below = self.formation_error < self.config.tolerance_m
+        if not below[-1]:
+            return None
+        above = np.flatnonzero(~below)
+        return int(above[-1] + 1) if len(above) else 0
+
+    def summary(self) -> dict:
+        cfg = self.config
+
+        def finite(value: float) -> float | None:
+            return None if not math.isfinite(value) else float(value)
+
+        return {
+            "scenario": cfg.scenario,
+            "vehicles": int(cfg.offsets.shape[0]),
+            "dim": int(cfg.offsets.shape[1]),
+            "steps": int(cfg.steps),
+            "sigma": float(cfg.sigma),
+            "gains": [float(cfg.gains.k1), float(cfg.gains.k2)],
+            "seed": int(cfg.seed),
+            "tolerance_m": float(cfg.tolerance_m),
+            "converged_step": self.converged_step(),
+            "final_formation_error": float(self.formation_error[-1]),
+            "final_velocity_disagreement": float(self.velocity_disagreement[-1]),
+            "min_separation_m": finite(float(np.min(self.min_separation))),
+            "min_intruder_distance_m": finite(float(np.min(self.min_intruder_distance)))
+            if cfg.intruders else None,
+            "collisions": int(self.collision_pairs + self.intruder_collisions),
+            "uav_collisions": int(self.collision_pairs),
+            "intruder_collisions": int(self.intruder_collisions),
+            "max_aggregation": float(np.max(self.aggregation)),
+            "avoiding_steps": int(np.count_nonzero(self.avoid.any(axis=1))),
+            "mean_links_up": float(np.mean(self.links_up_fraction)) if len(self.links_up_fraction) else 1.0,
+        }
+
+
+def _intruder_state(intruders: tuple[Intruder, ...], t_s: float, dim: int) -> Obstacles:
+    if not intruders:
+        return Obstacles.none(dim)
+    pos = np.array([np.asarray(i.start_m, float) + np.asarray(i.vel_mps, float) * t_s for i in intruders])
+    vel = np.array([np.asarray(i.vel_mps, float) for i in intruders])
+    return Obstacles(pos, vel, np.array([i.radius_m for i in intruders]))
+
+
+def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
+    """Run ``config.steps`` lock-step slots. ``w_of_slot(slot) -> W(t)`` overrides the link
+    model (tests use it to impose a schedule)."""
+    f = np.asarray(config.offsets, dtype=float)
+    n, dim = f.shape
+    w = validate_adjacency(config.w, n)
+    link_i, link_j = topology_edges(w).T if n > 1 else (np.zeros(0, int), np.zeros(0, int))
+    rng = np.random.default_rng(config.seed)
+    steps = int(config.steps)
+
+    x = np.array(config.x0, dtype=float).reshape(n, dim)
+    v = np.array(config.v0, dtype=float).reshape(n, dim)
+    positions = np.empty((steps + 1, n, dim))
+    velocities = np.empty((steps + 1, n, dim))
+    avoid_log = np.zeros((steps + 1, n), dtype=bool)
+    m = len(config.intruders)
+    intruder_pos = np.empty((steps + 1, m, dim))
+    err = np.empty(steps + 1)
+    vdis = np.empty(steps + 1)
+    agg = np.empty(steps + 1)
+    sep = np.empty(steps + 1)
+    idist = np.full(steps + 1, np.inf)
+    links_up = np.empty(steps)
+    uav_pairs: set[tuple[int, int]] = set()
+    hit_intruder = np.zeros((n, m), dtype=bool)
+    avoid = np.zeros(n, dtype=bool)
+
+    def record(t: int, obstacles: Obstacles) -> None:
+        positions[t], velocities[t] = x, v
+        intruder_pos[t] = obstacles.pos_m
+        err[t] = metrics.formation_error(x, f)
+        vdis[t] = metrics.velocity_disagreement(v)
+        agg[t] = metrics.aggregation_coefficient(x)
+        sep[t] = metrics.min_separation(x)
+        for a, b in metrics.close_pairs(x, config.collision_distance_m):
+            uav_pairs.add((int(a), int(b)))
+        if m:
+            surface = np.linalg.norm(x[:, None, :] - obstacles.pos_m[None], axis=2) - obstacles.radius_m
+            idist[t] = surface.min()
+            hit_intruder[:] |= surface < config.body_radius_m
+
+    for t in range(steps):
+        obstacles = _intruder_state(config.intruders, t * config.sigma, dim)
+        record(t, obstacles)
+        if w_of_slot is not None:
+            w_t = np.asarray(w_of_slot(t), dtype=float)
+        else:
+            w_t = masked_adjacency(config.links, w, link_i, link_j, t, x)
+        links_up[t] = np.count_nonzero(w_t) / max(np.count_nonzero(w), 1)
+        step = control_step(x, v, f, w_t, avoid, obstacles, config.gains, config.avoidance,
+                            config.limits, config.sigma, rng)
+        avoid = step.avoid
+        avoid_log[t] = avoid
+        x, v = x + config.sigma * v, step.v_cmd
+    record(steps, _intruder_state(config.intruders, steps * config.sigma, dim))
+
+    return SimResult(
+        config=config, time_s=np.arange(steps + 1) * config.sigma, positions=positions,
+        velocities=velocities, avoid=avoid_log, intruder_pos=intruder_pos, formation_error=err,
+        velocity_disagreement=vdis, aggregation=agg, min_separation=sep,
+        min_intruder_distance=idist, links_up_fraction=links_up,
+        collision_pairs=len(uav_pairs), intruder_collisions=int(np.count_nonzero(hit_intruder)),
+    )
+
+
+def random_start(offsets: np.ndarray, rng: np.random.Generator,
+                 speed_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Orderless initial states (Section IV-A: "randomly generated"): positions uniform in a box
+    twice the formation's size (at least 10 m across) about the origin, velocities uniform in
+    [-speed, speed] per axis."""
+    n, dim = offsets.shape
+    half = max(float(np.max(np.abs(offsets - offsets.mean(axis=0)))) * 2.0, 5.0)
+    x0 = rng.uniform(-half, half, size=(n, dim))
+    v0 = rng.uniform(-speed_mps, speed_mps, size=(n, dim))
+    return x0, v0
+
+
+@dataclass(frozen=True)
+class IntruderScenario:
+    """Knobs of the intruder scenario (IV-C)."""
+
+    cruise_mps: float = 2.0  # the formation's speed, heading north
+    intruder_speed_mps: float = 4.0  # crossing east -> west
+    intruder_radius_m: float = 1.0
+    cross_fraction: float = 0.25  # when (share of the run) the intruder crosses the path
+
+
+def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float, gains: Gains,
+                 steps: int, seed: int, links: LinkProfile | None = None,
+                 avoidance: AvoidanceParams | None = None, limits: VehicleLimits | None = None,
+                 intruder: IntruderScenario = IntruderScenario(),
+                 tolerance_m: float = DEFAULT_TOLERANCE_M) -> SimConfig:
+    """A SimConfig for one of the paper's scenarios (see the module docstring)."""
+    offsets = np.asarray(offsets, dtype=float)
+    n, dim = offsets.shape
+    rng = np.random.default_rng([seed, 1])  # initial states: a stream apart from the run's
+    links = links if links is not None else LinkProfile(seed=seed)
+    if scenario in ("fixed", "switching"):
+        x0, v0 = random_start(offsets, rng)
+        if scenario == "switching" and links.schedule == "none":
+            links = replace(links, schedule="assumption1", interval_slots=4, kappa_slots=2)
+        return SimConfig(offsets=offsets, w=w, x0=x0, v0=v0, sigma=sigma, gains=gains,
+                         steps=steps, seed=seed, links=links, avoidance=avoidance,
+                         limits=limits, tolerance_m=tolerance_m, scenario=scenario)
+    if scenario == "intruder":
+        heading = np.zeros(dim)
+        heading[0] = 1.0
+        v0 = np.tile(heading * intruder.cruise_mps, (n, 1))
+        x0 = offsets - offsets.mean(axis=0)
+        t_cross = intruder.cross_fraction * steps * sigma
+        crossing = heading * intruder.cruise_mps * t_cross  # where the formation's centre will be
+        west = np.zeros(dim)
+        west[1] = -1.0
+        start = crossing - west * intruder.intruder_speed_mps * t_cross
+        body = Intruder(start_m=start, vel_mps=west * intruder.intruder_speed_mps,
+                        radius_m=intruder.intruder_radius_m)
+        avoidance = avoidance if avoidance is not None else AvoidanceParams()
+        limits = limits if limits is not None else VehicleLimits(max_speed_mps=8.0, max_accel_mps2=4.0)
+        return SimConfig(offsets=offsets, w=w, x0=x0, v0=v0, sigma=sigma, gains=gains,
+                         steps=steps, seed=seed, links=links, avoidance=avoidance,
+                         limits=limits, intruders=(body,), tolerance_m=tolerance_m,
+                         body_radius_m=avoidance.body_radius_m,
+                         collision_distance_m=2 * avoidance.body_radius_m, scenario=scenario)
+    raise ValueError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
