@@ -28,6 +28,7 @@ READY_TIMEOUT_S = 60.0
 MAX_RESTARTS = 3
 STATUS_PERIOD_S = 1.0
 RESEND_S = 2.0
+PLOT_TIMEOUT_S = 120.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -187,11 +188,24 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder) -> int:
 
 
 def _figures(run_dir: Path) -> list[str]:
-    """Plots of the recording into ``run_dir/figures``; their paths."""
-    from groundstation.plots import plot_recording
+    """`groundstation plot` of the recording into ``run_dir/figures``; the figures' paths.
 
-    written = plot_recording(run_dir / "recording", run_dir / "figures")
-    return [str(Path(p).resolve()) for p in written]
+    A child process, so that its output (one path a line) stays off this command's stdout.
+    """
+    import subprocess
+
+    from groundstation.errors import GroundStationError
+    from groundstation.swarmspec import program_path
+
+    done = subprocess.run(
+        [program_path("groundstation"), "plot", str(run_dir / "recording"),
+         "--out", str(run_dir / "figures")],
+        capture_output=True, text=True, timeout=PLOT_TIMEOUT_S)
+    (run_dir / "logs" / "plot.log").write_text(done.stdout + done.stderr)
+    if done.returncode != 0:
+        raise GroundStationError(f"plotting the recording failed (exit {done.returncode}); "
+                                 f"log {run_dir / 'logs' / 'plot.log'}:\n{done.stderr[-2000:]}")
+    return [str(Path(line).resolve()) for line in done.stdout.splitlines() if line.strip()]
 
 
 def _status(args, scenario, bus, n, watchdog) -> int:
