@@ -105,6 +105,7 @@ class SimVehicle:
         self._next_heartbeat_s = 0.0
         self._gcs_heard_s: float | None = None
         self._exclude: Address | None = None
+        self._after_ack: list[Callable[["SimVehicle"], None]] = []
         self._handlers = {
             "HEARTBEAT": self._on_heartbeat,
             "TIMESYNC": self._on_timesync,
@@ -291,8 +292,13 @@ class SimVehicle:
 
     def _command(self, cmd: "_Command", peer) -> None:
         handler = self._commands.get(cmd.command)
+        self._after_ack.clear()
         result = RESULT_UNSUPPORTED if handler is None else handler(cmd)
         self.mav.command_ack_send(cmd.command, result, 0, 0, peer[0], peer[1])
+        # Requested messages follow the ACK, as ArduPilot queues them behind it.
+        for sender in self._after_ack:
+            sender(self)
+        self._after_ack.clear()
 
     def _cmd_arm(self, c: "_Command") -> int:
         force = int(c.p[1]) == FORCE_MAGIC if math.isfinite(c.p[1]) else False
@@ -327,11 +333,11 @@ class SimVehicle:
     def _cmd_get_home(self, c: "_Command") -> int:
         if self.flight.home is None:
             return RESULT_FAILED
-        telemetry.home_position(self)
+        self._after_ack.append(telemetry.home_position)
         return RESULT_ACCEPTED
 
     def _cmd_capabilities(self, c: "_Command") -> int:
-        telemetry.autopilot_version(self)
+        self._after_ack.append(telemetry.autopilot_version)
         return RESULT_ACCEPTED
 
     def _cmd_request_message(self, c: "_Command") -> int:
@@ -341,7 +347,7 @@ class SimVehicle:
         sender = telemetry.SENDERS.get(msgid)
         if sender is None:
             return RESULT_DENIED
-        sender(self)
+        self._after_ack.append(sender)
         return RESULT_ACCEPTED
 
     def _cmd_set_message_interval(self, c: "_Command") -> int:
@@ -358,7 +364,7 @@ class SimVehicle:
         if msgid not in STREAMABLE:
             return RESULT_DENIED
         interval = 1_000_000 if msgid == M.MAVLINK_MSG_ID_HEARTBEAT else self.streams.interval_us(msgid)
-        self.mav.message_interval_send(msgid, interval)
+        self._after_ack.append(lambda v: v.mav.message_interval_send(msgid, interval))
         return RESULT_ACCEPTED
 
     def _cmd_set_home(self, c: "_Command") -> int:

@@ -8,6 +8,7 @@ on free ports, stopped by its own handle.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import queue
 import re
@@ -48,7 +49,7 @@ class MavClient:
             self.mav.signing.secret_key = signing_key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
-        self.received: list = []
+        self._pending: collections.deque = collections.deque()
 
     def close(self) -> None:
         self.sock.close()
@@ -59,30 +60,38 @@ class MavClient:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def poll(self) -> list:
-        """Messages that have arrived so far (non-blocking beyond one short wait)."""
-        out = []
+    def _read(self) -> None:
+        """Move whatever has arrived into the pending queue (one short wait at most)."""
         try:
             while True:
                 data = self.sock.recv(65535)
-                out.extend(self.mav.parse_buffer(data) or [])
+                self._pending.extend(self.mav.parse_buffer(data) or [])
                 self.sock.settimeout(0.0)
         except (socket.timeout, BlockingIOError):
             pass
         finally:
             self.sock.settimeout(0.1)
-        self.received.extend(out)
+
+    def poll(self) -> list:
+        """Every message not consumed yet, in arrival order (consumes them)."""
+        self._read()
+        out = list(self._pending)
+        self._pending.clear()
         return out
 
     def wait(self, mtype: str | set[str], cond=lambda m: True, timeout_s: float = WAIT_S):
-        """The next message of ``mtype`` satisfying ``cond``; AssertionError after the timeout."""
+        """The next message of ``mtype`` satisfying ``cond``, consuming the messages before
+        it; AssertionError after the timeout."""
         types = {mtype} if isinstance(mtype, str) else set(mtype)
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for m in self.poll():
+        while True:
+            while self._pending:
+                m = self._pending.popleft()
                 if m.get_type() in types and cond(m):
                     return m
-        raise AssertionError(f"no {sorted(types)} matching within {timeout_s} s")
+            if time.monotonic() >= deadline:
+                raise AssertionError(f"no {sorted(types)} matching within {timeout_s} s")
+            self._read()
 
     def absent(self, mtype: str, during_s: float) -> bool:
         """True if no ``mtype`` arrives during ``during_s`` (for 'not streamed' checks)."""
