@@ -268,6 +268,9 @@ class FlightController:
         self._set_home_here()
         self._hold_here()
         self.events.statustext(SEVERITY_INFO, "Arming motors")
+        if self.mode.behaviour is Behaviour.GUIDED and self._received_setpoint is not None \
+                and self.flavour.offboard_min_rate_hz is not None:
+            self.setpoint(self._received_setpoint)  # armed in OFFBOARD: fly the stream at once
         return RESULT_ACCEPTED
 
     def disarm(self, force: bool) -> int:
@@ -449,15 +452,15 @@ class FlightController:
         return True
 
     def _check_setpoint_timeout(self) -> None:
-        age = self.time_s - self._last_setpoint_s
         timeout = self.params.si("setpoint_timeout_s")
         if self.flavour.offboard_min_rate_hz is not None:
-            if self.armed and age > timeout:
+            # PX4 watches the stream itself (COM_OF_LOSS_T), applied or not.
+            if self.armed and self.time_s - self._last_any_setpoint_s > timeout:
                 self.events.statustext(SEVERITY_WARNING, "Failsafe: offboard control lost, holding")
                 self._failsafe_active = True
                 self.set_mode(self._behaviour_mode(Behaviour.HOLD), commanded=False)
             return
-        if self._setpoint_needs_refresh and age > timeout:
+        if self._setpoint_needs_refresh and self.time_s - self._last_setpoint_s > timeout:
             # ArduCopter's guided timeout: stop and hold, still in GUIDED.
             self._setpoint_needs_refresh = False
             self._accel_only = False
