@@ -67,3 +67,17 @@ def run(args: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
+
+
+if __name__ == "__main__":  # `python -m groundstation.commands.router`: without loading every command
+    import sys
+
+    from groundstation.errors import GroundStationError
+
+    _parser = argparse.ArgumentParser(prog="groundstation router", description=HELP)
+    add_arguments(_parser)
+    try:
+        sys.exit(run(_parser.parse_args()))
+    except GroundStationError as _exc:
+        print(f"groundstation router: error: {_exc}", file=sys.stderr)
+        sys.exit(2)

@@ -73,7 +73,8 @@ def read_line_until(proc: subprocess.Popen, predicate, timeout_s: float) -> str:
 
 
 def start_router_process(endpoint: str) -> subprocess.Popen:
-    proc = spawn([sys.executable, "-m", "groundstation.cli", "router", "--listen", endpoint])
+    # the router module itself: `groundstation router` minus loading every other command
+    proc = spawn([sys.executable, "-m", "groundstation.commands.router", "--listen", endpoint])
     read_line_until(proc, lambda line: line.startswith("router ready on "), READY_TIMEOUT_S)
     return proc
 

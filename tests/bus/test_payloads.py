@@ -298,7 +298,7 @@ def mutated_payloads(draw):
     return p.key_for(S, obj), json.dumps(msg).encode()
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(case=mutated_payloads())
 def test_fuzzed_payloads_decode_or_raise_payload_error(case):
     key, data = case

@@ -59,26 +59,31 @@ def test_router_serves_clients_and_closes_cleanly(sig):
         (["--config", "x.json5", "--listen", "tcp/127.0.0.1:7447"], "not both"),
     ],
 )
-def test_bad_arguments_exit_2_with_a_clear_message(args, why):
-    out = subprocess.run(
-        [sys.executable, "-m", "groundstation.cli", "router", *args],
-        capture_output=True, text=True, timeout=READY_TIMEOUT_S,
-    )
-    assert out.returncode == 2
-    assert why in out.stderr and out.stderr.startswith("groundstation router: error:")
+def test_bad_arguments_exit_2_with_a_clear_message(args, why, capsys):
+    from groundstation.cli import main
+
+    assert main(["router", *args]) == 2
+    err = capsys.readouterr().err
+    assert why in err and err.startswith("groundstation router: error:")
 
 
-def test_port_in_use_is_a_clear_error():
+def test_port_in_use_is_a_clear_error(capsys):
+    from groundstation.cli import main
+
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        out = subprocess.run(
-            [sys.executable, "-m", "groundstation.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
-            capture_output=True, text=True, timeout=READY_TIMEOUT_S,
-        )
-    assert out.returncode == 2
-    assert f"cannot start the router on tcp/127.0.0.1:{port}" in out.stderr
+        assert main(["router", "--listen", f"tcp/127.0.0.1:{port}"]) == 2
+    assert f"cannot start the router on tcp/127.0.0.1:{port}" in capsys.readouterr().err
+
+
+def test_module_entry_point_reports_errors_too():
+    out = subprocess.run(
+        [sys.executable, "-m", "groundstation.commands.router", "--listen", "nope"],
+        capture_output=True, text=True, timeout=READY_TIMEOUT_S,
+    )
+    assert out.returncode == 2 and "not a Zenoh endpoint" in out.stderr
 
 
 def test_router_from_a_config_file(tmp_path):
