@@ -206,10 +206,11 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
         _rule("agent-deliver", "egress",  # a delete clears an intruder track
               ["put", "delete", "reply"], [states, cmds, intruders]),
         _rule("agent-deliver-presence", "egress", ["liveliness_token"], [presence]),
-        # A declared publisher sends only once it knows of a matching subscriber, and a
-        # querier's matching status needs the queryables' declarations: pass them on.
-        _rule("agent-see-readers", "egress", ["declare_subscriber"],
-              [states, bus_keys.all_stats(s)]),
+        # A declared publisher stops sending after its first put unless the router passes it
+        # the declarations of matching subscribers, whatever key expression they used (a
+        # recorder's is the whole swarm); a querier's matching status needs the queryables'.
+        # Declarations tell who listens, not what is said.
+        _rule("agent-see-readers", "egress", ["declare_subscriber"], [everything]),
         _rule("agent-see-settings-sources", "egress", ["declare_queryable"], [cmds]),
         _rule("gs-write", "ingress", ["put", "delete"], [cmds, intruders]),
         _rule("gs-read", "ingress",

@@ -6,14 +6,19 @@ import threading
 import time
 from typing import Any, Callable
 
+import zenoh
+
 from agent.bus.payloads import FormationSetting, IntruderTrack, Payload, UavState, UavStats, encode, key_for
 from agent.bus.session import SwarmBus
 
 
 def forge(rogue: SwarmBus, obj: Payload) -> None:
     """Put `obj` on its key with a plain session put, as an attacker would: a declared
-    publisher sends nothing until it hears of a subscriber, which would hide the router's part."""
-    rogue.session.put(key_for(rogue.swarm, obj), encode(obj))
+    publisher sends nothing until it hears of a subscriber, which would hide the router's part.
+    Blocking congestion control: on a loaded machine the default (drop) may lose a put, and
+    the tests must know that what is missing was refused, not dropped on the way."""
+    rogue.session.put(key_for(rogue.swarm, obj), encode(obj),
+                      congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def state(uav_id: int, seq: int, north_m: float = 0.0) -> UavState:
@@ -71,3 +76,24 @@ class Collector:
             if self.wait_for(predicate, timeout_s=0.1):
                 return
         raise AssertionError(f"nothing expected arrived within {timeout_s} s")
+
+
+class Witness(Collector):
+    """Everything the router lets through on a swarm, in the order it does: one plain subscriber
+    on the ground station's session (the only subject that may read all of it), collecting
+    (key, kind, payload bytes). Separate subscribers' callbacks may run out of order with each
+    other; one subscriber's do not, so a forgery absent from here when a later message from the
+    same sender has arrived was refused by the router."""
+
+    def __init__(self, gs: SwarmBus) -> None:
+        super().__init__()
+        self._subscriber = gs.session.declare_subscriber(
+            f"swarm/{gs.swarm}/**",
+            lambda s: self((str(s.key_expr), str(s.kind).rsplit(".", 1)[-1], s.payload.to_bytes())))
+
+    def saw(self, obj: Payload, swarm: str) -> bool:
+        return (key_for(swarm, obj), "PUT", encode(obj)) in self.items
+
+    def wait_saw(self, obj: Payload, swarm: str, timeout_s: float = 10.0) -> bool:
+        entry = (key_for(swarm, obj), "PUT", encode(obj))
+        return self.wait_for(lambda got: entry in got, timeout_s)

@@ -18,7 +18,7 @@ from agent.bus.payloads import FlightSetting
 from agent.bus.session import BusError, SwarmBus
 from agent.bus.settings import SettingsStore
 from groundstation.keys import agent_user
-from tests.security.bus_clients import Collector, forge, formation, intruder, state, stats
+from tests.security.bus_clients import Collector, Witness, forge, formation, intruder, state, stats
 from tests.security.conftest import SWARM, RouterProcess, make_secure_swarm
 
 pytestmark = pytest.mark.timeout(120)
@@ -89,57 +89,72 @@ def _ids(items) -> set[int]:
     return {item.id for item in items}
 
 
+def test_declared_publishers_keep_delivering_to_a_recorder_of_the_whole_swarm(buses):
+    # Under default deny a declared publisher stops after its first put unless the router
+    # passes it the subscribers' declarations; a recorder subscribes to all of swarm/<s>/**.
+    gs, agent = buses["groundstation"], buses["uav-2"]
+    recorder = Witness(gs)
+    published = [state(2, seq=n) for n in range(5)] + [stats(2, steps=n) for n in range(5)]
+    recorder.repeat_until(lambda: agent.publish(published[0]), lambda got: len(got) > 0)
+    for obj in published[1:]:
+        agent.publish(obj)
+    assert recorder.wait_for(lambda got: all(recorder.saw(obj, SWARM) for obj in published))
+    gs.publish(setting := formation("v", revision=5))
+    assert recorder.wait_saw(setting, SWARM)
+
+
 def test_an_agent_may_publish_only_its_own_state_and_stats(buses):
     gs, neighbour, rogue = buses["groundstation"], buses["uav-3"], buses["uav-1"]
-    gs_states, gs_stats, neighbour_states = Collector(), Collector(), Collector()
-    gs.on_states(gs_states)
+    witness, gs_stats, neighbour_states = Witness(gs), Collector(), Collector()
     gs.on_stats(gs_stats)
     neighbour.on_states(neighbour_states)
     neighbour_states.repeat_until(lambda: rogue.publish(state(1, seq=0)), lambda got: _ids(got) == {1})
     gs_stats.repeat_until(lambda: rogue.publish(stats(1, steps=0)), lambda got: _ids(got) == {1})
 
-    forge(rogue, state(2, seq=0, north_m=500.0))
-    forge(rogue, stats(2))
-    forge(rogue, state(3, seq=0, north_m=-500.0))
-    forge(rogue, stats(1, steps=7))
-    forge(rogue, state(1, seq=99))
+    forged = [state(2, seq=0, north_m=500.0), stats(2), state(3, seq=0, north_m=-500.0)]
+    own_stats, sentinel = stats(1, steps=7), state(1, seq=99)
+    for obj in (*forged, own_stats, sentinel):
+        forge(rogue, obj)
 
-    for states in (gs_states, neighbour_states):
-        assert states.wait_for(lambda got: any(s.seq == 99 for s in got))
-        assert _ids(states.items) == {1}
-    assert any(s.steps == 7 for s in gs_stats.items) and _ids(gs_stats.items) == {1}
+    assert witness.wait_saw(sentinel, SWARM)
+    assert witness.saw(own_stats, SWARM)
+    assert not any(witness.saw(obj, SWARM) for obj in forged)
+    assert neighbour_states.wait_for(lambda got: sentinel in got)
+    assert gs_stats.wait_for(lambda got: own_stats in got)
+    assert _ids(neighbour_states.items) == _ids(gs_stats.items) == {1}
     assert gs.counters.bad_payloads == neighbour.counters.bad_payloads == 0
 
 
 def test_only_the_ground_station_may_publish_settings_and_intruders(buses):
     gs, rogue = buses["groundstation"], buses["uav-1"]
-    honest = {user: (Collector(), Collector(), Collector(), Collector()) for user in ("uav-2", "uav-3")}
-    for user, (settings, tracks, clears, states) in honest.items():
+    witness = Witness(gs)
+    honest = {user: (Collector(), Collector(), Collector()) for user in ("uav-2", "uav-3")}
+    for user, (settings, tracks, clears) in honest.items():
         buses[user].on_settings(settings)
         buses[user].on_intruders(tracks, on_clear=clears)
-        buses[user].on_states(states)
-        states.repeat_until(lambda: rogue.publish(state(1, seq=0)), lambda got: len(got) > 0)
         settings.repeat_until(lambda: gs.publish(formation("v", revision=1)), lambda got: len(got) > 0)
+    witness.repeat_until(lambda: rogue.publish(state(1, seq=0)), lambda got: len(got) > 0)
 
-    forge(rogue, formation("forged", revision=FORGED_REVISION))
-    forge(rogue, FlightSetting(action="land", revision=FORGED_REVISION))
-    forge(rogue, intruder("bird", north_m=0.0))
-    forge(rogue, state(1, seq=1))
-    gs.publish(intruder("bird", north_m=100.0))
-    for settings, tracks, clears, states in honest.values():
-        assert states.wait_for(lambda got: any(s.seq == 1 for s in got))
-        assert tracks.wait_for(lambda got: len(got) > 0)
+    forged = [formation("forged", revision=FORGED_REVISION),
+              FlightSetting(action="land", revision=FORGED_REVISION), intruder("bird", north_m=0.0)]
+    for obj in forged:
+        forge(rogue, obj)
+    forge(rogue, sentinel := state(1, seq=1))
+    assert witness.wait_saw(sentinel, SWARM)
+    assert not any(witness.saw(obj, SWARM) for obj in forged)
+
     # Clearing a track: the rogue's delete is refused, the ground station's arrives.
+    gs.publish(track := intruder("bird", north_m=100.0))
+    assert witness.wait_saw(track, SWARM)
     rogue.clear_intruder("bird")  # a plain session delete
-    forge(rogue, state(1, seq=2))
-    for settings, tracks, clears, states in honest.values():
-        assert states.wait_for(lambda got: any(s.seq == 2 for s in got))
-        assert clears.items == []
+    forge(rogue, sentinel := state(1, seq=2))
+    assert witness.wait_saw(sentinel, SWARM)
+    assert not [entry for entry in witness.items if entry[1] == "DELETE"]
     gs.clear_intruder("bird")
 
-    for user, (settings, tracks, clears, states) in honest.items():
+    for user, (settings, tracks, clears) in honest.items():
         assert clears.wait_for(lambda got: got == ["bird"])
-        assert [t.pos_ned_m[0] for t in tracks.items] == [100.0]
+        assert tracks.items == [track]
         assert {(s.KIND, s.shape) for s in settings.items} == {("formation", "v")}
         assert buses[user].counters.bad_payloads == 0
 

@@ -15,6 +15,7 @@ import collections
 import json
 import random
 import sys
+import time
 
 import pytest
 import zenoh
@@ -157,26 +158,27 @@ def test_a_swarm_bus_counts_every_hostile_payload_and_keeps_delivering(tmp_path)
             target.on_stats(seen)
             target.on_settings(seen)
             target.on_intruders(seen)
-            probe = state(1, seq=0)
-            seen.repeat_until(lambda: fuzzer.put(key_for(SWARM, probe), encode(probe)),
-                              lambda got: len(got) > 0)
-            before = len(seen.items)
-            counters_before = (target.counters.received, target.counters.bad_payloads)
-            for key, data in cases:
-                fuzzer.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+            # A session drops puts for which it has not yet heard of a subscriber: wait until
+            # the fuzzer knows one for every key it will use, so every put is counted.
+            publishers = {key: fuzzer.declare_publisher(key) for key, _ in cases}
+            deadline = time.monotonic() + 15
+            while not all(p.matching_status.matching for p in publishers.values()):
+                assert time.monotonic() < deadline, "the target's subscriptions never reached the fuzzer"
+                time.sleep(0.05)
             sentinel = state(1, seq=999)
-            fuzzer.put(key_for(SWARM, sentinel), encode(sentinel),
-                       congestion_control=zenoh.CongestionControl.BLOCK)
-            assert seen.wait_for(lambda got: any(getattr(o, "seq", None) == 999 for o in got),
-                                 timeout_s=30)
-            received = target.counters.received - counters_before[0]
-            dropped = target.counters.bad_payloads - counters_before[1]
+            for key, data in [*cases, (key_for(SWARM, sentinel), encode(sentinel))]:
+                fuzzer.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+            # Each subscription's callbacks run in order, but not in order with the others'.
+            while (target.counters.received + target.counters.bad_payloads < len(cases) + 1
+                   and time.monotonic() < deadline + 30):
+                time.sleep(0.05)
+            received, dropped = target.counters.received, target.counters.bad_payloads
             print(f"\nbus fuzz: {len(cases)} hostile payloads through a real router: "
                   f"{received - 1} accepted (+1 sentinel), {dropped} dropped and counted, "
                   f"{target.counters.callback_errors} callback errors", file=sys.stderr)
             assert received + dropped == len(cases) + 1
             assert (received - 1, dropped) == (expected_valid, len(cases) - expected_valid)
-            assert len(seen.items) - before == received
+            assert seen.wait_for(lambda got: sentinel in got and len(got) == received)
             assert target.counters.callback_errors == 0
     finally:
         router.stop()
