@@ -15,6 +15,8 @@ from groundstation.errors import GroundStationError
 
 # subcommand name -> module path
 COMMANDS: dict[str, str] = {
+    "sim": "groundstation.commands.sim",
+    "check": "groundstation.commands.check",
     "up": "groundstation.commands.up",
     "router": "groundstation.commands.router",
     "keys": "groundstation.commands.keys",
@@ -28,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "links": "groundstation.commands.links",
     "arm": "groundstation.commands.flight",
     "takeoff": "groundstation.commands.flight",
+    "start": "groundstation.commands.flight",
     "land": "groundstation.commands.flight",
     "rtl": "groundstation.commands.flight",
     "hold": "groundstation.commands.flight",

@@ -1,0 +1,62 @@
+"""`groundstation arm|takeoff|start|hold|land|rtl [--ids 1,3,5]`: flight commands for the swarm.
+
+One module serves the six subcommands (``args.command`` says which). A command goes to the
+agents as the ``flight`` setting, so an agent that joins later learns what the swarm is doing.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = {
+    "arm": "arm the UAVs",
+    "takeoff": "take off to an altitude (and hold there)",
+    "land": "land",
+    "rtl": "return to launch",
+    "hold": "stop and hold position",
+    "start": "fly in formation (after takeoff; the formation centre follows the route if set)",
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from groundstation.swarm_control import add_swarm_options
+
+    p.add_argument("--ids", metavar="I,J,...", help="only these UAV ids (default: every UAV)")
+    p.add_argument("--alt", type=float, metavar="M", help="takeoff altitude above the origin, metres")
+    add_swarm_options(p)
+
+
+def _ids(text: str | None) -> tuple[int, ...]:
+    from groundstation.swarm_control import SettingRefused
+
+    if not text:
+        return ()
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise SettingRefused(f"--ids {text!r}: expected UAV ids like 1,3,5") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.bus import payloads as pl
+    from groundstation.swarm_control import SettingRefused, report, swarm_control
+
+    action = args.command
+    if action == "takeoff" and args.alt is None:
+        raise SettingRefused("takeoff needs --alt M")
+    try:
+        setting = pl.FlightSetting(action=action, alt_m=args.alt if action == "takeoff" else None,
+                                   ids=_ids(args.ids))
+    except pl.PayloadError as exc:
+        raise SettingRefused(f"{action}: {exc}") from None
+    with swarm_control(args) as swarm:
+        if setting.ids:
+            absent = sorted(set(setting.ids) - swarm.members)
+            if absent and not args.force:
+                raise SettingRefused(f"{action}: UAV(s) {absent} are not on the bus "
+                                     "(--force sends it anyway)")
+            swarm.members &= frozenset(setting.ids)
+        applied = swarm.send(setting, force=args.force, timeout_s=args.timeout)
+    who = "UAVs " + ",".join(map(str, setting.ids)) if setting.ids else "every UAV"
+    alt = f" to {args.alt:g} m" if action == "takeoff" else ""
+    return report(applied, f"{action}{alt} for {who}")

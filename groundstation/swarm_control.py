@@ -1,0 +1,162 @@
+"""The ground station's side of the settings on the bus: check, send, and see them applied.
+
+Settings live in the swarm (every agent answers a queryable with the settings it runs), so a
+ground-station command is short-lived: it asks the swarm what it runs, checks the new setting
+together with that exactly as the agents will (``agent.settings.SettingsApplier``, one code
+path for both), publishes it, and waits until every present agent reports the new revision in
+its ``UavState.revisions``. A setting that an agent would refuse is refused here first, and
+nothing is sent, unless ``force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from agent.bus import payloads as pl
+from agent.bus.session import BusError, SwarmBus
+from agent.bus.zconfig import DEFAULT_ENDPOINT, ZenohConfigError
+from agent.errors import AgentError
+from agent.settings import SettingsApplier
+from groundstation.errors import GroundStationError
+
+ACK_TIMEOUT_S = 15.0
+JOIN_WAIT_S = 3.0
+
+
+class SettingRefused(GroundStationError, ValueError):
+    """A setting the swarm would not run (or that cannot be built), with the reason."""
+
+
+class NoSwarm(GroundStationError):
+    """Nobody on the bus to run (or keep) a setting."""
+
+
+def add_swarm_options(p: argparse.ArgumentParser, *, force: bool = True) -> None:
+    """--zenoh, --swarm, --timeout, and --force for commands that send settings."""
+    p.add_argument("--zenoh", default=DEFAULT_ENDPOINT, metavar="FILE|ENDPOINT",
+                   help=f"the swarm's Zenoh router or a Zenoh config file (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name (default: default)")
+    p.add_argument("--timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
+                   help=f"seconds to wait for every agent to apply it (default {ACK_TIMEOUT_S:g})")
+    if force:
+        p.add_argument("--force", action="store_true",
+                       help="send a setting even though the agents would refuse it or it is unstable")
+
+
+@dataclass(frozen=True)
+class Applied:
+    """Who runs a setting after it was sent."""
+
+    setting: pl.Setting
+    members: frozenset[int]
+    applied: frozenset[int]
+
+    @property
+    def missing(self) -> frozenset[int]:
+        return self.members - self.applied
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if not self.missing else 1
+
+
+class SwarmControl:
+    """One command's view of a running swarm: its members, their states and settings."""
+
+    def __init__(self, bus: SwarmBus) -> None:
+        self.bus = bus
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self.states: dict[int, pl.UavState] = {}
+        bus.on_states(self._on_state)
+        # A fresh session's first liveliness answer can still miss existing tokens (measured
+        # on zenoh 1.10): give the watcher's history a moment to arrive before concluding.
+        watcher = bus.watch_presence()
+        watcher.wait_for(bool, JOIN_WAIT_S)
+        self.members = bus.present_ids() | watcher.members()
+        self.current = bus.fetch_settings()
+
+    def _on_state(self, state: pl.UavState, _recv_s: float) -> None:
+        with self._changed:
+            self.states[state.id] = state
+            self._changed.notify_all()
+
+    def require_members(self) -> None:
+        if not self.members:
+            raise NoSwarm(f"no agent is on swarm {self.bus.swarm!r}: nothing would run or keep "
+                          "the setting (start the swarm first, e.g. `groundstation up`)")
+
+    def n_uavs(self) -> int:
+        """How many UAVs the swarm is made of: its formation, else its highest member id."""
+        formation = self.current.get("formation")
+        if formation is not None:
+            return len(formation.offsets_ned_m)
+        self.require_members()
+        return max(self.members)
+
+    def refusal(self, setting: pl.Setting) -> str | None:
+        """Why the agents would refuse ``setting`` on top of what they run, or None."""
+        for uav_id in sorted(self.members) or [1]:
+            applier = SettingsApplier(uav_id)
+            for running in sorted(self.current.values(), key=lambda s: s.revision):
+                applier.offer(running)
+            if not applier.offer(setting):
+                return f"UAV {uav_id} would refuse it: {applier.last_rejection.split(': ', 1)[-1]}"
+        return None
+
+    def send(self, setting: pl.Setting, *, force: bool = False, timeout_s: float = ACK_TIMEOUT_S) -> Applied:
+        """Check ``setting``, publish it, and wait (up to ``timeout_s``) for every member to run it."""
+        self.require_members()
+        reason = self.refusal(setting)
+        if reason is not None and not force:
+            raise SettingRefused(f"{setting.KIND} refused, nothing sent: {reason} (--force sends it anyway)")
+        self.bus.publish(setting)
+        return self.wait_applied(setting, timeout_s)
+
+    def wait_applied(self, setting: pl.Setting, timeout_s: float) -> Applied:
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while True:
+                applied = frozenset(i for i, s in self.states.items()
+                                    if s.revisions.get(setting.KIND, -1) >= setting.revision)
+                remaining = deadline - time.monotonic()
+                if self.members <= applied or remaining <= 0:
+                    return Applied(setting, self.members, applied & self.members)
+                self._changed.wait(remaining)
+
+
+@contextlib.contextmanager
+def swarm_control(args: argparse.Namespace) -> Iterator[SwarmControl]:
+    """Open the bus named by ``args.zenoh``/``args.swarm`` and look at the swarm."""
+    try:
+        bus = SwarmBus(args.zenoh, args.swarm)
+        bus.open()
+    except (BusError, ZenohConfigError, AgentError) as exc:
+        raise GroundStationError(f"cannot reach the swarm bus at {args.zenoh}: {exc}") from None
+    try:
+        yield SwarmControl(bus)
+    finally:
+        bus.close()
+
+
+def display_name(name_or_path: str) -> str:
+    """What a setting made from a name or a file is called on the bus (a file by its stem)."""
+    if name_or_path.lower().endswith((".json", ".csv")):
+        return Path(name_or_path).stem[:64] or "custom"
+    return name_or_path
+
+
+def report(applied: Applied, what: str) -> int:
+    """Print what the swarm now runs; the exit code (1 when some agent did not apply it)."""
+    n, total = len(applied.applied), len(applied.members)
+    print(f"{applied.setting.KIND}: {what}; running on {n}/{total} UAVs", flush=True)
+    if applied.missing:
+        print(f"{applied.setting.KIND}: not (yet) applied by UAV(s) "
+              f"{', '.join(map(str, sorted(applied.missing)))}", flush=True)
+    return applied.exit_code
