@@ -21,7 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.errors import GroundStationError
-from groundstation.missions import FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, Mission, MissionItem, FRAME_ALIASES
+from groundstation.missions import FRAME_ALIASES, Mission, MissionItem, home_item
 from groundstation.vehicle_link import VehicleLink
 
 ITEM_TIMEOUT_S = 1.5
@@ -162,12 +162,6 @@ async def clear(link: VehicleLink, timeout_s: float = ITEM_TIMEOUT_S, retries: i
 
 # ---------------------------------------------------------------------------------------
 # layout and comparison
-
-
-def home_item(home: tuple[float, float, float] | None) -> MissionItem:
-    lat, lon, alt = home if home is not None else (0.0, 0.0, 0.0)
-    return MissionItem(frame=FRAME_GLOBAL, command=MAV_CMD_NAV_WAYPOINT, param1=0.0, param2=0.0,
-                       param3=0.0, param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(alt))
 
 
 def wire_items(mission: Mission, ardupilot: bool) -> list[MissionItem]:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -229,7 +228,8 @@ def _check_plan_item(raw: object, where: str) -> None:
         raise MissionFileError(f"{where}: not a JSON object")
     kind = raw.get("type")
     if kind == "ComplexItem":
-        inner = raw.get("TransectStyleComplexItem", {}).get("Items") if isinstance(raw.get("TransectStyleComplexItem"), dict) else None
+        transect = raw.get("TransectStyleComplexItem")
+        inner = transect.get("Items") if isinstance(transect, dict) else None
         if not isinstance(inner, list) or not inner:
             raise MissionFileError(f"{where}: complex item without TransectStyleComplexItem.Items")
         for k, sub in enumerate(inner):
@@ -263,6 +263,7 @@ def _is_number(value: object) -> bool:
 
 
 _IMPORT_LOCK = threading.Lock()
+IMPORTER_START_TIMEOUT_S = 30.0
 
 
 def _mavsdk_import_plan(text: str, source: str) -> list:
@@ -290,16 +291,17 @@ def _mavsdk_import_plan(text: str, source: str) -> list:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             sdk.add_any_connection("raw://")
+            found = threading.Event()
+            sdk.subscribe_on_new_system(lambda _user_data: found.set())
             mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
             heartbeat = mavlink2.MAVLink_heartbeat_message(
                 mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0, 3
             )
             sdk.pass_received_raw_bytes(heartbeat.pack(mav))
-            deadline = time.monotonic() + 5.0
-            while sdk.system_count() == 0:  # the heartbeat is handled on MAVSDK's thread
-                if time.monotonic() > deadline:
-                    raise MissionFileError(f"{source}: MAVSDK did not start its importer")
-                time.sleep(0.005)
+            # the heartbeat is handled on MAVSDK's own thread; a loaded machine can take a while
+            if not found.wait(IMPORTER_START_TIMEOUT_S) and sdk.system_count() == 0:
+                raise GroundStationError(f"{source}: MAVSDK did not start its importer within "
+                                       f"{IMPORTER_START_TIMEOUT_S:g} s")
             plugin = MissionRaw(sdk.get_systems()[0])
             try:
                 return list(plugin.import_qgroundcontrol_mission_from_string(text).mission_items)
@@ -420,6 +422,13 @@ def offset_copy(mission: Mission, offset_ned_m, origin) -> Mission:
     return replace(mission, items=tuple(items))
 
 
+def home_item(home: tuple[float, float, float] | None) -> MissionItem:
+    """Item 0 of an ArduPilot mission or a WPL file: home (0, 0, 0 when unknown)."""
+    lat, lon, alt = home if home is not None else (0.0, 0.0, 0.0)
+    return MissionItem(frame=FRAME_GLOBAL, command=MAV_CMD_NAV_WAYPOINT, param1=0.0, param2=0.0,
+                       param3=0.0, param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(alt))
+
+
 def format_wpl(items: list[MissionItem], home: tuple[float, float, float] | None = None) -> str:
     """QGC WPL 110 text (home on line 0) that :func:`parse_mission` reads back to equal items."""
 
@@ -435,10 +444,7 @@ def format_wpl(items: list[MissionItem], home: tuple[float, float, float] | None
                   num(it.param1), num(it.param2), num(it.param3), num(it.param4), x, y, num(it.z), str(it.autocontinue)]
         return "\t".join(fields)
 
-    lat, lon, alt = home if home is not None else (0.0, 0.0, 0.0)
-    home_row = MissionItem(frame=FRAME_GLOBAL, command=MAV_CMD_NAV_WAYPOINT, param1=0.0, param2=0.0, param3=0.0,
-                           param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(alt))
-    lines = ["QGC WPL 110", row(0, home_row)] + [row(n, it) for n, it in enumerate(items, start=1)]
+    lines = ["QGC WPL 110", row(0, home_item(home))] + [row(n, it) for n, it in enumerate(items, start=1)]
     return "\n".join(lines) + "\n"
 
 

@@ -199,7 +199,9 @@ async def record(
         if manifest["origin"] is None and "origin" in current:
             o = current["origin"]
             manifest["origin"] = [o.lat_deg, o.lon_deg, o.alt_m]
-        log_it = lambda payload, recv_s: swarm_log.on_payload(payload, recv_s, bus.swarm)  # noqa: E731
+        def log_it(payload, recv_s: float) -> None:
+            swarm_log.on_payload(payload, recv_s, bus.swarm)
+
         bus.on_states(log_it)
         bus.on_stats(log_it)
         bus.on_settings(log_it)

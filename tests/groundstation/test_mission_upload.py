@@ -66,9 +66,10 @@ def flown(urls: list[str], ardupilot_ids: set[int]) -> dict[int, list[MissionIte
     return {i: flown_items(items, i in ardupilot_ids) for i, items in mavsdk_missions(urls).items()}
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def swarm():
-    """Two ArduCopter-like vehicles (ids 1, 2) and one PX4-like (id 3), in separate processes."""
+    """Two ArduCopter-like vehicles (ids 1, 2) and one PX4-like (id 3), in separate processes;
+    shared by the tests of this module, each of which uploads the mission it starts from."""
     with SimVehicles(2, "ardupilot", sysid=1) as apm, SimVehicles(1, "px4", sysid=3) as px4:
         yield apm, px4
 
