@@ -73,6 +73,8 @@ def spec(default: Any = MISSING, *, factory: Any = MISSING, **checks: Any) -> An
 
 
 _NONE = type(None)
+# Integers on the wire fit int64 (revisions are int64 nanoseconds), as other languages read them.
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 _SCHEMAS: dict[type, tuple[tuple[str, Any, dict[str, Any], str], ...]] = {}
 
 
@@ -98,7 +100,7 @@ def _norm(value: Any, tp: Any, checks: dict[str, Any], path: str) -> Any:
         if not math.isfinite(value):
             _fail(path, f"must be finite, got {value}")
         return _range(value, checks, path) if checks else value
-    if tp is int and type(value) is int and not checks.get("uav_id"):
+    if tp is int and type(value) is int and not checks.get("uav_id") and _INT64_MIN <= value <= _INT64_MAX:
         return _range(value, checks, path) if checks else value
     origin = typing.get_origin(tp)
     if origin in (Union, types.UnionType):
@@ -121,6 +123,8 @@ def _norm(value: Any, tp: Any, checks: dict[str, Any], path: str) -> Any:
         if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
             _fail(path, f"expected an integer, got {type(value).__name__}")
         out = int(value)
+        if not _INT64_MIN <= out <= _INT64_MAX:
+            _fail(path, "integer out of the 64-bit range")
         if checks.get("uav_id"):
             try:
                 keys.check_uav_id(out)

@@ -65,10 +65,16 @@ _SETTING_CLASSES = tuple(SETTING_TYPES.values())
 _open_buses: weakref.WeakSet[SwarmBus] = weakref.WeakSet()
 
 
-@atexit.register
 def _close_all() -> None:
     for bus in list(_open_buses):
         bus.close()
+
+
+# A session left open keeps a non-daemon thread that the interpreter joins at exit before
+# running atexit handlers (measured: a plain atexit hook never runs, the process hangs).
+# threading's own exit hooks run before that join (concurrent.futures relies on them).
+_register = getattr(threading, "_register_atexit", atexit.register)
+_register(_close_all)
 
 
 class BusError(AgentError):

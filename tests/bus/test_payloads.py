@@ -192,6 +192,7 @@ STATE_KEY = keys.state_key(S, 4)
         (_state_bytes(vel_ned_mps=[0, None, 0]), "number"),
         (_state_bytes(seq=1.5), "integer"),
         (_state_bytes(seq=-1), ">= 0"),
+        (_state_bytes(seq=2**63), "64-bit"),
         (_state_bytes(armed=1), "true or false"),
         (_state_bytes(stamp_s=True), "number"),
         (_state_bytes(mode="cruise"), "not one of"),

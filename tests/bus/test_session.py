@@ -184,3 +184,23 @@ def test_unreachable_router_is_a_clear_error():
 def test_bad_swarm_name_is_refused_before_connecting(router):
     with pytest.raises(keys.BusKeyError):
         SwarmBus(router, "a/b")
+
+
+def test_a_process_that_forgets_to_close_still_exits(router):
+    """A callback subscriber and a queryable left open would hang the interpreter at exit;
+    the bus closes leftover sessions first."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from agent.bus.session import SwarmBus\n"
+        "from agent.bus.settings import SettingsStore\n"
+        "bus = SwarmBus(sys.argv[1], 'unit').open()\n"
+        "bus.on_states(lambda s, r: None)\n"
+        "bus.serve_settings(SettingsStore())\n"
+        "bus.declare_presence(1)\n"
+        "print('leaving', flush=True)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, router], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout == "leaving\n", out.stderr
