@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "gains": "groundstation.commands.gains",
     "avoidance": "groundstation.commands.avoidance",
     "links": "groundstation.commands.links",
+    "intruder": "groundstation.commands.intruder",
     "arm": "groundstation.commands.flight",
     "takeoff": "groundstation.commands.flight",
     "start": "groundstation.commands.flight",

@@ -15,8 +15,11 @@ Scenarios (Section IV):
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -26,10 +29,38 @@ from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile, masked_adjacency
 from agent.maths.topology import edges as topology_edges
+from agent.maths.stability import spectral_radius, laplacian_spectrum
 from agent.maths.topology import validate_adjacency
+from groundstation.errors import GroundStationError
 
 SCENARIOS = ("fixed", "switching", "intruder")
 DEFAULT_TOLERANCE_M = 0.1
+
+
+class SimError(GroundStationError, ValueError):
+    """A simulation that cannot be set up from the options given."""
+
+
+@dataclass(frozen=True)
+class ScenarioDefaults:
+    steps: int
+    sigma: float
+    gains: str  # "K1,K2" or "auto"
+    topology: str
+    knn_k: int = 4
+
+
+# The paper's settings (sigma = 0.5, K = [0.4, 0.39], the V over the Fig. 4 graph) for IV-A and
+# IV-B. For IV-C the paper's path graph folds: once the intruder has split an arm, UAVs whose
+# slots lie through each other are held apart by a_i3 and the chain cannot unfold (formation
+# error stalls near 8 m in most seeds); over the 4-nearest-neighbour graph of the V with
+# designed gains the swarm re-forms. The paper's sigma = 1 with K = [0.4, 0.39] is unstable on
+# the path graph (exact radius 1.019; the paper's own condition sigma k1 < k2 fails too).
+SCENARIO_DEFAULTS = {
+    "fixed": ScenarioDefaults(steps=1500, sigma=0.5, gains="0.4,0.39", topology="paper"),
+    "switching": ScenarioDefaults(steps=2000, sigma=0.5, gains="0.4,0.39", topology="paper"),
+    "intruder": ScenarioDefaults(steps=600, sigma=0.5, gains="auto", topology="knn"),
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,4 +278,55 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
                          limits=limits, intruders=(body,), tolerance_m=tolerance_m,
                          body_radius_m=avoidance.body_radius_m,
                          collision_distance_m=2 * avoidance.body_radius_m, scenario=scenario)
-    raise ValueError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+    raise SimError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+
+
+def write_run(result: SimResult, out_dir) -> list[Path]:
+    """Write a run to ``out_dir``: ``run.npz`` (every array), ``metrics.csv`` (one row per step),
+    ``summary.json`` and the PNG figures; returns the paths written."""
+    from groundstation import plots  # matplotlib only when figures are wanted
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = result.config
+    summary = result.summary()
+    radius = spectral_radius(laplacian_spectrum(cfg.w), cfg.sigma, cfg.gains.k1, cfg.gains.k2)
+    summary["predicted_spectral_radius"] = radius
+    links = np.stack(np.nonzero(np.triu(cfg.w, k=1)), axis=1)
+    written = [out / "run.npz", out / "metrics.csv", out / "summary.json"]
+    np.savez_compressed(
+        written[0], time_s=result.time_s, positions=result.positions,
+        velocities=result.velocities, avoid=result.avoid, intruder_pos=result.intruder_pos,
+        intruder_radius_m=np.array([i.radius_m for i in cfg.intruders]),
+        offsets=cfg.offsets, w=cfg.w, formation_error=result.formation_error,
+        velocity_disagreement=result.velocity_disagreement, aggregation=result.aggregation,
+        min_separation=result.min_separation, min_intruder_distance=result.min_intruder_distance,
+        links_up_fraction=result.links_up_fraction)
+    with open(written[1], "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["step", "time_s", "formation_error_m", "velocity_disagreement_mps",
+                         "aggregation_m", "min_separation_m", "min_intruder_distance_m",
+                         "avoiding", "links_up_fraction"])
+        up = np.append(result.links_up_fraction, np.nan)
+        for t in range(len(result.time_s)):
+            writer.writerow([t, f"{result.time_s[t]:.3f}", f"{result.formation_error[t]:.6g}",
+                             f"{result.velocity_disagreement[t]:.6g}", f"{result.aggregation[t]:.6g}",
+                             f"{result.min_separation[t]:.6g}", f"{result.min_intruder_distance[t]:.6g}",
+                             int(result.avoid[t].sum()), f"{up[t]:.4g}"])
+    written[2].write_text(json.dumps(summary, indent=2) + "\n")
+
+    label = {"fixed": "fixed topology", "switching": "switching topologies"}.get(cfg.scenario, cfg.scenario)
+    written.append(plots.plot_trajectories(out / "formation.png", result.positions, links,
+                                           title=f"Formation process over {label}"))
+    written.append(plots.plot_velocities(out / "velocities.png", result.time_s, result.velocities,
+                                         title=f"Velocities over {label}"))
+    written.append(plots.plot_formation_error(out / "formation_error.png", result.time_s,
+                                              result.formation_error, radius, cfg.sigma,
+                                              cfg.tolerance_m))
+    written.append(plots.plot_aggregation(out / "aggregation.png", result.time_s,
+                                          result.aggregation, result.avoid))
+    if cfg.intruders:
+        written.append(plots.plot_avoidance_frames(
+            out / "avoidance.png", result.time_s, result.positions, result.velocities,
+            result.avoid, result.intruder_pos, c_m=cfg.avoidance.c_m if cfg.avoidance else None))
+    return written
