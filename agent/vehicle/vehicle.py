@@ -83,8 +83,8 @@ ARM_RETRY_PERIOD_S = 1.0
 RESTORE_TIMEOUT_S = 15.0  # a rebooted vehicle takes a few seconds before it accepts modes
 DEFAULT_SETPOINT_RATE_HZ = 20.0
 # wall-second floors so that high speedups do not turn scheduling jitter into failures
-MIN_LINK_TIMEOUT_WALL_S = 1.0
-MIN_CONFIRM_WALL_S = 1.5
+MIN_LINK_TIMEOUT_WALL_S = 2.0
+MIN_CONFIRM_WALL_S = 3.0
 MIN_TICK_WALL_S = 0.02
 MAX_SETPOINT_RATE_WALL_HZ = 200.0
 
