@@ -149,7 +149,9 @@ def _norm(value: Any, tp: Any, checks: dict[str, Any], path: str) -> Any:
                 _fail(path, str(exc))
         return value
     if origin is tuple:
-        if isinstance(value, str | bytes | dict) or not isinstance(value, list | tuple | np.ndarray):
+        if isinstance(value, str | bytes | dict) or not isinstance(value, list | tuple | np.ndarray) or (
+            isinstance(value, np.ndarray) and value.ndim == 0
+        ):
             _fail(path, f"expected a list, got {type(value).__name__}")
         n = len(value)
         allowed = checks.get("len")

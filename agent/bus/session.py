@@ -29,7 +29,6 @@ import logging
 import signal
 import threading
 import time
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -62,7 +61,8 @@ FETCH_TIMEOUT_S = 2.0
 NO_SETTINGS = b"no settings held"
 
 _SETTING_CLASSES = tuple(SETTING_TYPES.values())
-_open_buses: weakref.WeakSet[SwarmBus] = weakref.WeakSet()
+# Strong references: a bus dropped without close() must still be closed at exit.
+_open_buses: set[SwarmBus] = set()
 
 
 def _close_all() -> None:
