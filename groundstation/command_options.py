@@ -13,10 +13,13 @@ def add_vehicle_options(p: argparse.ArgumentParser, required: bool = False, time
     g.add_argument("--count", type=int, metavar="N", help="N simvehicles on their default ports")
     p.add_argument("--timeout", type=float, default=timeout_s, metavar="S",
                    help=f"seconds to wait for each vehicle's heartbeat (default {timeout_s:g})")
-    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes) the vehicles use")
+    p.add_argument("--signing-key", metavar="FILE|DIR",
+                   help="MAVLink 2 signing: one key FILE for every vehicle, or the secrets DIR of "
+                        "`groundstation keys init` (mavlink/uav-I.key for the I-th vehicle listed)")
 
 
 def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The one key of ``--signing-key FILE`` (None without the option)."""
     if not args.signing_key:
         return None
     from agent.vehicle.errors import VehicleError
@@ -27,6 +30,25 @@ def signing_key(args: argparse.Namespace) -> bytes | None:
         return load_signing_key(args.signing_key)
     except VehicleError as exc:
         raise GroundStationError(str(exc)) from exc
+
+
+def signing_keys(args: argparse.Namespace, count: int) -> list[bytes | None]:
+    """A key per vehicle: the same FILE for all, or DIR's ``mavlink/uav-I.key`` for vehicle I
+    (vehicles listed in UAV-id order, as --count gives them)."""
+    from pathlib import Path
+
+    if not args.signing_key or not Path(args.signing_key).is_dir():
+        return [signing_key(args)] * count
+    from agent.vehicle.errors import VehicleError
+    from agent.vehicle.link import load_signing_key
+    from groundstation.errors import GroundStationError
+    from groundstation.keys import SecretsLayout
+
+    layout = SecretsLayout(Path(args.signing_key))
+    try:
+        return [load_signing_key(layout.signing_key(i)) for i in range(1, count + 1)]
+    except VehicleError as exc:
+        raise GroundStationError(f"--signing-key {args.signing_key}: {exc}") from exc
 
 
 def add_bus_options(p: argparse.ArgumentParser) -> None:

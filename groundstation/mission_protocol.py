@@ -33,6 +33,10 @@ class MissionTransferError(GroundStationError):
     """An upload, download or clear that did not complete."""
 
 
+class UploadUnconfirmed(MissionTransferError):
+    """Every item went out but no MISSION_ACK came: only a read-back can tell the outcome."""
+
+
 @dataclass(frozen=True)
 class Progress:
     """Where a transfer is: ``done`` of ``total`` items."""
@@ -100,7 +104,8 @@ async def upload(link: VehicleLink, items: list[MissionItem], on_progress: OnPro
         if msg is None:
             tries += 1
             if tries > retries:
-                raise MissionTransferError(
+                stalled = UploadUnconfirmed if sent_upto == len(items) - 1 else MissionTransferError
+                raise stalled(
                     f"{link.url}: upload stalled after {sent_upto + 1} of {len(items)} items "
                     f"(no answer in {retries + 1} x {timeout_s:g} s)")
             continue

@@ -25,7 +25,8 @@ import numpy as np
 
 from groundstation.errors import GroundStationError
 from groundstation.mission_protocol import (
-    ITEM_TIMEOUT_S, MissionTransferError, Progress, differences, download, flown_items, upload, wire_items,
+    ITEM_TIMEOUT_S, MissionTransferError, Progress, UploadUnconfirmed, differences, download, flown_items,
+    upload, wire_items,
 )
 from groundstation.missions import Mission, offset_copy
 from groundstation.vehicle_link import VehicleLink, VehicleLinkError
@@ -78,7 +79,10 @@ async def _verified_upload(link: VehicleLink, wire, say: Say, label: str, timeou
             last_print[0] = p.done // step
             say(f"{label}: {p.done}/{p.total} items sent")
 
-    await upload(link, wire, progress, timeout_s=timeout_s)
+    try:
+        await upload(link, wire, progress, timeout_s=timeout_s)
+    except UploadUnconfirmed:
+        say(f"{label}: no acknowledgement of the last item; reading the mission back to see")
     back = await download(link, timeout_s=timeout_s)
     diff = differences(flown_items(wire, link.is_ardupilot), flown_items(back, link.is_ardupilot))
     if diff:
@@ -93,13 +97,17 @@ async def upload_swarm(
     say: Say = print,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     all_or_nothing: bool = True,
-    signing_key: bytes | None = None,
+    signing_keys: list[bytes | None] | None = None,
     item_timeout_s: float = ITEM_TIMEOUT_S,
 ) -> SwarmUploadReport:
-    """Give every vehicle its offset copy of ``mission`` (row ``sysid - 1`` of the offsets)."""
+    """Give every vehicle its offset copy of ``mission`` (row ``sysid - 1`` of the offsets).
+
+    ``signing_keys[k]`` signs the link to ``urls[k]`` (None: unsigned).
+    """
     offsets = np.asarray(offsets_ned_m, dtype=float)
     report = SwarmUploadReport([VehicleResult(url) for url in urls])
-    links = [VehicleLink(url, signing_key=signing_key) for url in urls]
+    keys = signing_keys or [None] * len(urls)
+    links = [VehicleLink(url, signing_key=key) for url, key in zip(urls, keys)]
     try:
         await asyncio.gather(*(link.open() for link in links))
         say(f"connecting to {len(links)} vehicle(s) ...")
@@ -115,8 +123,10 @@ async def upload_swarm(
         prepared = await asyncio.gather(*(prepare(l, r) for l, r in zip(links, report.vehicles)),
                                         return_exceptions=True)
         failures = [(r, p) for r, p in zip(report.vehicles, prepared) if isinstance(p, BaseException)]
-        for res, exc in failures:
+        for (res, exc), link in zip(failures, [l for l, p in zip(links, prepared) if isinstance(p, BaseException)]):
             res.error = _describe(exc)
+            if link.peer_signs and not link.signing:
+                res.error += " (the vehicle signs its frames: give --signing-key)"
         sysids = [l.sysid for l in links]
         if not failures:
             duplicate = {s for s in sysids if sysids.count(s) > 1}

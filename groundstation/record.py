@@ -178,15 +178,15 @@ async def record(
     connect_timeout_s: float = 10.0,
     say: Callable[[str], None] = print,
     status_period_s: float = 5.0,
-    signing_key: bytes | None = None,
+    signing_keys: list[bytes | None] | None = None,
 ) -> dict:
     """Record until ``stop`` is set; returns the final manifest."""
     manifest: dict = {"version": 1, "started_s": time.time(), "swarm": getattr(bus, "swarm", None),
                       "origin": list(origin) if origin else None, "vehicles": []}
     taps = []
-    for url in urls:
+    for url, key in zip(urls, signing_keys or [None] * len(urls)):
         tap = _VehicleTap(out_dir)
-        tap.link = VehicleLink(url, on_frame=tap.on_frame, signing_key=signing_key)
+        tap.link = VehicleLink(url, on_frame=tap.on_frame, signing_key=key)
         taps.append(tap)
     swarm_log = None
     if bus is not None:

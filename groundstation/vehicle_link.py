@@ -78,6 +78,8 @@ class VehicleLink:
         self.url = self._link.url
         self._link.add_listener(self._on_msg)
         self.last_statustext = ""  # explains a refused command
+        self.peer_signs = False  # the vehicle signs its frames (so it wants ours signed too)
+        self.signing = signing_key is not None
         self._commands = CommandSender(self._link, lambda: (self.sysid or 0, self.compid or 1),
                                        detail=lambda: self.last_statustext)
         self._on_frame = on_frame
@@ -117,8 +119,11 @@ class VehicleLink:
         self._link.send(msg)
 
     def _on_msg(self, msg) -> None:
+        frame = bytes(msg.get_msgbuf())
         if self._on_frame is not None:
-            self._on_frame(bytes(msg.get_msgbuf()))
+            self._on_frame(frame)
+        if frame[:1] == b"\xfd" and len(frame) > 2 and frame[2] & mavlink2.MAVLINK_IFLAG_SIGNED:
+            self.peer_signs = True
         if (msg.get_type() == "HEARTBEAT" and self.sysid is None and msg.get_srcComponent() == 1
                 and msg.type != mavlink2.MAV_TYPE_GCS):
             self.sysid, self.compid, self.autopilot = msg.get_srcSystem(), 1, msg.autopilot

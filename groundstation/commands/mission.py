@@ -15,7 +15,7 @@ from pathlib import Path
 HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
 
 from groundstation.command_options import (
-    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_key,
+    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_keys,
 )
 
 DEFAULT_SPACING_M = 10.0
@@ -120,7 +120,7 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
         return 0
     report = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
                                       connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
-                                      signing_key=signing_key(args)))
+                                      signing_keys=signing_keys(args, len(urls))))
     for v in report.vehicles:
         line = f"vehicle {v.sysid if v.sysid is not None else '?'} {v.url}: {v.outcome.value}"
         if v.outcome.value == "uploaded":
@@ -152,7 +152,10 @@ async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
     from groundstation.mission_protocol import download, flown_items
     from groundstation.missions import format_wpl
 
-    async with _Vehicles(urls, args.timeout, ids=[args.id], signing_key=signing_key(args)) as vehicles:
+    keys = signing_keys(args, max(len(urls), args.id))
+    if len(urls) == 1 and args.count is not None:
+        keys = [keys[args.id - 1]]  # --count: the one URL is vehicle I's
+    async with _Vehicles(urls, args.timeout, ids=[args.id], signing_keys=keys[: len(urls)]) as vehicles:
         if not vehicles.links:
             say(f"no vehicle with UAV id {args.id} answered")
             return 1
@@ -173,10 +176,11 @@ class _Vehicles:
     """Connect to every URL, keep those that answer (and whose id is wanted), close on exit."""
 
     def __init__(self, urls: list[str], timeout_s: float, ids: list[int] | None = None,
-                 signing_key: bytes | None = None) -> None:
+                 signing_keys: list[bytes | None] | None = None) -> None:
         from groundstation.vehicle_link import VehicleLink
 
-        self._all = [VehicleLink(url, signing_key=signing_key) for url in urls]
+        keys = signing_keys or [None] * len(urls)
+        self._all = [VehicleLink(url, signing_key=key) for url, key in zip(urls, keys)]
         self._timeout_s = timeout_s
         self._ids = ids
         self.links = []
@@ -211,8 +215,8 @@ def _flight(args: argparse.Namespace, action: str) -> int:
     if args.zenoh and action != "clear":
         # the agents fly the route in formation: a MISSION_START would take the vehicles off them
         return _flight_on_bus(args, action, ids)
-    code = asyncio.run(_flight_async(vehicle_urls(args.vehicles, args.count), args.timeout, ids, action,
-                                     signing_key(args)))
+    urls = vehicle_urls(args.vehicles, args.count)
+    code = asyncio.run(_flight_async(urls, args.timeout, ids, action, signing_keys(args, len(urls))))
     if args.zenoh:
         from agent.bus.payloads import RouteSetting
 
@@ -238,10 +242,10 @@ def _flight_on_bus(args: argparse.Namespace, action: str, ids: list[int] | None)
 
 
 async def _flight_async(urls: list[str], timeout_s: float, ids: list[int] | None, action: str,
-                        signing_key: bytes | None) -> int:
+                        keys: list[bytes | None]) -> int:
     from groundstation.mission_flight import ACTIONS
 
-    async with _Vehicles(urls, timeout_s, ids, signing_key) as vehicles:
+    async with _Vehicles(urls, timeout_s, ids, keys) as vehicles:
         if ids is not None:
             absent = sorted(set(ids) - {link.sysid for link in vehicles.links})
             if absent:

@@ -7,7 +7,7 @@ import asyncio
 import signal
 
 from groundstation.command_options import (
-    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_key,
+    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_keys,
 )
 
 HELP = "record a .tlog per vehicle (pymavlink/MAVExplorer readable) and a JSON-lines swarm log of the bus"
@@ -32,16 +32,16 @@ def run(args: argparse.Namespace) -> int:
         raise GroundStationError("--duration must be a positive number of seconds")
     urls = vehicle_urls(args.vehicles, args.count)
     origin = parse_origin(args.origin) if args.origin else None
-    key = signing_key(args)
+    keys = signing_keys(args, len(urls))
     out_dir = prepare_out_dir(args.out)
     with open_bus(args) as bus:
-        manifest = asyncio.run(_record(args, urls, out_dir, bus, origin, key))
+        manifest = asyncio.run(_record(args, urls, out_dir, bus, origin, keys))
     got = [v["sysid"] for v in manifest["vehicles"]]
     say(f"recording in {out_dir}: vehicle(s) {got or 'none'}")
     return 0 if len(got) == len(urls) else 1
 
 
-async def _record(args, urls, out_dir, bus, origin, key) -> dict:
+async def _record(args, urls, out_dir, bus, origin, keys) -> dict:
     from groundstation.record import record
 
     stop = asyncio.Event()
@@ -53,7 +53,7 @@ async def _record(args, urls, out_dir, bus, origin, key) -> dict:
     say(f"recording {len(urls)} vehicle(s) into {out_dir}" + ("" if args.duration else "; Ctrl-C to stop"))
     try:
         return await record(urls, out_dir, stop=stop, bus=bus, origin=origin, stream_rate_hz=args.stream_rate,
-                            connect_timeout_s=args.timeout, say=say, signing_key=key)
+                            connect_timeout_s=args.timeout, say=say, signing_keys=keys)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -20,10 +20,13 @@ READY_TIMEOUT_S = 30.0
 class SimVehicles:
     """``simvehicle --count N`` on free loopback ports; ``urls`` in sysid order."""
 
-    def __init__(self, count: int, autopilot: str = "ardupilot", sysid: int = 1, speedup: float = 1.0) -> None:
-        argv = [sys.executable, "-c", "import sys; from simvehicle.cli import main; sys.exit(main())", "--count", str(count), "--listen", "udp://127.0.0.1:0",
-                "--sysid", str(sysid), "--autopilot", autopilot, "--home", ",".join(map(str, HOME)),
-                "--speedup", str(speedup)]
+    def __init__(self, count: int, autopilot: str = "ardupilot", sysid: int = 1, speedup: float = 1.0,
+                 signing_key_file=None) -> None:
+        argv = [sys.executable, "-c", "import sys; from simvehicle.cli import main; sys.exit(main())",
+                "--count", str(count), "--listen", "udp://127.0.0.1:0", "--sysid", str(sysid),
+                "--autopilot", autopilot, "--home", ",".join(map(str, HOME)), "--speedup", str(speedup)]
+        if signing_key_file is not None:
+            argv += ["--signing-key", str(signing_key_file)]
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True)
         self.urls: list[str] = []

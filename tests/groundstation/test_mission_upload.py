@@ -275,3 +275,37 @@ def test_with_the_bus_the_swarms_formation_is_used_and_the_agents_get_the_route(
         listener.close()
         feed.close()
         router.close()
+
+
+def test_signed_vehicles_take_missions_only_from_a_key_holder(tmp_path):
+    from groundstation.mission_protocol import download
+    from groundstation.vehicle_link import VehicleLink
+
+    key = bytes(range(7, 39))
+    key_file = _write_bytes(tmp_path / "uav.key", key)
+    path = _write(tmp_path / "route.waypoints", WPL)
+    with SimVehicles(2, "ardupilot", sysid=1, signing_key_file=key_file) as signed:
+        refused = gs("mission", "upload", str(path), "--vehicles", ",".join(signed.urls), "--formation", "line",
+                     "--origin", ORIGIN_ARG, "--timeout", "3")
+        assert refused.returncode == 1  # unsigned: the vehicles do not answer, nothing is uploaded
+        assert "nothing uploaded" in refused.stderr
+        assert refused.stdout.count("the vehicle signs its frames: give --signing-key") == 2
+        accepted = gs("mission", "upload", str(path), "--vehicles", ",".join(signed.urls), "--formation", "line",
+                      "--origin", ORIGIN_ARG, "--signing-key", str(key_file))
+        assert accepted.returncode == 0, accepted.stderr
+
+        async def read_back(url):
+            async with VehicleLink(url, signing_key=key) as link:
+                await link.wait_heartbeat(10)
+                return flown_items(await download(link), True)
+
+        expected = parse_mission(WPL)
+        offsets = make_shape("line", 2, 10.0)
+        for uav_id, url in zip(signed.sysids, signed.urls):
+            got = asyncio.run(read_back(url))
+            assert differences(list(offset_copy(expected, offsets[uav_id - 1], HOME).items), got) == []
+
+
+def _write_bytes(path, data: bytes):
+    path.write_bytes(data)
+    return path
