@@ -1,4 +1,4 @@
-"""Swarm bus figures: payload codec cost, state latency and loss through a router, settings fetch.
+"""Swarm bus figures: payload codec cost, settings fetch, presence after SIGKILL, state latency and loss.
 
     python bench/bench_bus.py [--agents 11] [--rate-hz 20] [--duration-s 5]
 
@@ -165,6 +165,43 @@ def bench_fetch(members: int = 5, rounds: int = 20) -> None:
                 bus.close()
 
 
+_HOLDER = """
+import sys
+from agent.bus.session import SwarmBus
+with SwarmBus(sys.argv[1], "bench") as bus:
+    bus.declare_presence(int(sys.argv[2]))
+    print("ready", flush=True)
+    sys.stdin.readline()
+"""
+
+
+def bench_presence(rounds: int = 5) -> None:
+    """Time from SIGKILL of a token holder to the leave event at a watcher."""
+    import queue
+
+    import zenoh
+
+    from agent.bus import zconfig
+    from agent.bus.session import SwarmBus
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    leave_ms = []
+    with zenoh.open(zconfig.router_config([endpoint])), SwarmBus(endpoint, "bench") as bus:
+        left: queue.Queue = queue.Queue()
+        watcher = bus.watch_presence(on_leave=lambda i: left.put(time.monotonic()))
+        for i in range(rounds):
+            proc = subprocess.Popen([sys.executable, "-c", _HOLDER, endpoint, str(i + 1)],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            assert proc.stdout.readline().strip() == "ready"
+            assert watcher.wait_present({i + 1}, 10.0)
+            t0 = time.monotonic()
+            proc.kill()
+            leave_ms.append(1e3 * (left.get(timeout=30.0) - t0))
+            proc.wait()
+    print(f"presence: SIGKILLed holder gone at the watcher after median {statistics.median(leave_ms):.1f} ms, "
+          f"max {max(leave_ms):.1f} ms ({rounds} rounds)")
+
+
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
         endpoint, uav_id, rate_hz, duration_s = sys.argv[2:6]
@@ -176,6 +213,7 @@ def main() -> int:
     args = parser.parse_args()
     bench_codec()
     bench_fetch()
+    bench_presence()
     bench_latency(args.agents, args.rate_hz, args.duration_s)
     return 0
 
