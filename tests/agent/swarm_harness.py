@@ -1,0 +1,208 @@
+"""A real local swarm for end-to-end tests: a router, simvehicles and swarm-agents as processes.
+
+Everything on loopback with ports the OS picked free; every process is stopped by its own
+handle. The test talks to the swarm through a real ``SwarmBus`` client and waits on
+conditions over the states it receives (a threading.Condition notified by the bus callback).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from agent.bus.payloads import OriginSetting, UavState, UavStats
+from agent.bus.session import SwarmBus
+
+HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's field; simvehicle lines up east of it
+READY_TIMEOUT_S = 120.0  # the machine may be loaded: generous
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _bin(name: str) -> str:
+    return str(Path(sys.executable).with_name(name))
+
+
+def _read_ready(proc: subprocess.Popen, pattern: str, count: int, timeout_s: float,
+                what: str) -> list[re.Match]:
+    """Lines matching ``pattern`` from proc's stdout (a reader thread, so a hung process
+    cannot block the test beyond ``timeout_s``)."""
+    found: list[re.Match] = []
+    done = threading.Event()
+
+    def reader() -> None:
+        for line in proc.stdout:
+            m = re.search(pattern, line)
+            if m:
+                found.append(m)
+                if len(found) >= count:
+                    break
+        done.set()
+
+    threading.Thread(target=reader, daemon=True).start()
+    if not done.wait(timeout_s) or len(found) < count:
+        raise AssertionError(f"{what} did not get ready within {timeout_s} s (rc={proc.poll()})")
+    return found
+
+
+class Swarm:
+    """N simulated vehicles (one simvehicle process) with one swarm-agent each."""
+
+    def __init__(self, n: int, tmp_path: Path, *, speedup: float, autopilot: str = "ardupilot",
+                 name: str = "e2e") -> None:
+        self.n = n
+        self.speedup = speedup
+        self.autopilot = autopilot
+        self.name = name
+        self.logs = tmp_path
+        self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        self.origin = HOME
+        self.urls: dict[int, str] = {}
+        self.agents: dict[int, subprocess.Popen] = {}
+        self._procs: list[subprocess.Popen] = []
+        self.router: subprocess.Popen | None = None
+        self.vehicles: subprocess.Popen | None = None
+        self.bus: SwarmBus | None = None
+        self._cond = threading.Condition()
+        self.latest: dict[int, UavState] = {}
+        self.stats: dict[int, UavStats] = {}
+        self.history: deque[tuple[float, UavState]] = deque(maxlen=200_000)
+
+    # --- processes -------------------------------------------------------------------
+
+    def _spawn(self, argv: list[str], log_name: str) -> subprocess.Popen:
+        err = open(self.logs / log_name, "a")
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        err.close()
+        self._procs.append(proc)
+        return proc
+
+    def start(self) -> "Swarm":
+        self.router = self._spawn([_bin("groundstation"), "router", "--listen", self.endpoint], "router.log")
+        _read_ready(self.router, r"^router ready on ", 1, READY_TIMEOUT_S, "router")
+        home = ",".join(repr(c) for c in self.origin)
+        self.vehicles = self._spawn(
+            [_bin("simvehicle"), "--count", str(self.n), "--listen", "udpin://127.0.0.1:0",
+             f"--home={home}", "--speedup", str(self.speedup), "--autopilot", self.autopilot,
+             "--seed", "1"], "simvehicle.log")
+        for m in _read_ready(self.vehicles, r"sysid=(\d+) url=(\S+)", self.n, READY_TIMEOUT_S, "simvehicle"):
+            self.urls[int(m.group(1))] = m.group(2)
+        self.bus = SwarmBus(self.endpoint, self.name).open()
+        self.bus.on_states(self._on_state)
+        self.bus.on_stats(self._on_stats)
+        for uav_id in sorted(self.urls):
+            self.start_agent(uav_id, wait=False)
+        for uav_id in sorted(self.urls):
+            self.wait_agent_ready(uav_id)
+        return self
+
+    def start_agent(self, uav_id: int, *, wait: bool = True) -> subprocess.Popen:
+        proc = self._spawn(
+            [_bin("swarm-agent"), "--id", str(uav_id), "--vehicle", self.urls[uav_id],
+             "--zenoh", self.endpoint, "--swarm", self.name, "--speedup", str(self.speedup)],
+            f"agent-{uav_id}.log")
+        self.agents[uav_id] = proc
+        if wait:
+            self.wait_agent_ready(uav_id)
+        return proc
+
+    def wait_agent_ready(self, uav_id: int) -> None:
+        _read_ready(self.agents[uav_id], rf"swarm-agent {uav_id} ready", 1, READY_TIMEOUT_S,
+                    f"agent {uav_id}")
+
+    def kill_agent(self, uav_id: int, sig: int = signal.SIGKILL) -> int:
+        proc = self.agents[uav_id]
+        proc.send_signal(sig)
+        return proc.wait(timeout=30)
+
+    def stop(self) -> None:
+        for proc in self.agents.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in self.agents.values():
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if self.bus is not None:
+            self.bus.close()
+        for proc in (self.vehicles, self.router):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        for proc in self._procs:
+            if proc.stdout is not None:
+                proc.stdout.close()
+
+    def agent_log(self, uav_id: int) -> str:
+        return (self.logs / f"agent-{uav_id}.log").read_text()
+
+    # --- bus side --------------------------------------------------------------------
+
+    def _on_state(self, state: UavState, recv_s: float) -> None:
+        with self._cond:
+            self.latest[state.id] = state
+            self.history.append((recv_s, state))
+            self._cond.notify_all()
+
+    def _on_stats(self, stats: UavStats, _recv_s: float) -> None:
+        with self._cond:
+            self.stats[stats.id] = stats
+            self._cond.notify_all()
+
+    def publish(self, obj) -> None:
+        self.bus.publish(obj)
+
+    def set_origin(self) -> None:
+        lat, lon, alt = self.origin
+        self.publish(OriginSetting(lat_deg=lat, lon_deg=lon, alt_m=alt))
+
+    def wait_for(self, predicate, timeout_s: float, what: str):
+        """Wait until ``predicate(latest_states, stats)`` is truthy; return its value."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                value = predicate(dict(self.latest), dict(self.stats))
+                if value:
+                    return value
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    summary = {i: (s.mode, s.flight_mode, np.round(s.pos_ned_m, 1).tolist())
+                               for i, s in sorted(self.latest.items())}
+                    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; "
+                                         f"latest states: {summary}")
+                self._cond.wait(min(remaining, 0.5))
+
+    def positions(self, ids=None, dim: int = 2) -> np.ndarray:
+        ids = sorted(self.latest) if ids is None else ids
+        with self._cond:
+            return np.array([self.latest[i].pos_ned_m[:dim] for i in ids])
+
+    def velocities(self, ids=None, dim: int = 2) -> np.ndarray:
+        ids = sorted(self.latest) if ids is None else ids
+        with self._cond:
+            return np.array([self.latest[i].vel_ned_mps[:dim] for i in ids])
+
+    def history_since(self, t0_s: float) -> list[tuple[float, UavState]]:
+        with self._cond:
+            return [(t, s) for t, s in self.history if t >= t0_s]
