@@ -13,7 +13,7 @@ names = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}", fullmatch=True)
 ids = st.integers(keys.MIN_UAV_ID, keys.MAX_UAV_ID)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(swarm=names, uav_id=ids, name=names, kind=st.sampled_from(keys.SETTING_KINDS))
 def test_builders_and_parser_round_trip(swarm, uav_id, name, kind):
     assert keys.parse_key(keys.state_key(swarm, uav_id)) == keys.ParsedKey(swarm, "state", uav_id=uav_id)

@@ -131,7 +131,7 @@ settings_ = st.one_of(
 payloads = st.one_of(states(), stats(), tracks, settings_)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(obj=payloads)
 def test_every_payload_round_trips(obj):
     key = p.key_for(S, obj)
@@ -299,7 +299,7 @@ def mutated_payloads(draw):
     return p.key_for(S, obj), json.dumps(msg).encode()
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(case=mutated_payloads())
 def test_fuzzed_payloads_decode_or_raise_payload_error(case):
     key, data = case
@@ -312,7 +312,7 @@ def test_fuzzed_payloads_decode_or_raise_payload_error(case):
     assert p.decode(key, p.encode(obj)) == obj
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(data=st.binary(max_size=200), kind=st.sampled_from(keys.SETTING_KINDS))
 def test_random_bytes_never_crash_decode(data, kind):
     for key in (STATE_KEY, keys.cmd_key(S, kind), keys.intruder_key(S, "x")):
