@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
                   f"logs in {sup.log_dir}", file=log, flush=True)
             bus = stack.enter_context(SwarmBus(net.zenoh_endpoint, args.swarm))
-            watchdog = _Watchdog(sup, log)
+            watchdog = _Watchdog(sup, log, {c.name for c in sup.children} - {recorder.name})
             if args.scenario:
                 return _fly(args, scenario, bus, n, run_dir, watchdog, recorder)
             return _status(args, scenario, bus, n, watchdog)
@@ -144,17 +144,21 @@ def run(args: argparse.Namespace) -> int:
 
 
 class _Watchdog:
-    """Restarts a process of the swarm that died, at most MAX_RESTARTS times each."""
+    """Restarts a process of the swarm (router, vehicle, agent) that died, at most
+    MAX_RESTARTS times each; the recorder is not restarted (its folder is taken)."""
 
-    def __init__(self, sup, log):
+    def __init__(self, sup, log, names: set[str]):
         self.sup = sup
         self.log = log
+        self.names = names
         self.restarts: dict[str, int] = {}
 
     def check(self, _watch=None) -> None:
         from groundstation.errors import GroundStationError
 
         for child in self.sup.exited():
+            if child.name not in self.names:
+                continue
             count = self.restarts.get(child.name, 0)
             if count >= MAX_RESTARTS:
                 raise GroundStationError(

@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO / "docker"
 BASE_IMAGE = "swarm-stack-base:bookworm"
 IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
-SPEEDUP = "4"
+SPEEDUP = "2"  # slow enough that 23 containers on 2 cores keep their control deadlines
 
 
 def _engine_problem() -> str | None:
@@ -71,7 +71,8 @@ def test_compose_flies_the_demo(image):
         json_lines = [line for line in logs.stdout.splitlines() if line.startswith("{")]
         assert json_lines, f"no summary from the ground station:\n{logs.stdout}\n{logs.stderr[-5000:]}"
         summary = json.loads(json_lines[-1])
-        assert waited.stdout.strip() == "0", f"ground station exited {waited.stdout}:\n{logs.stderr[-5000:]}"
+        assert waited.stdout.strip() == "0", (
+            f"ground station exited {waited.stdout}: {summary}\n{logs.stderr[-5000:]}")
         ps = sh(*compose, "ps", "--services", "--filter", "status=running", timeout_s=60, env=env)
         running = set(ps.stdout.split())
     finally:
