@@ -423,8 +423,8 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
 
     a3 = repulsion_direction(x, v, params, focal, other)[rows]
 
-    a1 = _without_component_against(a1, a3)
-    s = a3 + a1 + _without_component_against(_without_component_against(a2, a1), a3)
+    a2 = _without_component_against(_without_component_against(a2, a1), a3)
+    s = a3 + _without_component_against(a1, a3) + a2
     scale = params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0)
     u[rows] = s * scale
     return u
