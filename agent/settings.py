@@ -261,20 +261,26 @@ class SettingsApplier:
         except (SettingRejected, RouteError, MathsError) as exc:
             return self._reject(setting, str(exc), keep_pending=False)
         self._pending[kind] = setting
-        try:
-            cfg = self.config
-            for k in sorted(self._pending, key=lambda k: self._pending[k].revision):
-                cfg = _APPLY[k](cfg, self._pending[k])
-            cfg = check_config(cfg)
-        except (SettingRejected, RouteError, MathsError) as exc:
-            return self._reject(setting, str(exc), keep_pending=True)
-        self.config = cfg
-        self.running.update(self._pending)
-        applied = list(self._pending)
-        self._pending.clear()
-        self.applied += len(applied)
-        log.info("applied settings %s", ", ".join(f"{k}@{self.running[k].revision}" for k in applied))
-        return True
+        # Everything pending together first (a formation of 7 waiting for its topology of 7),
+        # then this setting alone, so one unsound pending setting never blocks sound ones.
+        reason = ""
+        for batch in (dict(self._pending), {kind: setting}):
+            try:
+                cfg = self.config
+                for k in sorted(batch, key=lambda k: batch[k].revision):
+                    cfg = _APPLY[k](cfg, batch[k])
+                cfg = check_config(cfg)
+            except (SettingRejected, RouteError, MathsError) as exc:
+                reason = str(exc)
+                continue
+            self.config = cfg
+            self.running.update(batch)
+            for k in batch:
+                self._pending.pop(k, None)
+            self.applied += len(batch)
+            log.info("applied settings %s", ", ".join(f"{k}@{batch[k].revision}" for k in batch))
+            return True
+        return self._reject(setting, reason, keep_pending=True)
 
     def _reject(self, setting: Setting, reason: str, *, keep_pending: bool) -> bool:
         if not keep_pending:

@@ -91,3 +91,11 @@ def test_links_route_and_gains_mapping():
 def test_check_config_without_formation_is_a_no_op():
     cfg = ControllerConfig(own_id=4)
     assert check_config(cfg) is cfg and not math.isnan(cfg.sigma_s)
+
+
+def test_an_unsound_pending_setting_does_not_block_sound_ones():
+    a = SettingsApplier(own_id=2)
+    a.offer(v_formation(1))
+    assert not a.offer(FlightSetting(revision=2, action="land", ids=[42]))
+    assert a.offer(GainsSetting(revision=3, k1=0.3, k2=0.35, sigma_s=0.5))
+    assert a.config.gains.k1 == 0.3 and a.config.flight is None and a.rejected == 1
