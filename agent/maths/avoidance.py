@@ -56,6 +56,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from agent.maths.errors import ParameterError
+from agent.maths.vectors import cap_length, unit
 
 TWO_PI = 2.0 * math.pi
 _GROUP_SPAN = 5.0 * TWO_PI  # room for three copies of [0, 2pi) plus an interval width
@@ -101,16 +102,6 @@ class AvoidanceParams:
             raise ParameterError(f"phi_a + phi_p + phi_n must be 1 with each in [0, 1], got {phis}")
 
 
-def _unit(vec: np.ndarray) -> np.ndarray:
-    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
-    return np.divide(vec, norm, out=np.zeros_like(vec), where=norm > 1e-12)
-
-
-def _cap_length(vec: np.ndarray, cap: float) -> np.ndarray:
-    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
-    return vec * np.minimum(1.0, cap / np.maximum(norm, 1e-300))
-
-
 def _side_vector(direction: np.ndarray) -> np.ndarray:
     """A fixed unit vector perpendicular to each direction: the horizontal +90 degree turn
     (north -> east), or north when the direction is vertical or zero."""
@@ -149,7 +140,7 @@ def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: floa
     rel = x[:, None, :] - pos[None, :, :]  # (N, M, dim) obstacle -> UAV
     dist = np.linalg.norm(rel, axis=2)
     rel_vel = vel[None, :, :] - (0.0 if v is None else np.asarray(v, dtype=float)[:, None, :])
-    heading = np.broadcast_to(_unit(rel_vel), rel.shape)
+    heading = np.broadcast_to(unit(rel_vel), rel.shape)
     side = _side_vector(heading)
     away = np.where(dist[..., None] > 1e-9, rel / np.maximum(dist, 1e-300)[..., None], side)
     along = np.sum(rel * heading, axis=2, keepdims=True)
@@ -159,7 +150,7 @@ def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: floa
     ahead = along > 0
     direction = np.where(ahead, lateral, away)
     within = (dist - radius[None, :]) < c_m
-    return _unit(np.sum(np.where(within[..., None], _unit(direction), 0.0), axis=1))
+    return unit(np.sum(np.where(within[..., None], unit(direction), 0.0), axis=1))
 
 
 def _circular_union(group: np.ndarray, lo: np.ndarray, width: np.ndarray, n_groups: int):
@@ -271,7 +262,7 @@ def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     use_y = np.abs(axis[:, 0]) > 0.9
     helper[~use_y, 0] = 1.0
     helper[use_y, 1] = 1.0
-    e1 = _unit(helper - np.sum(helper * axis, axis=1, keepdims=True) * axis)
+    e1 = unit(helper - np.sum(helper * axis, axis=1, keepdims=True) * axis)
     return e1, np.cross(axis, e1)
 
 
@@ -368,8 +359,8 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     away = np.where(dist_closest[close, None] > 1e-6, rel_closest[close],
                     x[focal[close]] - x[other[close]])
     push = np.zeros_like(x)
-    np.add.at(push, focal[close], _unit(away))
-    return _unit(push)
+    np.add.at(push, focal[close], unit(away))
+    return unit(push)
 
 
 def keep_clear(x, v, u_formation, params: AvoidanceParams) -> np.ndarray:
@@ -380,7 +371,7 @@ def keep_clear(x, v, u_formation, params: AvoidanceParams) -> np.ndarray:
     focal, other, _ = _sensed_pairs(x, np.arange(len(x)), params.sense_radius_m)
     a3 = repulsion_direction(x, v, params, focal, other)
     s = a3 + _without_component_against(
-        _cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
+        cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
     return s * (params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0))
 
 
@@ -404,22 +395,22 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
 
     w_rows = w[rows]
     n_nbrs = np.count_nonzero(w_rows, axis=1)
-    align = np.divide(w_rows @ _unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
+    align = np.divide(w_rows @ unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
     focal, other, _ = _sensed_pairs(x, rows, params.sense_radius_m)
     projection = projection_term(x, focal, other, params.body_radius_m)[rows]
     if noise is not None:
-        e = _unit(np.asarray(noise, dtype=float).reshape(n, dim)[rows])
+        e = unit(np.asarray(noise, dtype=float).reshape(n, dim)[rows])
     elif params.phi_n > 0:
         if rng is None:
             raise ParameterError("avoidance with phi_n > 0 needs an rng (or explicit noise)")
-        e = _unit(rng.standard_normal((len(rows), dim)))
+        e = unit(rng.standard_normal((len(rows), dim)))
     else:
         e = np.zeros((len(rows), dim))
-    heading = _unit(params.phi_a * align + params.phi_p * projection + params.phi_n * e)
+    heading = unit(params.phi_a * align + params.phi_p * projection + params.phi_n * e)
     v_rows = v[rows]
     speed = np.linalg.norm(v_rows, axis=1, keepdims=True)
-    a2 = _cap_length((speed * heading - v_rows) / (sigma * params.accel_mps2), 1.0)
+    a2 = cap_length((speed * heading - v_rows) / (sigma * params.accel_mps2), 1.0)
 
     a3 = repulsion_direction(x, v, params, focal, other)[rows]
 

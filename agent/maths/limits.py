@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.maths.errors import ParameterError
+from agent.maths.vectors import cap_length
 
 
 @dataclass(frozen=True)
@@ -38,11 +39,6 @@ class VehicleLimits:
             raise ParameterError(f"min_alt_m must be finite, got {self.min_alt_m!r}")
 
 
-def _cap_norm(vec: np.ndarray, cap: float) -> np.ndarray:
-    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
-    return vec * np.minimum(1.0, cap / np.maximum(norm, 1e-300))
-
-
 def clamp_velocity(v, v_cmd, sigma: float, limits: VehicleLimits | None, x=None) -> np.ndarray:
     """The velocity command v_cmd (N, dim) after the limits, given the current velocity v and
     (for the geofence and minimum altitude) the positions x. ``limits=None`` returns v_cmd."""
@@ -50,9 +46,9 @@ def clamp_velocity(v, v_cmd, sigma: float, limits: VehicleLimits | None, x=None)
     if limits is None:
         return v_cmd
     v = np.asarray(v, dtype=float)
-    out = v + _cap_norm(v_cmd - v, limits.max_accel_mps2 * sigma)
+    out = v + cap_length(v_cmd - v, limits.max_accel_mps2 * sigma)
     dim = out.shape[-1]
-    out[..., :2] = _cap_norm(out[..., :2], limits.max_speed_mps)
+    out[..., :2] = cap_length(out[..., :2], limits.max_speed_mps)
     if dim == 3:
         climb = limits.max_climb_mps if limits.max_climb_mps is not None else limits.max_speed_mps
         descent = limits.max_descent_mps if limits.max_descent_mps is not None else limits.max_speed_mps
