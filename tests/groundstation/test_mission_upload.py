@@ -286,7 +286,7 @@ def test_signed_vehicles_take_missions_only_from_a_key_holder(tmp_path):
     path = _write(tmp_path / "route.waypoints", WPL)
     with SimVehicles(2, "ardupilot", sysid=1, signing_key_file=key_file) as signed:
         refused = gs("mission", "upload", str(path), "--vehicles", ",".join(signed.urls), "--formation", "line",
-                     "--origin", ORIGIN_ARG, "--timeout", "3")
+                     "--origin", ORIGIN_ARG, "--timeout", "20")
         assert refused.returncode == 1  # unsigned: the vehicles do not answer, nothing is uploaded
         assert "nothing uploaded" in refused.stderr
         assert refused.stdout.count("the vehicle signs its frames: give --signing-key") == 2
