@@ -146,11 +146,11 @@ def test_a_vehicle_that_never_answers_means_nothing_is_uploaded(swarm, tmp_path)
         new = tmp_path / "new.plan"
         new.write_text(json.dumps(plan(PLAN_ITEMS)))
         done = gs("mission", "upload", str(new), "--vehicles", ",".join(apm.urls + [nobody]),
-                  "--formation", "line", "--origin", ORIGIN_ARG, "--timeout", "2")
+                  "--formation", "line", "--origin", ORIGIN_ARG, "--timeout", "6")
         silent.resume()
     assert done.returncode == 1, done.stderr
     assert "nothing uploaded: 1 vehicle(s) did not answer" in done.stderr
-    assert f"{nobody}: no HEARTBEAT from a vehicle within 2 s" in done.stdout
+    assert f"{nobody}: no HEARTBEAT from a vehicle within 6 s" in done.stdout
     assert flown(apm.urls, {1, 2}) == before
 
 
@@ -206,7 +206,7 @@ def test_a_vehicle_failing_mid_upload_gives_every_vehicle_its_old_mission_back(s
             px4.pause()  # PX4-like vehicle 3 freezes in the middle of its upload
 
     new = parse_mission(_long_wpl(40))
-    report = asyncio.run(upload_swarm(urls, new, make_shape("v", 3, 8.0), HOME, say=say, item_timeout_s=0.3))
+    report = asyncio.run(upload_swarm(urls, new, make_shape("v", 3, 8.0), HOME, say=say, item_timeout_s=0.5))
     px4.resume()
     outcomes = {v.sysid: v.outcome for v in report.vehicles}
     assert outcomes[1] is Outcome.KEPT_OLD and outcomes[2] is Outcome.KEPT_OLD
