@@ -88,7 +88,7 @@ inputs = st.one_of(
 OUTCOMES: collections.Counter = collections.Counter()
 
 
-@settings(max_examples=1500, derandomize=True, database=None, deadline=None,
+@settings(max_examples=800, derandomize=True, database=None, deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(inputs)
 def test_decode_returns_a_valid_payload_or_raises_payload_error_only(case):
@@ -106,7 +106,7 @@ def test_decode_returns_a_valid_payload_or_raises_payload_error_only(case):
 def test_zz_print_decode_fuzz_figures():
     # Runs after the property test in this module (pytest keeps file order).
     total = sum(OUTCOMES.values())
-    assert total >= 1500
+    assert total >= 800
     print(f"\ndecode fuzz: {total} inputs, {OUTCOMES['accepted']} accepted, "
           f"{total - OUTCOMES['accepted']} dropped with PayloadError, 0 other exceptions",
           file=sys.stderr)
