@@ -220,6 +220,7 @@ class PhaseResult:
     name: str
     ok: bool
     duration_s: float
+    waiting_for: tuple[int, ...] = ()  # UAVs that had not got there when time ran out
 
 
 class ScenarioRun:
@@ -257,6 +258,7 @@ class ScenarioRun:
         """Tick until ``done(states)`` holds or ``limit_s`` simulated seconds pass; with no
         ``done``, the phase is a hold that succeeds once its time has passed."""
         start = self.clock.now_s()
+        self._lacking: list[int] = []
         self.say(f"phase {name} started (limit {limit_s:.0f} s)")
         while True:
             self._tick()
@@ -265,13 +267,23 @@ class ScenarioRun:
                 result = PhaseResult(name, True, now - start)
                 break
             if now - start >= limit_s:
-                result = PhaseResult(name, done is None, now - start)
+                result = PhaseResult(name, done is None, now - start, tuple(self._lacking))
                 break
             self.watch.wait(TICK_WALL_S)
         self.phases.append(result)
         self.say(f"phase {name} {'done' if result.ok else 'TIMED OUT'} after "
-                 f"{result.duration_s:.1f} s")
+                 f"{result.duration_s:.1f} s"
+                 + (f", waiting for UAV(s) {list(result.waiting_for)}" if result.waiting_for else ""))
         return result
+
+    def _every_uav(self, test: Callable[[pl.UavState], bool]) -> Callable[[dict], bool]:
+        """A phase predicate: every UAV 1..n reports and passes ``test`` (the ones that do not
+        are kept, to be named if the phase times out)."""
+        def done(states: dict) -> bool:
+            self._lacking = [i for i in range(1, self.n + 1)
+                             if i not in states or not test(states[i])]
+            return not self._lacking
+        return done
 
     def _tick(self) -> None:
         now = self.clock.now_s()
@@ -327,17 +339,17 @@ class ScenarioRun:
         # acknowledgement (UavState.revisions); re-sent now and then for any that missed them
         sent = [self._send(s) for s in self.settings]
         resend = Every(RESEND_WALL_S, lambda: [self.bus.publish(s) for s in sent])
-        ok = ok and self._until("settings", limit_s, lambda st: resend() or (
-            len(st) >= n and all(st[i].revisions.get(s.KIND, -1) >= s.revision
-                                 for i in st for s in sent))).ok
+        acknowledged = self._every_uav(lambda st: all(
+            st.revisions.get(s.KIND, -1) >= s.revision for s in sent))
+        ok = ok and self._until("settings", limit_s,
+                                lambda st: resend() or acknowledged(st)).ok
         formation_time = reform_time = None
         if ok:
             # agents climb and hold; "start" then begins formation flight for all at once
             self._send(pl.FlightSetting(action="takeoff", alt_m=sc.takeoff_alt_m))
             watch.airborne = True
-            ok = self._until("takeoff", sc.durations.takeoff_s, lambda st: len(st) >= n and all(
-                s.armed and abs(-s.pos_ned_m[2] - sc.takeoff_alt_m) < ALT_TOLERANCE_M
-                for s in st.values())).ok
+            ok = self._until("takeoff", sc.durations.takeoff_s, self._every_uav(lambda s: (
+                s.armed and abs(-s.pos_ned_m[2] - sc.takeoff_alt_m) < ALT_TOLERANCE_M))).ok
         if ok:
             t_start = self.clock.now_s()
             self._send(pl.FlightSetting(action="start"))
@@ -371,8 +383,8 @@ class ScenarioRun:
             self.bus.clear_intruder(name)
         self._published_intruders = set()
         self._send(pl.FlightSetting(action="land"))
-        landed = self._until("land", sc.durations.land_s, lambda st: len(st) >= n and all(
-            not s.armed and -s.pos_ned_m[2] < LANDED_ALT_M for s in st.values())).ok
+        landed = self._until("land", sc.durations.land_s, self._every_uav(lambda s: (
+            not s.armed and -s.pos_ned_m[2] < LANDED_ALT_M))).ok
         watch.airborne = False
         avoided = bool(watch.avoided_by) and watch.intruder_collisions == 0
         result.update({
@@ -390,7 +402,8 @@ class ScenarioRun:
                 (s.loss_p for s in self.settings if isinstance(s, pl.LinksSetting)), 0.0),
                 **watch.link_loss()},
             "landed": landed,
-            "phases": {p.name: {"ok": p.ok, "duration_s": _round(p.duration_s)}
+            "phases": {p.name: {"ok": p.ok, "duration_s": _round(p.duration_s),
+                                **({"waiting_for": list(p.waiting_for)} if p.waiting_for else {})}
                        for p in self.phases},
             "sim_time_s": _round(self.clock.now_s()),
             "flight_wall_time_s": _round(time.monotonic() - wall0),
