@@ -195,14 +195,7 @@ class Supervisor:
 
     def stop_child(self, child: Child) -> int:
         """Stop one child (SIGTERM, then SIGKILL after the grace period); return its code."""
-        self._signal_group(child, signal.SIGTERM)
-        try:
-            child.popen.wait(self.grace_s)
-        except subprocess.TimeoutExpired:
-            self._signal_group(child, signal.SIGKILL)
-            child.popen.wait()
-        self._signal_group(child, signal.SIGKILL)  # grandchildren left in its group
-        child.join_reader(1.0)
+        self._terminate([child])
         return child.popen.returncode
 
     def restart(self, child: Child) -> Child:
@@ -216,21 +209,24 @@ class Supervisor:
 
         Returns each child's exit code (negative: killed by that signal).
         """
-        for child in self.children:
+        self._terminate(self.children)
+        self._write_manifest()
+        return {c.name: c.popen.returncode for c in self.children}
+
+    def _terminate(self, children: list[Child]) -> None:
+        for child in children:
             if child.alive():
                 self._signal_group(child, signal.SIGTERM)
         deadline = time.monotonic() + self.grace_s
-        for child in self.children:
+        for child in children:
             try:
                 child.popen.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 self._signal_group(child, signal.SIGKILL)
-        for child in self.children:
+        for child in children:
             child.popen.wait()
-            self._signal_group(child, signal.SIGKILL)
+            self._signal_group(child, signal.SIGKILL)  # grandchildren left in its group
             child.join_reader(1.0)
-        self._write_manifest()
-        return {c.name: c.popen.returncode for c in self.children}
 
     @staticmethod
     def _signal_group(child: Child, sig: signal.Signals) -> None:
