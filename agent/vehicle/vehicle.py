@@ -16,7 +16,9 @@ Lost link: when heartbeats stop for ``LINK_TIMEOUT_S`` the state says ``link_ali
 The vehicle keeps sending its own heartbeat (which is what makes a udpout vehicle answer
 again) and TCP/serial transports reconnect; when heartbeats come back (or the vehicle's
 boot time jumps back after a reboot) streams are requested again and the last mode the
-agent asked for is restored.
+agent asked for is restored. A mode change the agent did not command while the link was up
+(a pilot's switch, a ground station, a failsafe) wins: velocity control ends and nothing is
+restored over it.
 """
 
 from __future__ import annotations
@@ -345,8 +347,11 @@ class Vehicle:
             return
         self._heartbeat_wall = self._loop.time()
         self._armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
-        self._custom_mode = int(msg.custom_mode)
+        previous_mode, self._custom_mode = self._custom_mode, int(msg.custom_mode)
         self._system_status = int(msg.system_status)
+        if (self._link_alive and previous_mode is not None and previous_mode != self._custom_mode
+                and not self._mode_lock.locked()):
+            self._mode_changed_elsewhere(previous_mode)
         if not self._link_alive:
             self._link_alive = True
             if self._locked.done():
@@ -355,6 +360,16 @@ class Vehicle:
             else:
                 self._locked.set_result(None)
         self._notify()
+
+    def _mode_changed_elsewhere(self, previous_mode: int) -> None:
+        """A mode change the agent did not command (a pilot, a ground station, a failsafe):
+        it wins. Velocity control ends and no earlier mode is restored over it later."""
+        log.info("vehicle %d: mode %s -> %s, not commanded by the agent", self.sysid,
+                 self.autopilot.mode_name(previous_mode), self.mode)
+        self._wanted_mode = None
+        if self._velocity_control:
+            self._velocity_control = False
+            self._spawn(self._streamer.stop())
 
     def _on_global_position(self, msg) -> None:
         if not self._from_autopilot(msg):
@@ -545,28 +560,31 @@ class Vehicle:
         await self._set_mode(name)
 
     async def _set_mode(self, name: str) -> None:
+        async with self._mode_lock:  # mode changes seen meanwhile are ours, not "elsewhere"
+            await self._switch_mode(name)
+
+    async def _switch_mode(self, name: str) -> None:
         autopilot = self._require_autopilot()
-        async with self._mode_lock:
-            if self.mode == name:
+        if self.mode == name:
+            return
+        params = autopilot.do_set_mode_params(name)
+        for attempt in range(2):
+            try:
+                await self.commands.long(CMD_DO_SET_MODE, params)
+            except (CommandTimeout, CommandRejected) as exc:
+                if isinstance(exc, CommandRejected) and exc.result != MAV_RESULT_UNSUPPORTED:
+                    raise
+                # firmware without DO_SET_MODE: the legacy SET_MODE message, confirmed by heartbeat
+                self.link.send(self.link.mav.set_mode_encode(self.sysid, int(params[0]),
+                                                             autopilot.custom_mode(name)))
+            try:
+                await self.wait_for(lambda s: s.mode == name, self._wall(MODE_CONFIRM_S, MIN_CONFIRM_WALL_S),
+                                    f"mode {name}")
                 return
-            params = autopilot.do_set_mode_params(name)
-            for attempt in range(2):
-                try:
-                    await self.commands.long(CMD_DO_SET_MODE, params)
-                except (CommandTimeout, CommandRejected) as exc:
-                    if isinstance(exc, CommandRejected) and exc.result != MAV_RESULT_UNSUPPORTED:
-                        raise
-                    # firmware without DO_SET_MODE: the legacy SET_MODE message, confirmed by heartbeat
-                    self.link.send(self.link.mav.set_mode_encode(self.sysid, int(params[0]),
-                                                                 autopilot.custom_mode(name)))
-                try:
-                    await self.wait_for(lambda s: s.mode == name, self._wall(MODE_CONFIRM_S, MIN_CONFIRM_WALL_S),
-                                        f"mode {name}")
-                    return
-                except VehicleTimeout:
-                    if attempt == 1:
-                        raise CommandTimeout(f"vehicle {self.sysid}: mode stays {self.mode}, not {name}"
-                                             f"{self._statustext_hint()}") from None
+            except VehicleTimeout:
+                if attempt == 1:
+                    raise CommandTimeout(f"vehicle {self.sysid}: mode stays {self.mode}, not {name}"
+                                         f"{self._statustext_hint()}") from None
 
     def _require_autopilot(self) -> Autopilot:
         if self.autopilot is None:
@@ -682,15 +700,16 @@ class Vehicle:
 
     async def _enter_velocity_mode(self) -> None:
         autopilot = self._require_autopilot()
-        self._streamer.start()
-        prestream_wall_s = self._wall(autopilot.velocity_prestream_s)
-        if prestream_wall_s > 0:
-            # PX4 takes OFFBOARD only after setpoints have streamed a while: a rule about time.
-            await asyncio.sleep(self._streamer.period_s)
-            remaining = prestream_wall_s - self._streamer.streaming_for_s()
-            if remaining > 0:
-                await asyncio.sleep(remaining)
-        await self._set_mode(autopilot.velocity_mode)
+        async with self._mode_lock:  # the vehicle may still finish its takeoff meanwhile
+            self._streamer.start()
+            prestream_wall_s = self._wall(autopilot.velocity_prestream_s)
+            if prestream_wall_s > 0:
+                # PX4 takes OFFBOARD only after setpoints have streamed a while: a rule about time.
+                await asyncio.sleep(self._streamer.period_s)
+                remaining = prestream_wall_s - self._streamer.streaming_for_s()
+                if remaining > 0:
+                    await asyncio.sleep(remaining)
+            await self._switch_mode(autopilot.velocity_mode)
 
     async def _stop_velocity_control(self) -> None:
         self._velocity_control = False

@@ -22,6 +22,7 @@ from agent.vehicle import (
     Vehicle,
     swarm_position_ned,
 )
+from agent.vehicle.commands import CommandSender
 from tests.vehicle.mavpeer import free_udp_port
 from tests.vehicle.simproc import HOME, SimVehicleProcess
 
@@ -249,6 +250,34 @@ def test_hold_and_rtl(sim, autopilot):
             state = await vehicle.wait_for(lambda s: not s.armed, 90, "home and disarmed")
             assert np.linalg.norm(swarm_position_ned(state, HOME)[:2]) < 2.0
         finally:
+            await vehicle.close()
+
+    asyncio.run(run())
+
+
+def test_a_mode_change_from_elsewhere_ends_velocity_control(sim):
+    """A ground station (another client of the vehicle) switches to LOITER: the agent stops
+    streaming and does not put GUIDED back."""
+    proc = sim("ardupilot", speedup=SPEEDUP)
+
+    async def run():
+        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
+        gcs = MavlinkLink(_url(proc), source_system=255, source_component=190)
+        await gcs.open()
+        try:
+            await _fly_up(vehicle)
+            await vehicle.start_velocity_control()
+            gcs_commands = CommandSender(gcs, lambda: (vehicle.sysid, vehicle.compid))
+            await gcs_commands.long(176, (1, 5))  # DO_SET_MODE LOITER
+            await vehicle.wait_for(lambda s: s.mode == "LOITER", 10, "LOITER")
+            assert not vehicle.velocity_control
+            sent = vehicle.setpoints_sent
+            t0 = vehicle.state.position_stamp_s
+            await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + 4.0 / SPEEDUP, 20, "4 s")
+            assert vehicle.setpoints_sent == sent and vehicle.state.mode == "LOITER"
+            await vehicle.land()
+        finally:
+            await gcs.close()
             await vehicle.close()
 
     asyncio.run(run())
