@@ -173,8 +173,7 @@ def _parse_wpl(text: str, source: str) -> Mission:
                 where=f"{source}: {wheres[i]}",
             )
         )
-    home_item, rest = items[0], items[1:]
-    return Mission(items=tuple(rest), home=_home_of(home_item), source=source)
+    return Mission(items=tuple(items[1:]), home=_home_of(items[0]), source=source)
 
 
 def _home_of(item: MissionItem) -> tuple[float, float, float] | None:

@@ -12,11 +12,11 @@ import asyncio
 import sys
 from pathlib import Path
 
-HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
-
 from groundstation.command_options import (
     add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_keys,
 )
+
+HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
 
 DEFAULT_SPACING_M = 10.0
 
@@ -77,9 +77,9 @@ def _upload(args: argparse.Namespace) -> int:
 def _upload_with(args: argparse.Namespace, mission, bus) -> int:
     import numpy as np
 
-    from agent.maths.shapes import ShapeError, resolve_shape, rotate_heading
+    from agent.maths.shapes import ShapeError, load_shape, resolve_shape, rotate_heading
     from groundstation.errors import GroundStationError
-    from groundstation.mission_upload import upload_swarm
+    from groundstation.mission_upload import Outcome, upload_swarm
     from groundstation.missions import mission_speed_mps, offset_copy, route_setting
     from groundstation.vehicle_link import vehicle_urls
 
@@ -94,12 +94,18 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
         origin = mission.home
     else:
         raise GroundStationError("no swarm origin: give --origin LAT,LON,ALT (the mission has no home either)")
-    n = max(len(urls), 1)
+    n = max(len(urls), 1)  # UAV ids are 1..N (docs/architecture.md)
     if args.formation:
         try:
-            offsets = rotate_heading(resolve_shape(args.formation, n, args.spacing, 2), args.heading)
+            if args.formation.lower().endswith((".json", ".csv")):
+                offsets = load_shape(args.formation)  # 2-D or 3-D, one row per UAV id
+                if len(offsets) < n:
+                    raise ShapeError(f"{args.formation} has {len(offsets)} offsets for {n} vehicles")
+            else:
+                offsets = resolve_shape(args.formation, n, args.spacing, 2)
         except ShapeError as exc:
             raise GroundStationError(f"--formation: {exc}") from exc
+        offsets = rotate_heading(offsets, args.heading)
     elif "formation" in current:
         offsets = np.array(current["formation"].offsets_ned_m, dtype=float)
     elif n == 1:
@@ -123,7 +129,7 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
                                       signing_keys=signing_keys(args, len(urls))))
     for v in report.vehicles:
         line = f"vehicle {v.sysid if v.sysid is not None else '?'} {v.url}: {v.outcome.value}"
-        if v.outcome.value == "uploaded":
+        if v.outcome is Outcome.UPLOADED:
             line += f" ({v.items} items, verified)"
         if v.error:
             line += f": {v.error}"
