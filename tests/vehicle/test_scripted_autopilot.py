@@ -1,4 +1,6 @@
-"""Fallbacks for older firmware, against a scripted autopilot on a real UDP socket.
+"""Vehicle against scripted autopilots on real sockets: what simvehicle does not do.
+
+Older firmware (UDP) and ArduPilot SITL's TCP port, each a small script of MAVLink answers.
 
 The scripted autopilot refuses SET_MESSAGE_INTERVAL and DO_SET_MODE as UNSUPPORTED (as
 ArduPilot before 4.0 did) and only streams after REQUEST_DATA_STREAM; it changes mode on the
@@ -124,5 +126,75 @@ def test_heartbeats_of_other_kinds_of_system_are_not_taken_for_the_autopilot():
         finally:
             task.cancel()
             peer.close()
+
+    asyncio.run(run())
+
+
+class TcpArduCopter:
+    """ArduPilot SITL's TCP port, scripted: heartbeats and positions to whoever connects,
+    every command acknowledged."""
+
+    def __init__(self) -> None:
+        self.frames = Frames(sysid=SYSID)
+        self.server = None
+        self.connections = 0
+        self._writers: set = set()
+
+    async def start(self, port: int = 0) -> int:
+        self.server = await asyncio.start_server(self._serve, "127.0.0.1", port)
+        return self.server.sockets[0].getsockname()[1]
+
+    async def stop(self) -> None:
+        self.server.close()
+        for writer in list(self._writers):
+            writer.close()
+        await self.server.wait_closed()
+
+    async def _serve(self, reader, writer) -> None:
+        self.connections += 1
+        self._writers.add(writer)
+        parser = Frames(sysid=SYSID).mav
+        parser.robust_parsing = True
+        mav = self.frames.mav
+
+        async def talk():
+            boot_ms = 0
+            while True:
+                boot_ms += 50
+                writer.write(self.frames.pack(mav.heartbeat_encode(2, 3, 1, 4, 4)))
+                writer.write(self.frames.pack(mav.global_position_int_encode(
+                    boot_ms, -353632610, 1491652300, 584000, 0, 0, 0, 0, 0)))
+                await writer.drain()
+                await asyncio.sleep(0.05)
+
+        talker = asyncio.create_task(talk())
+        try:
+            while data := await reader.read(4096):
+                for msg in parser.parse_buffer(data) or []:
+                    if msg.get_type() == "COMMAND_LONG":
+                        writer.write(self.frames.pack(mav.command_ack_encode(msg.command, 0)))
+        except (ConnectionError, asyncio.CancelledError):
+            pass
+        finally:
+            talker.cancel()
+            self._writers.discard(writer)
+            writer.close()
+
+
+def test_tcp_vehicle_link_drops_and_comes_back():
+    async def run():
+        fc = TcpArduCopter()
+        port = await fc.start()
+        vehicle = await Vehicle.connect(f"tcp://127.0.0.1:{port}", timeout_s=10)
+        try:
+            await vehicle.wait_for(lambda s: s.has_position and s.mode == "GUIDED", 5, "telemetry")
+            await fc.stop()  # SITL goes away: the connection drops and nobody accepts
+            await vehicle.wait_for(lambda s: not s.link_alive, 10, "link lost")
+            await fc.start(port)  # back on the same port: the transport reconnects by itself
+            await vehicle.wait_for(lambda s: s.link_alive, 10, "link back")
+            assert fc.connections == 2 and vehicle.link.stats().reconnects == 1
+        finally:
+            await vehicle.close()
+            await fc.stop()
 
     asyncio.run(run())
