@@ -37,13 +37,14 @@ class NoSwarm(GroundStationError):
     """Nobody on the bus to run (or keep) a setting."""
 
 
-def add_swarm_options(p: argparse.ArgumentParser, *, force: bool = True) -> None:
+def add_swarm_options(p: argparse.ArgumentParser, *, force: bool = True, timeout: bool = True) -> None:
     """--zenoh, --swarm, --timeout, and --force for commands that send settings."""
     p.add_argument("--zenoh", default=DEFAULT_ENDPOINT, metavar="FILE|ENDPOINT",
                    help=f"the swarm's Zenoh router or a Zenoh config file (default {DEFAULT_ENDPOINT})")
     p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name (default: default)")
-    p.add_argument("--timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
-                   help=f"seconds to wait for every agent to apply it (default {ACK_TIMEOUT_S:g})")
+    if timeout:
+        p.add_argument("--timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
+                       help=f"seconds to wait for every agent to apply it (default {ACK_TIMEOUT_S:g})")
     if force:
         p.add_argument("--force", action="store_true",
                        help="send a setting even though the agents would refuse it or it is unstable")

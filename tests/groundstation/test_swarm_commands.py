@@ -128,3 +128,44 @@ def test_links_set_shows_in_the_agents_stats_and_clear_restores(swarm):
     r = gs(swarm, "links", "clear")
     assert r.returncode == 0, r.stderr
     assert "no injected loss" in r.stdout
+
+
+def test_injected_intruder_reaches_agents_and_vehicles(swarm):
+    import asyncio
+
+    import numpy as np
+
+    from groundstation.vehicle_link import VehicleLink
+
+    xs = swarm.positions(dim=3)
+    centre = xs.mean(axis=0)
+    start = centre + np.array([25.0, 0.0, 0.0])
+    seen_adsb = []
+
+    async def listen_while_injecting():
+        async with VehicleLink(swarm.urls[1]) as link:
+            await link.wait_heartbeat(30)
+            proc = await asyncio.create_subprocess_exec(
+                str(Path(sys.executable).with_name("groundstation")), "intruder", "inject",
+                "--from=" + ",".join(f"{c:.2f}" for c in start), "--velocity=-5,0,0",
+                "--duration", "10", "--radius", "1", "--name", "hawk", "--speedup", str(swarm.speedup),
+                "--vehicles", swarm.urls[1], "--zenoh", swarm.endpoint, "--swarm", swarm.name,
+                stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+            msg = await link.recv(lambda m: m.get_type() == "ADSB_VEHICLE", timeout_s=60)
+            seen_adsb.append(msg)
+            out, err = await asyncio.wait_for(proc.communicate(), 120)
+            return proc.returncode, out.decode(), err.decode()
+
+    rc, out, err = asyncio.run(listen_while_injecting())
+    assert rc == 0, err
+    assert "withdrawn" in out
+    assert seen_adsb and str(seen_adsb[0].callsign).rstrip("\0") == "hawk"
+    # The track crossed the formation: agents switched to avoidance on the way.
+    assert any(s.mode == "avoid" for _, s in list(swarm.history)), "no agent ever avoided the intruder"
+
+
+def test_bad_track_file_is_refused(swarm, tmp_path):
+    bad = tmp_path / "track.csv"
+    bad.write_text("t_s,north,east\n0,0,0\n0,5,5\n")
+    r = gs(swarm, "intruder", "inject", "--file", str(bad))
+    assert r.returncode == 2 and "increasing" in r.stderr
