@@ -122,8 +122,8 @@ async def upload_swarm(
 
         prepared = await asyncio.gather(*(prepare(l, r) for l, r in zip(links, report.vehicles)),
                                         return_exceptions=True)
-        failures = [(r, p) for r, p in zip(report.vehicles, prepared) if isinstance(p, BaseException)]
-        for (res, exc), link in zip(failures, [l for l, p in zip(links, prepared) if isinstance(p, BaseException)]):
+        failures = [(l, r, p) for l, r, p in zip(links, report.vehicles, prepared) if isinstance(p, BaseException)]
+        for link, res, exc in failures:
             res.error = _describe(exc)
             if link.peer_signs and not link.signing:
                 res.error += " (the vehicle signs its frames: give --signing-key)"
