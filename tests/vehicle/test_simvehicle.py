@@ -166,6 +166,31 @@ def test_streaming_keeps_velocity_control_alive_past_the_timeouts(sim, autopilot
     asyncio.run(run())
 
 
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_altitude_given_with_the_velocity_is_reached_and_held(sim, autopilot):
+    """PX4 takes it as local z (converted from AMSL through LOCAL_POSITION_NED's origin),
+    ArduCopter, which cannot mix z with x/y velocity, through a vertical-speed correction."""
+    proc = sim(autopilot, speedup=SPEEDUP)
+
+    async def run():
+        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
+        try:
+            await _fly_up(vehicle)
+            await vehicle.start_velocity_control()
+            target_alt_m = vehicle.state.alt_m + 4.0
+            vehicle.set_velocity_ned((1.0, 0.0, 0.0), alt_m=target_alt_m)
+            await vehicle.wait_for(lambda s: abs(s.alt_m - target_alt_m) < 0.3, 30, "target altitude")
+            t0 = vehicle.state.position_stamp_s
+            state = await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + 5.0 / SPEEDUP, 20, "5 s later")
+            assert state.alt_m == pytest.approx(target_alt_m, abs=0.3)
+            assert abs(state.vel_ned_mps[2]) < 0.2 and state.vel_ned_mps[0] == pytest.approx(1.0, abs=0.2)
+            await vehicle.land()
+        finally:
+            await vehicle.close()
+
+    asyncio.run(run())
+
+
 def test_px4_offboard_entered_only_after_setpoints_stream(sim):
     proc = sim("px4", speedup=SPEEDUP)
 
