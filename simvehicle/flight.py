@@ -136,25 +136,37 @@ class FlightController:
         return self.params.si("wp_speed_mps")
 
     def _apply_limits(self) -> None:
-        """Copy the speed and acceleration parameters into the fleet row."""
+        """Copy the speed and acceleration parameters into the fleet row.
+
+        Parameters are taken as a real autopilot would, but the physics needs positive limits
+        and a finite wind: out-of-range values are bounded here so that no PARAM_SET can make
+        the simulation diverge.
+        """
         f, i, p = self.fleet, self.row, self.params
-        f.max_up[i] = p.si("speed_up_mps")
-        f.max_down[i] = p.si("speed_down_mps")
-        f.accel_xy[i] = p.si("accel_xy_mps2")
-        f.accel_z[i] = p.si("accel_z_mps2")
-        f.tau[i] = p.si("velocity_time_constant_s")
+
+        def bounded(role: str, lo: float, hi: float) -> float:
+            value = p.si(role)
+            return min(max(value, lo), hi) if math.isfinite(value) else lo
+
+        f.max_up[i] = bounded("speed_up_mps", 0.1, 50.0)
+        f.max_down[i] = bounded("speed_down_mps", 0.1, 50.0)
+        f.accel_xy[i] = bounded("accel_xy_mps2", 0.1, 50.0)
+        f.accel_z[i] = bounded("accel_z_mps2", 0.1, 50.0)
+        f.tau[i] = bounded("velocity_time_constant_s", 0.05, 5.0)
+        max_xy = bounded("max_speed_xy_mps", 0.1, 50.0)
+        cruise = min(max(self._cruise_speed(), 0.1), 50.0)
         behaviour = self.mode.behaviour
         if behaviour in (Behaviour.AUTO, Behaviour.RTL):
-            f.max_xy[i] = min(self._cruise_speed(), p.si("max_speed_xy_mps"))
+            f.max_xy[i] = min(cruise, max_xy)
         elif behaviour is Behaviour.GUIDED and self._speed_override_mps is not None:
-            f.max_xy[i] = self._speed_override_mps
+            f.max_xy[i] = cruise
         else:
-            f.max_xy[i] = max(p.si("max_speed_xy_mps"), p.si("wp_speed_mps"))
-        wind = p.si("wind_speed_mps")
-        from_rad = math.radians(p.si("wind_from_deg"))
+            f.max_xy[i] = max(max_xy, cruise)
+        wind = bounded("wind_speed_mps", 0.0, 50.0)
+        from_rad = math.radians(bounded("wind_from_deg", -360.0, 360.0))
         # The wind blows *from* SIM_WIND_DIR, so it moves air towards the opposite bearing.
         f.wind_mean[i] = (-wind * math.cos(from_rad), -wind * math.sin(from_rad), 0.0)
-        f.wind_sigma[i] = max(0.0, p.si("wind_turbulence_mps"))
+        f.wind_sigma[i] = bounded("wind_turbulence_mps", 0.0, 20.0)
 
     def params_changed(self) -> None:
         self._apply_limits()

@@ -104,10 +104,20 @@ class Server:
         self.time_s += STEP_S
         t = self.time_s
         for v in self.vehicles:
-            v.control(t)
+            self._guarded(v, v.control, t)
         self.fleet.step(STEP_S)
         for v in self.vehicles:
-            v.publish(t)
+            self._guarded(v, v.publish, t)
+
+    @staticmethod
+    def _guarded(vehicle: SimVehicle, work, time_s: float) -> None:
+        # One vehicle's failure must not stop the others (or the process): count and log it.
+        try:
+            work(time_s)
+        except Exception:
+            vehicle.counters.step_errors += 1
+            if vehicle.counters.step_errors <= 3:
+                log.exception("vehicle %d: step failed", vehicle.sysid)
 
     @staticmethod
     def _drain(sock: socket.socket, vehicle: SimVehicle) -> None:

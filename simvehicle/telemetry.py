@@ -42,7 +42,7 @@ def _noisy_position(v: SimVehicle) -> tuple[np.ndarray, float, float, float]:
     """Fleet-frame position and (lat, lon, alt) as the GPS reports them (SIM_GPS_NOISE)."""
     pos = v.fleet.pos[v.row]
     lat, lon, alt = v.fleet.global_position(v.row)
-    sigma = v.params.si("gps_noise_m", 0.0)
+    sigma = min(v.params.si("gps_noise_m", 0.0), 100.0)
     if sigma > 0.0:
         noise = v.fleet.rng.normal(0.0, sigma, 3)
         pos = pos + noise

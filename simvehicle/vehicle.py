@@ -30,6 +30,7 @@ from simvehicle.fleet import Fleet
 from simvehicle.flight import FORCE_MAGIC, FlightController, Setpoint
 from simvehicle.mission_protocol import MissionProtocol
 from simvehicle.params import ParamStore, decode_value, encode_value
+from simvehicle.signing import VerifyingParser
 from simvehicle.streams import ADSB_DEFAULT_HZ, STREAMABLE, StreamSchedule
 
 M = mavlink2
@@ -55,6 +56,7 @@ class Counters:
     bad_signature: int = 0
     not_for_us: int = 0
     handler_errors: int = 0
+    step_errors: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -203,7 +205,7 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ intake
     def _new_parser(self):
-        parser = M.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT)
+        parser = VerifyingParser(None, srcSystem=self.sysid, srcComponent=COMPONENT)
         parser.robust_parsing = True
         if self._parser_signing is not None:
             parser.signing = self._parser_signing  # one replay window for all peers
