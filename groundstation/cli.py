@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "avoidance": "groundstation.commands.avoidance",
     "links": "groundstation.commands.links",
     "intruder": "groundstation.commands.intruder",
+    "status": "groundstation.commands.status",
     "arm": "groundstation.commands.flight",
     "takeoff": "groundstation.commands.flight",
     "start": "groundstation.commands.flight",

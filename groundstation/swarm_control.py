@@ -88,6 +88,11 @@ class SwarmControl:
             self.states[state.id] = state
             self._changed.notify_all()
 
+    def wait_states(self, timeout_s: float) -> None:
+        """Wait (up to ``timeout_s``) until every member has published a state."""
+        with self._changed:
+            self._changed.wait_for(lambda: self.members <= set(self.states), timeout_s)
+
     def require_members(self) -> None:
         if not self.members:
             raise NoSwarm(f"no agent is on swarm {self.bus.swarm!r}: nothing would run or keep "

@@ -169,3 +169,44 @@ def test_bad_track_file_is_refused(swarm, tmp_path):
     bad.write_text("t_s,north,east\n0,0,0\n0,5,5\n")
     r = gs(swarm, "intruder", "inject", "--file", str(bad))
     assert r.returncode == 2 and "increasing" in r.stderr
+
+
+def test_status_json_and_table_show_every_uav(swarm):
+    import json
+
+    r = gs(swarm, "status", "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert [u["id"] for u in doc["uavs"]] == list(range(1, N + 1))
+    assert all(u["autopilot"] == "ardupilot" and u["age_s"] < 10 for u in doc["uavs"])
+    assert doc["figures"]["reporting"] == N
+    assert doc["settings"]["formation"]["shape"] == "v"
+    r = gs(swarm, "status")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].split()[0] == "id" and len(lines) == N + 2
+    assert f"{N} reporting" in lines[-1]
+
+
+def test_status_watch_refreshes_until_interrupted(swarm):
+    import signal
+
+    exe = str(Path(sys.executable).with_name("groundstation"))
+    proc = subprocess.Popen([exe, "status", "--watch", "--zenoh", swarm.endpoint, "--swarm", swarm.name],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        tables = 0
+        for line in proc.stdout:
+            if line.startswith("(Ctrl-C to quit)"):
+                tables += 1
+                if tables == 2:
+                    break
+        assert tables == 2
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
