@@ -159,7 +159,6 @@ def test_streaming_keeps_velocity_control_alive_past_the_timeouts(sim, autopilot
             else:
                 state = await vehicle.wait_for(lambda s: abs(s.vel_ned_mps[0]) < 0.2, 10, "GUIDED timeout stop")
                 assert state.mode == "GUIDED"  # ArduCopter holds, still in GUIDED
-            await vehicle.land()
         finally:
             await vehicle.close()
 
@@ -184,7 +183,6 @@ def test_altitude_given_with_the_velocity_is_reached_and_held(sim, autopilot):
             state = await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + 5.0 / SPEEDUP, 20, "5 s later")
             assert state.alt_m == pytest.approx(target_alt_m, abs=0.3)
             assert abs(state.vel_ned_mps[2]) < 0.2 and state.vel_ned_mps[0] == pytest.approx(1.0, abs=0.2)
-            await vehicle.land()
         finally:
             await vehicle.close()
 
@@ -300,7 +298,6 @@ def test_a_mode_change_from_elsewhere_ends_velocity_control(sim):
             t0 = vehicle.state.position_stamp_s
             await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + 4.0 / SPEEDUP, 20, "4 s")
             assert vehicle.setpoints_sent == sent and vehicle.state.mode == "LOITER"
-            await vehicle.land()
         finally:
             await gcs.close()
             await vehicle.close()
