@@ -1,0 +1,179 @@
+"""`groundstation up` end to end with real processes: the demo's claims, Ctrl-C, and a demo
+under 30 % link loss with an agent SIGKILLed mid-flight. Processes are checked by the PIDs
+the launcher recorded (processes.json), never by name; ports are free loopback ones."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from tests.launcher.proctools import pid_gone, tcp_port_free, udp_port_free, wait_until
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
+
+SPEEDUP = "3"
+UP = (sys.executable, "-m", "groundstation.cli", "up")
+
+
+class Up:
+    """A running `groundstation up`, its stderr lines collected as they come."""
+
+    def __init__(self, tmp_path: Path, *args: str):
+        self.runs = tmp_path / "runs"
+        self.proc = subprocess.Popen([*UP, "--free-ports", "--runs-dir", str(self.runs), *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stderr:
+            with self._cond:
+                self.lines.append(line)
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_line(self, text: str, timeout_s: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: any(text in line for line in self.lines) or self.proc.poll() is not None,
+                timeout_s) and any(text in line for line in self.lines)
+
+    @property
+    def run_dir(self) -> Path:
+        (run_dir,) = self.runs.iterdir()
+        return run_dir
+
+    def processes(self) -> list[dict]:
+        return json.loads((self.run_dir / "processes.json").read_text())
+
+    def stderr(self) -> str:
+        return "".join(self.lines[-60:])
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self._reader.join(5)
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+def ports_of(processes: list[dict]) -> tuple[list[int], list[int]]:
+    """(UDP vehicle ports, TCP Zenoh ports) from the recorded command lines."""
+    udp, tcp = [], []
+    for p in processes:
+        argv = p["argv"]
+        if "--listen" in argv:
+            value = argv[argv.index("--listen") + 1]
+            port = int(value.rsplit(":", 1)[1])
+            (tcp if value.startswith("tcp/") else udp).append(port)
+    return udp, tcp
+
+
+def assert_all_gone(processes: list[dict]):
+    pids = [p["pid"] for p in processes]
+    assert wait_until(lambda: all(pid_gone(pid) for pid in pids), timeout_s=10), \
+        [p["name"] for p in processes if not pid_gone(p["pid"])]
+    udp, tcp = ports_of(processes)
+    assert udp and tcp
+    assert all(udp_port_free(p) for p in udp) and all(tcp_port_free(p) for p in tcp)
+
+
+def fly(tmp_path, *extra, during=None) -> tuple[dict, Up]:
+    up = Up(tmp_path, "--vehicles", "11", "--scenario", "demo", "--json", "--speedup", SPEEDUP,
+            *extra)
+    try:
+        if during is not None:
+            during(up)
+        out, _ = up.proc.communicate(timeout=360)
+        up._reader.join(5)
+        summary_lines = [line for line in out.splitlines() if line.startswith("{")]
+        assert summary_lines, f"no summary (exit {up.proc.returncode}):\n{up.stderr()}"
+        summary = json.loads(summary_lines[-1])
+        assert up.proc.returncode == 0, f"exit {up.proc.returncode}: {summary}\n{up.stderr()}"
+        return summary, up
+    finally:
+        up.close()
+
+
+def test_demo_meets_its_claims(kept_on_failure):
+    summary, up = fly(kept_on_failure)
+    assert summary["vehicles"] == 11 and Path(summary["run_dir"]) == up.run_dir.resolve()
+    assert summary["formed"] and summary["formation_time_s"] > 0
+    # the intruder came close enough for UAVs to switch to avoidance, and hit nobody
+    assert summary["intruder_avoided"] and summary["uavs_that_avoided"]
+    assert summary["min_intruder_distance_m"] >= summary["collision_distance_m"]
+    assert summary["reformed"] and summary["reform_time_s"] is not None
+    assert summary["landed"]
+    assert summary["collisions"] == 0
+    assert summary["min_separation_m"] >= summary["collision_distance_m"]
+    assert summary["link_loss"]["configured_p"] == 0.0
+    assert summary["ok"]
+    # what the run folder holds: logs of every process, the recording, figures
+    processes = up.processes()
+    names = {p["name"] for p in processes}
+    assert {"router", "recorder"} | {f"vehicle-{i}" for i in range(1, 12)} \
+        | {f"agent-{i}" for i in range(1, 12)} <= names
+    assert all((up.run_dir / p["log"]).stat().st_size > 0 for p in processes)
+    assert sorted(p.name for p in (up.run_dir / "recording").glob("uav-*.tlog")) == sorted(
+        f"uav-{i}.tlog" for i in range(1, 12))
+    assert summary["figures"] and all(Path(f).stat().st_size > 0 for f in summary["figures"])
+    assert json.loads((up.run_dir / "summary.json").read_text()) == summary
+    assert_all_gone(processes)
+
+
+def test_ctrl_c_stops_everything(tmp_path):
+    up = Up(tmp_path, "--vehicles", "3", "--speedup", "2")
+    try:
+        assert up.wait_line("swarm up", timeout_s=120), up.stderr()
+        processes = up.processes()
+        assert len(processes) == 1 + 3 + 3 + 1
+        assert all(not pid_gone(p["pid"]) for p in processes)
+        up.proc.send_signal(signal.SIGINT)
+        up.proc.wait(timeout=15)
+        assert up.proc.returncode == 130
+        assert_all_gone(processes)
+    finally:
+        up.close()
+
+
+def test_sigterm_stops_everything(tmp_path):
+    up = Up(tmp_path, "--vehicles", "2")
+    try:
+        assert up.wait_line("swarm up", timeout_s=120), up.stderr()
+        processes = up.processes()
+        up.proc.send_signal(signal.SIGTERM)
+        up.proc.wait(timeout=15)
+        assert up.proc.returncode == 143
+        assert_all_gone(processes)
+    finally:
+        up.close()
+
+
+def test_link_loss_and_a_killed_agent(kept_on_failure):
+    killed = {}
+
+    def kill_an_agent_once_formed(up: Up):
+        assert up.wait_line("phase hover started", timeout_s=300), up.stderr()
+        agent = next(p for p in up.processes() if p["name"] == "agent-4")
+        os.kill(agent["pid"], signal.SIGKILL)
+        killed["pid"] = agent["pid"]
+
+    summary, up = fly(kept_on_failure, "--link-loss", "0.3", during=kill_an_agent_once_formed)
+    assert summary["restarts"] == {"agent-4": 1}
+    assert summary["link_loss"]["configured_p"] == 0.3
+    assert 0.2 < summary["link_loss"]["measured_p"] < 0.4
+    assert summary["formed"] and summary["reformed"] and summary["collisions"] == 0
+    assert summary["landed"] and summary["ok"]
+    assert pid_gone(killed["pid"])
+    assert_all_gone(up.processes())
