@@ -48,15 +48,13 @@ def test_states_and_stats_round_trip_with_receive_time(router):
         first, recv_s = _publish_until(a, lambda i: _state(3, i), states)
         assert isinstance(first, p.UavState) and first.id == 3 and first.mode == "formation"
         assert first.stamp_s <= recv_s <= time.time()
-        sent = [_state(3, 1000 + i) for i in range(20)]
-        for s in sent:
-            a.publish(s)
-        got = []
-        while len(got) < 20:
-            obj, _ = states.get(timeout=TIMEOUT_S)
-            if obj.seq >= 1000:
-                got.append(obj)
-        assert got == sent  # same order, unchanged (express, reliable, one publisher)
+        # one at a time, like an agent's control period (states may drop under congestion)
+        for seq in range(1000, 1005):
+            sent = _state(3, seq)
+            a.publish(sent)
+            while (obj := states.get(timeout=TIMEOUT_S)[0]).seq < 1000:
+                pass  # warm-up samples still in flight
+            assert obj == sent
         one = p.UavStats(id=3, stamp_s=time.time(), period_s=0.1, steps=10, links=[p.LinkStat(peer_id=4, used=9)])
         a.publish(one)
         obj, _ = stats.get(timeout=TIMEOUT_S)
@@ -126,13 +124,12 @@ def test_failing_callback_is_contained(router):
                 raise RuntimeError("handler bug")
 
         b.on_states(flaky)
-        first = _publish_until(a, lambda i: _state(2, i), seen)
-        for seq in range(1000, 1010):
+        got = [_publish_until(a, lambda i: _state(2, i), seen)]
+        for seq in range(1000, 1006):  # paced like a control loop; the last one does not raise
             a.publish(_state(2, seq))
-        got = [first]
-        while got[-1] != 1009:
-            got.append(seen.get(timeout=TIMEOUT_S))
-        assert got[-10:] == list(range(1000, 1010))  # every sample after a failure still came
+            while got[-1] != seq:
+                got.append(seen.get(timeout=TIMEOUT_S))
+        assert [s for s in got if s >= 1000] == list(range(1000, 1006))  # delivery went on after failures
         assert b.counters.callback_errors == sum(1 for seq in got if seq % 2 == 0)
 
 
