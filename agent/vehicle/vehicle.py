@@ -113,7 +113,7 @@ class Vehicle:
         # latest telemetry (mutable; snapshots go out as VehicleState)
         self._position = None
         self._position_stamp_s = math.nan
-        self._position_wall = -math.inf
+        self._position_wall = -math.inf  # last GLOBAL_POSITION_INT, with or without a fix
         self._armed = False
         self._custom_mode: int | None = None
         self._system_status = 0
@@ -374,17 +374,19 @@ class Vehicle:
     def _on_global_position(self, msg) -> None:
         if not self._from_autopilot(msg):
             return
+        # The stream is alive even without a fix (0, 0): no reason to ask for it again.
+        self._position_wall = self._loop.time()
+        boot_ms = int(msg.time_boot_ms)
+        if boot_ms + 1000 < self._boot_ms and self._locked.done():
+            log.warning("vehicle %d: boot time went back (%d -> %d ms): it rebooted",
+                        self.sysid, self._boot_ms, boot_ms)
+            self._start_recovery()
+        self._boot_ms = boot_ms
         pos = position_from_global_position_int(msg)
         if pos is None:
             return
-        if pos.time_boot_ms + 1000 < self._boot_ms and self._locked.done():
-            log.warning("vehicle %d: boot time went back (%d -> %d ms): it rebooted",
-                        self.sysid, self._boot_ms, pos.time_boot_ms)
-            self._start_recovery()
-        self._boot_ms = pos.time_boot_ms
         self._position = pos
         self._position_stamp_s = time.time()
-        self._position_wall = self._loop.time()
         self._notify()
 
     def _on_local_position(self, msg) -> None:
@@ -522,7 +524,7 @@ class Vehicle:
             self._request_data_streams()
         asked_at = self._loop.time()
         try:
-            await self.wait_for(lambda s: self._position_wall > asked_at, self._wall(2.0, 1.0), "first position")
+            await self.wait_for(lambda s: self._position_wall > asked_at, self._wall(2.0, 1.0), "position stream")
         except VehicleTimeout:
             if interval_ok:
                 log.info("vehicle %d: no position after SET_MESSAGE_INTERVAL; trying REQUEST_DATA_STREAM",
