@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy import sparse
 
 from agent.maths import metrics
 from agent.maths.algorithm1 import Gains, Obstacles, control_step
@@ -35,6 +36,7 @@ from groundstation.errors import GroundStationError
 
 SCENARIOS = ("fixed", "switching", "intruder")
 DEFAULT_TOLERANCE_M = 0.1
+SPARSE_FROM_N = 64  # larger swarms step with a sparse W (same numbers, far fewer operations)
 
 
 class SimError(GroundStationError, ValueError):
@@ -162,6 +164,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
     n, dim = f.shape
     w = validate_adjacency(config.w, n)
     link_i, link_j = topology_edges(w).T if n > 1 else (np.zeros(0, int), np.zeros(0, int))
+    links_total = max(np.count_nonzero(w), 1)
+    w_run = sparse.csr_matrix(w) if n >= SPARSE_FROM_N else w
     rng = np.random.default_rng(config.seed)
     steps = int(config.steps)
 
@@ -202,8 +206,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         if w_of_slot is not None:
             w_t = np.asarray(w_of_slot(t), dtype=float)
         else:
-            w_t = masked_adjacency(config.links, w, link_i, link_j, t, x)
-        links_up[t] = np.count_nonzero(w_t) / max(np.count_nonzero(w), 1)
+            w_t = masked_adjacency(config.links, w_run, link_i, link_j, t, x)
+        links_up[t] = (w_t.count_nonzero() if sparse.issparse(w_t) else np.count_nonzero(w_t)) / links_total
         step = control_step(x, v, f, w_t, avoid, obstacles, config.gains, config.avoidance,
                             config.limits, config.sigma, rng)
         avoid = step.avoid

@@ -56,6 +56,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from agent.maths.errors import ParameterError
+from agent.maths.formation import as_adjacency
 from agent.maths.vectors import cap_length, unit
 
 TWO_PI = 2.0 * math.pi
@@ -384,7 +385,7 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     control period over which a_i2 turns the velocity."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
+    w = as_adjacency(w)
     n, dim = x.shape
     rows = np.arange(n) if rows is None else np.asarray(rows, dtype=int).reshape(-1)
     u = np.zeros((n, dim))
@@ -394,7 +395,7 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     a1 = escape_direction(x[rows], obstacle_pos, obstacle_vel, obstacle_radius_m, params.c_m, v[rows])
 
     w_rows = w[rows]
-    n_nbrs = np.count_nonzero(w_rows, axis=1)
+    n_nbrs = np.asarray((w_rows != 0).sum(axis=1)).reshape(-1)
     align = np.divide(w_rows @ unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
     focal, other, _ = _sensed_pairs(x, rows, params.sense_radius_m)

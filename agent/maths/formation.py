@@ -11,20 +11,30 @@ Laplacian L = D - W. W may change each slot (12): pass W(t).
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
 
-def _laplacian_times(w: np.ndarray, y: np.ndarray) -> np.ndarray:
-    # L y = D y - W y without forming L (W may be a fresh W(t) every slot)
-    return w.sum(axis=1)[:, None] * y - w @ y
+def as_adjacency(w):
+    """W as a float array, or unchanged if it is a scipy.sparse matrix (large swarms: a dense
+    1000 x 1000 product costs 200 times a sparse one with a few links per UAV)."""
+    return w if sparse.issparse(w) else np.asarray(w, dtype=float)
+
+
+def degrees(w) -> np.ndarray:
+    """Row sums d_i of W (dense or sparse)."""
+    return np.asarray(w.sum(axis=1), dtype=float).reshape(-1)
 
 
 def formation_input(x, v, f, w, k1: float, k2: float) -> np.ndarray:
     """Control inputs u (N, dim) of (3)/(12) for positions x, velocities v, offsets f (N, dim)
-    and adjacency W (N, N)."""
+    and adjacency W (N, N), dense or scipy.sparse."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
-    return -k1 * _laplacian_times(w, x - np.asarray(f, dtype=float)) - k2 * _laplacian_times(w, v)
+    w = as_adjacency(w)
+    # L y = D y - W y without forming L (W may be a fresh W(t) every slot)
+    deg = degrees(w)[:, None]
+    e = x - np.asarray(f, dtype=float)
+    return -k1 * (deg * e - w @ e) - k2 * (deg * v - w @ v)
 
 
 def double_integrator_step(x, v, u, sigma: float) -> tuple[np.ndarray, np.ndarray]:

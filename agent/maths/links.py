@@ -30,6 +30,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from scipy import sparse
 
 from agent.maths.errors import ParameterError
 
@@ -192,9 +193,9 @@ def link_mask(profile: LinkProfile, w, slot: int, positions=None) -> np.ndarray:
     return masked_adjacency(profile, w, i, j, slot, positions)
 
 
-def masked_adjacency(profile: LinkProfile, w, i, j, slot: int, positions=None) -> np.ndarray:
-    """:func:`link_mask` with W's links (i < j) given, so a loop over slots finds them once."""
-    w = np.asarray(w, dtype=float)
+def masked_adjacency(profile: LinkProfile, w, i, j, slot: int, positions=None):
+    """:func:`link_mask` with W's links (i < j) given, so a loop over slots finds them once.
+    A scipy.sparse W gives a sparse W(t)."""
     if profile.is_perfect:
         return w
     distance = None
@@ -202,8 +203,13 @@ def masked_adjacency(profile: LinkProfile, w, i, j, slot: int, positions=None) -
         pos = np.asarray(positions, dtype=float)
         distance = np.linalg.norm(pos[i] - pos[j], axis=1)
     up = links_up(profile, i + 1, j + 1, slot, distance)
-    out = np.zeros_like(w)
     iu, ju = i[up], j[up]
+    if sparse.issparse(w):
+        weight = np.asarray(w[iu, ju]).reshape(-1)
+        return sparse.csr_matrix((np.concatenate([weight, weight]),
+                                  (np.concatenate([iu, ju]), np.concatenate([ju, iu]))), shape=w.shape)
+    w = np.asarray(w, dtype=float)
+    out = np.zeros_like(w)
     out[iu, ju] = w[iu, ju]
     out[ju, iu] = w[ju, iu]
     return out

@@ -34,3 +34,25 @@ def test_double_integrator_is_equation_1():
     x, v, u = np.ones((2, 2)), np.full((2, 2), 2.0), np.full((2, 2), -4.0)
     x1, v1 = double_integrator_step(x, v, u, 0.5)
     assert np.allclose(x1, 2.0) and np.allclose(v1, 0.0)
+
+
+def test_sparse_and_dense_adjacency_give_the_same_inputs():
+    from scipy import sparse
+
+    from agent.maths.avoidance import AvoidanceParams, avoidance_input
+    from agent.maths.links import LinkProfile, masked_adjacency
+    from agent.maths.shapes import make_shape
+    from agent.maths.topology import edges
+
+    rng = np.random.default_rng(7)
+    f = make_shape("grid", 90, 4.0)
+    w = make_topology("knn", 90, positions=f, k=4)
+    ws = sparse.csr_matrix(w)
+    x, v = f + rng.normal(size=f.shape), rng.normal(size=f.shape)
+    assert np.allclose(formation_input(x, v, f, ws, 0.3, 0.5), formation_input(x, v, f, w, 0.3, 0.5))
+    noise = rng.normal(size=f.shape)
+    args = (np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]]), 1.0, AvoidanceParams(), None)
+    assert np.allclose(avoidance_input(x, v, ws, *args, noise=noise), avoidance_input(x, v, w, *args, noise=noise))
+    i, j = edges(w).T
+    profile = LinkProfile(loss_p=0.3, seed=1)
+    assert np.array_equal(masked_adjacency(profile, ws, i, j, 4).toarray(), masked_adjacency(profile, w, i, j, 4))
