@@ -222,3 +222,51 @@ def test_signing_key_files_raw_or_hex(tmp_path):
         load_signing_key(tmp_path / "bad.key")
     with pytest.raises(VehicleError, match="cannot read"):
         load_signing_key(tmp_path / "missing.key")
+
+
+def test_fuzzed_datagrams_never_stop_the_link():
+    """Seeded random bytes and mutated valid frames (flipped bytes, cut, spliced): the link
+    counts them and still delivers the next valid frame."""
+    import random
+
+    async def run():
+        rng = random.Random(4)
+        peer = await UdpPeer.open()
+        link = MavlinkLink(f"udpout://127.0.0.1:{peer.port}", signing_key=None)
+        got = _collect(link, "GLOBAL_POSITION_INT")
+        await link.open()
+        try:
+            link.send(link.mav.heartbeat_encode(18, 8, 0, 0, 4))
+            await peer.wait_for("HEARTBEAT")
+            addr = peer.addrs[0]
+            frames = Frames(sysid=1)
+            valid = frames.pack(frames.mav.global_position_int_encode(1, 2, 3, 4, 5, 6, 7, 8, 9))
+            for i in range(400):
+                kind = rng.randrange(4)
+                if kind == 0:
+                    data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+                elif kind == 1:
+                    data = bytearray(valid)
+                    for _ in range(rng.randrange(1, 4)):
+                        data[rng.randrange(len(data))] = rng.randrange(256)
+                elif kind == 2:
+                    data = valid[: rng.randrange(1, len(valid))]
+                else:
+                    data = valid[rng.randrange(1, len(valid)):] + valid[: rng.randrange(1, len(valid))]
+                peer.transport.sendto(bytes(data), addr)
+                if i % 25 == 0:
+                    await asyncio.sleep(0.005)  # let the receiver drain: a full socket drops datagrams
+            before = len(got)
+
+            async def resend_until_heard():  # as telemetry streams are
+                while len(got) == before:
+                    peer.transport.sendto(valid, addr)
+                    await asyncio.sleep(0.05)
+            await asyncio.wait_for(resend_until_heard(), 5)
+            assert got[-1].lat == 2 and got[-1].hdg == 9
+            assert link.stats().bad_frames > 100
+        finally:
+            await link.close()
+            peer.close()
+
+    asyncio.run(run())
