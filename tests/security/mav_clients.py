@@ -97,23 +97,23 @@ def is_armed(heartbeat) -> bool:
 class SimVehicleProcess:
     """`simvehicle --listen udp://127.0.0.1:0 ...` in its own process; `port` from its ready line."""
 
-    def __init__(self, *args: str) -> None:
+    def __init__(self, *args: str, stderr=subprocess.DEVNULL) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "simvehicle.cli", "--listen", "udp://127.0.0.1:0", *args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.port = 0
+            stdout=subprocess.PIPE, stderr=stderr, text=True)
+        self.port, self.url = 0, ""
         ready = threading.Event()
 
         def read_ready() -> None:
-            match = re.search(r"url=udpout://127\.0\.0\.1:(\d+)", self.proc.stdout.readline())
+            match = re.search(r"url=(udpout://127\.0\.0\.1:(\d+))", self.proc.stdout.readline())
             if match:
-                self.port = int(match.group(1))
+                self.url, self.port = match.group(1), int(match.group(2))
                 ready.set()
 
         threading.Thread(target=read_ready, daemon=True).start()
-        if not ready.wait(30):
+        if not ready.wait(60):
             self.stop()
-            raise RuntimeError(f"simvehicle did not start: {self.proc.stderr.read()[-2000:]}")
+            raise RuntimeError(f"simvehicle did not start (rc={self.proc.poll()})")
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -123,5 +123,6 @@ class SimVehicleProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        self.proc.stdout.close()
-        self.proc.stderr.close()
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()

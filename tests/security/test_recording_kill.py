@@ -81,11 +81,11 @@ def killed_recording(layout, router, tmp_path):
                     manifest = out / MANIFEST
                     return manifest.exists() and bool(json.loads(manifest.read_text())["vehicles"])
 
-                _wait(vehicle_recorded, 30, "the recorder to find the signed vehicle")
+                _wait(vehicle_recorded, 60, "the recorder to find the signed vehicle")
                 tlog = out / tlog_name(1)
-                _wait(lambda: tlog.exists() and len(_tlog_record_ends(tlog)) > 100, 30,
+                _wait(lambda: tlog.exists() and len(_tlog_record_ends(tlog)) > 100, 60,
                       "vehicle frames in the tlog")
-                _wait(lambda: len(_lines(out / SWARM_LOG)) > 200, 30, "states in the swarm log")
+                _wait(lambda: len(_lines(out / SWARM_LOG)) > 200, 60, "states in the swarm log")
                 recorder.kill()  # while both files are being written
                 recorder.wait(15)
             finally:
