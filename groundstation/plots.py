@@ -144,14 +144,17 @@ def plot_aggregation(path, time_s, aggregation, avoid=None, title="Aggregation c
 
 def plot_formation_error(path, time_s, formation_error, predicted_radius=None, sigma=None,
                          tolerance_m=None, title="Formation error") -> Path:
-    """The formation error on a log scale, with the slope radius^t the spectral analysis
-    predicts (anchored at the end of the run) and the convergence tolerance."""
+    """The formation error on a log scale, with the envelope radius^t the spectral analysis
+    predicts (anchored near the end of the run) and the convergence tolerance."""
     err = np.asarray(formation_error, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ax.semilogy(time_s, np.maximum(err, 1e-12), color="k", lw=1, label="simulated")
     if predicted_radius is not None and sigma and 0 < predicted_radius < 1 and err[-1] > 0:
         steps = np.asarray(time_s) / sigma
-        ref = err[-1] * predicted_radius ** (steps - steps[-1])
+        # anchored at the peak of the last tenth of the run: the error oscillates under its envelope
+        tail = max(len(err) // 10, 1)
+        k = len(err) - tail + int(np.argmax(err[-tail:]))
+        ref = err[k] * predicted_radius ** (steps - steps[k])
         ax.semilogy(time_s, ref, ls="--", color="tab:green", lw=1,
                     label=f"spectral radius {predicted_radius:.4f}^t")
         ax.set_ylim(max(err.min(), 1e-12) / 3, err.max() * 3)

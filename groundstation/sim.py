@@ -324,9 +324,11 @@ def write_run(result: SimResult, out_dir) -> list[Path]:
                                            title=f"Formation process over {label}"))
     written.append(plots.plot_velocities(out / "velocities.png", result.time_s, result.velocities,
                                          title=f"Velocities over {label}"))
+    # the fixed graph's radius predicts the decay only when no link ever fails
     written.append(plots.plot_formation_error(out / "formation_error.png", result.time_s,
-                                              result.formation_error, radius, cfg.sigma,
-                                              cfg.tolerance_m))
+                                              result.formation_error,
+                                              radius if cfg.links.is_perfect else None,
+                                              cfg.sigma, cfg.tolerance_m))
     written.append(plots.plot_aggregation(out / "aggregation.png", result.time_s,
                                           result.aggregation, result.avoid))
     if cfg.intruders:
