@@ -18,7 +18,8 @@ fatal.
 The session is closed by ``close()`` / leaving the ``with`` block, at interpreter exit, and,
 inside a ``with`` block in the main thread, on SIGTERM (turned into ``SystemExit(143)`` so that
 ``with`` blocks unwind; SIGINT already raises KeyboardInterrupt). A process that keeps a
-callback subscriber and exits without closing its session would hang forever.
+callback subscriber and exits without closing its session would hang forever, so buses still
+open at interpreter exit are closed from threading's exit hook.
 """
 
 from __future__ import annotations
