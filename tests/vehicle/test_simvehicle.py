@@ -113,6 +113,7 @@ def test_takeoff_velocity_control_and_land(sim, autopilot):
             start = swarm_position_ned(vehicle.state, HOME)
             hold_alt_m = vehicle.state.alt_m
             vehicle.set_velocity_ned((2.0, -1.0, 0.0), alt_m=hold_alt_m)
+            assert vehicle.setpoint.vel_ned_mps == (2.0, -1.0, 0.0) and vehicle.setpoint.alt_m == hold_alt_m
             state = await vehicle.wait_for(
                 lambda s: swarm_position_ned(s, HOME)[0] - start[0] > 15.0, 30, "15 m north")
             moved = swarm_position_ned(state, HOME) - start

@@ -40,8 +40,8 @@ STREAMS: tuple[StreamRequest, ...] = (
     StreamRequest(32, 10.0),  # LOCAL_POSITION_NED: only to turn an AMSL altitude into local z
     StreamRequest(1, 2.0),  # SYS_STATUS: pre-arm health
     StreamRequest(245, 2.0),  # EXTENDED_SYS_STATE: landed state
-    StreamRequest(24, 1.0, essential=False),  # GPS_RAW_INT
     StreamRequest(242, 0.5, essential=False),  # HOME_POSITION
+    StreamRequest(246, 5.0, essential=False),  # ADSB_VEHICLE: ArduPilot's SRx_ADSB may be low
 )
 # REQUEST_DATA_STREAM fallback for firmware without SET_MESSAGE_INTERVAL: (stream id, Hz)
 DATA_STREAMS: tuple[tuple[int, float], ...] = ((6, 20.0), (2, 2.0), (10, 4.0), (12, 2.0))
