@@ -19,7 +19,7 @@ import pytest
 from agent.maths.shapes import make_shape
 from groundstation.mission_protocol import differences, flown_items
 from groundstation.mission_upload import Outcome, upload_swarm
-from groundstation.missions import MissionItem, offset_copy, parse_mission
+from groundstation.missions import MissionItem, load_mission, offset_copy, parse_mission
 from tests.groundstation.simvehicles import HOME, SimVehicles
 from tests.groundstation.test_mission_files import PLAN_ITEMS, WPL, plan
 
@@ -105,10 +105,11 @@ def test_mission_file_reaches_every_vehicle_as_its_offset_copy(swarm, tmp_path, 
     assert differences(expected[3], list(parse_mission(down.stdout).items)) == []
 
 
-def _upload_ok(path, urls, *extra) -> None:
-    done = gs("mission", "upload", str(path), "--vehicles", ",".join(urls), "--formation", "line",
-              "--spacing", "6", "--origin", ORIGIN_ARG, *extra)
-    assert done.returncode == 0, done.stderr
+def _upload_ok(path, urls) -> None:
+    """The mission a test starts from, in a line 6 m apart (in-process: the CLI is tested above)."""
+    report = asyncio.run(upload_swarm(urls, load_mission(path), make_shape("line", len(urls), 6.0), HOME,
+                                      say=lambda _text: None))
+    assert report.exit_code == 0, [v.error for v in report.vehicles]
 
 
 def test_malformed_file_is_refused_naming_the_line_and_nothing_is_uploaded(swarm, tmp_path):
