@@ -82,7 +82,7 @@ POSITION_STALE_S = 3.0  # heartbeats but no position this long: ask for the stre
 ADSB_EXPIRE_S = 10.0
 MODE_CONFIRM_S = 3.0
 ARM_RETRY_PERIOD_S = 1.0
-RESTORE_TIMEOUT_S = 15.0  # a rebooted vehicle takes a few seconds before it accepts modes
+READY_TIMEOUT_S = 15.0  # a fresh vehicle refuses arming and position modes for a few seconds
 DEFAULT_SETPOINT_RATE_HZ = 20.0
 # wall-second floors so that high speedups do not turn scheduling jitter into failures
 MIN_LINK_TIMEOUT_WALL_S = 2.0
@@ -497,9 +497,9 @@ class Vehicle:
         log.info("vehicle %d: restoring mode %s (now %s)", self.sysid, wanted, self.mode)
         try:
             if self._velocity_control:
-                await self._until_accepted(self._enter_velocity_mode, RESTORE_TIMEOUT_S, wanted)
+                await self._until_accepted(self._enter_velocity_mode, READY_TIMEOUT_S, wanted)
             else:
-                await self._until_accepted(lambda: self._set_mode(wanted), RESTORE_TIMEOUT_S, wanted)
+                await self._until_accepted(lambda: self._set_mode(wanted), READY_TIMEOUT_S, wanted)
         except VehicleError as exc:
             log.warning("vehicle %d: could not restore mode %s: %s", self.sysid, wanted, exc)
 
@@ -595,7 +595,7 @@ class Vehicle:
 
     # ------------------------------------------------------------------ arming --
 
-    async def arm(self, *, timeout_s: float = 15.0) -> None:
+    async def arm(self, *, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Arm, retrying while the vehicle refuses (pre-arm checks still running) for up to
         ``timeout_s`` vehicle seconds; returns once the HEARTBEAT says armed."""
         if self._armed:
@@ -633,7 +633,8 @@ class Vehicle:
         await self._stop_velocity_control()
         self._wanted_mode = None  # the autopilot's own takeoff sequence decides the modes now
         if autopilot.takeoff_mode is not None:
-            await self._until_accepted(lambda: self._set_mode(autopilot.takeoff_mode), 15.0, autopilot.takeoff_mode)
+            await self._until_accepted(lambda: self._set_mode(autopilot.takeoff_mode), READY_TIMEOUT_S,
+                                      autopilot.takeoff_mode)
         if not self._armed:
             pre_arm = autopilot.pre_arm_mode(self.mode)
             if pre_arm is not None:

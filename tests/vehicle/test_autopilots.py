@@ -83,8 +83,9 @@ def test_takeoff_altitude_datum():
     assert math.isnan(PX4.takeoff_param7(10.0, None))  # MIS_TAKEOFF_ALT decides
 
 
-def test_pre_arm_mode_only_for_px4_offboard():
+def test_px4_arms_for_takeoff_from_hold():
     assert PX4.pre_arm_mode("OFFBOARD") == "AUTO.LOITER"
+    assert PX4.pre_arm_mode("AUTO.RTL") == "AUTO.LOITER"
     assert PX4.pre_arm_mode("AUTO.LOITER") is None
     assert ARDUPILOT.pre_arm_mode("GUIDED") is None
 

@@ -92,7 +92,9 @@ class PX4(Autopilot):
         return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub))
 
     def pre_arm_mode(self, current_mode: str) -> str | None:
-        return "AUTO.LOITER" if current_mode == "OFFBOARD" else None
+        # Arm for a takeoff from Hold, as MAVSDK does: arming fails in OFFBOARD without a
+        # stream, and after a disarm PX4 may sit in whatever mode it flew last.
+        return None if current_mode in ("AUTO.LOITER", "AUTO.TAKEOFF") else "AUTO.LOITER"
 
     def takeoff_param7(self, relative_alt_m: float, home_alt_amsl_m: float | None) -> float:
         if home_alt_amsl_m is None:
