@@ -245,6 +245,14 @@ class IntruderScenario:
     intruder_radius_m: float = 1.0
     cross_fraction: float = 0.25  # when (share of the run) the intruder crosses the path
 
+    def __post_init__(self) -> None:
+        for name in ("cruise_mps", "intruder_speed_mps", "intruder_radius_m", "cross_fraction"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise SimError(f"intruder scenario {name} must be a number >= 0, got {value!r}")
+        if self.intruder_speed_mps <= 0:
+            raise SimError("the intruder must move (intruder_speed_mps > 0)")
+
 
 def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float, gains: Gains,
                  steps: int, seed: int, links: LinkProfile | None = None,

@@ -17,7 +17,7 @@ now or within the look-ahead (see agent.maths.avoidance), runs (17), whose a_i3 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -75,8 +75,8 @@ class StepResult:
     v_cmd: np.ndarray  # (N, dim) commanded velocity v(t+1), after the limits
     u: np.ndarray  # (N, dim) controller output u(t) before the limits
     avoid: np.ndarray  # (N,) bool, True where the avoidance controller ran
-    obstacle_dist_m: np.ndarray = field(default=None)  # (N,) to the nearest obstacle surface
-    crowded: np.ndarray = field(default=None)  # (N,) bool, another UAV inside c0 (now or soon)
+    obstacle_dist_m: np.ndarray  # (N,) to the nearest obstacle surface (inf without obstacles)
+    crowded: np.ndarray  # (N,) bool, another UAV inside c0 (now or soon)
 
 
 def select_avoid(prev_avoid, obstacle_dist_m, c_m: float, hysteresis_m: float) -> np.ndarray:

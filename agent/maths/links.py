@@ -20,14 +20,14 @@ and W(t) stays symmetric; any process can evaluate any slot without a history.
 - Range: with ``range_m`` set, a link longer than that is down.
 
 All active models must let a link through for it to be up. ``delay_s`` is carried for the
-transport (the bus delays delivery by it); the lock-step simulator rounds it to whole slots.
+transport (the bus delays delivery by it); the lock-step simulator does not model delay.
 Node ids passed to ``links_up`` are UAV ids (the simulator uses row + 1).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy import sparse

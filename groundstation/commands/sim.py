@@ -5,15 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-
-import numpy as np
+from dataclasses import replace
 
 from groundstation.errors import GroundStationError
 
 HELP = "run the paper's experiments (fixed, switching, intruder) in the lock-step simulator"
 
 
-def add_swarm_arguments(parser: argparse.ArgumentParser, defaults_from_scenario: bool = True) -> None:
+def add_swarm_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared with `groundstation check`: shape, topology, sigma, gains."""
     parser.add_argument("--vehicles", "-n", type=int, default=None, help="number of UAVs (default 11)")
     parser.add_argument("--shape", default="v",
@@ -119,6 +118,8 @@ def run(args) -> int:
         raise GroundStationError(f"--steps must be at least 1, got {steps}")
     if not (sigma > 0 and math.isfinite(sigma)):
         raise GroundStationError(f"--sigma must be positive, got {sigma}")
+    if not (args.tolerance > 0 and math.isfinite(args.tolerance)):
+        raise GroundStationError(f"--tolerance must be positive, got {args.tolerance}")
     try:
         links = LinkProfile(loss_p=args.loss, seed=args.seed,
                             schedule="assumption1" if args.scenario == "switching" else "none",
@@ -130,8 +131,8 @@ def run(args) -> int:
         avoidance = None
         if args.scenario == "intruder":
             base = AvoidanceParams()
-            avoidance = AvoidanceParams(c_m=args.c_m if args.c_m is not None else base.c_m,
-                                        c0_m=args.c0_m if args.c0_m is not None else base.c0_m)
+            avoidance = replace(base, c_m=base.c_m if args.c_m is None else args.c_m,
+                                c0_m=base.c0_m if args.c0_m is None else args.c0_m)
         config = build_config(args.scenario, offsets, w, sigma, Gains(k1, k2), steps, args.seed,
                               links=links, avoidance=avoidance, tolerance_m=args.tolerance,
                               intruder=IntruderScenario(intruder_speed_mps=args.intruder_speed,
@@ -141,7 +142,10 @@ def run(args) -> int:
         raise GroundStationError(str(exc)) from exc
     summary = result.summary()
     if args.out:
-        summary["files"] = [str(p) for p in write_run(result, args.out)]
+        try:
+            summary["files"] = [str(p) for p in write_run(result, args.out)]
+        except OSError as exc:
+            raise GroundStationError(f"cannot write to {args.out}: {exc}") from exc
     if args.json:
         print(json.dumps(summary))
     else:

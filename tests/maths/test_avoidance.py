@@ -167,3 +167,26 @@ def test_bad_avoidance_parameters_give_a_clear_error(kwargs):
         AvoidanceParams(**kwargs)
     assert isinstance(info.value, ValueError)
     assert "phi" in str(info.value) or next(iter(kwargs)) in str(info.value)
+
+
+def random_rotation(rng, dim):
+    q, r = np.linalg.qr(rng.normal(size=(dim, dim)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_projection_turns_with_the_scene_and_ignores_scale(dim):
+    """Rotating every neighbour about the focal UAV rotates the term with it; scaling distances
+    and body size together leaves it unchanged (shadows depend only on angles)."""
+    rng = np.random.default_rng(dim)
+    term = proj2 if dim == 2 else (lambda pts, body=0.5: proj3(pts, body))
+    for _ in range(20):
+        pts = rng.uniform(-3, 3, size=(rng.integers(1, 7), dim))
+        rot = random_rotation(rng, dim)
+        base = term(pts, 0.7)
+        assert np.allclose(term(pts @ rot.T, 0.7), rot @ base, atol=1e-9)
+        assert np.allclose(term(pts * 2.5, 0.7 * 2.5), base, atol=1e-9)
+        assert np.linalg.norm(base) <= 1 + 1e-12
