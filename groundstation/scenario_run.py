@@ -25,8 +25,8 @@ import numpy as np
 
 from agent.bus import payloads as pl
 from agent.bus.session import SwarmBus
-from agent.maths import metrics
 from groundstation.scenario import IntruderPlan, Scenario
+from groundstation.status_table import swarm_figures
 
 # A shape counts as formed once its error stays under the threshold this long (simulated s),
 # so a UAV sweeping through its slot on the way does not count.
@@ -194,10 +194,10 @@ class FlightWatch:
             return dict(self.states)
 
     def formation_error_m(self, states: dict[int, pl.UavState]) -> float:
+        """Formation error of the whole swarm (inf while a UAV does not report)."""
         if len(states) < self.n:
             return math.inf
-        pos = np.array([states[i].pos_ned_m for i in range(1, self.n + 1)])
-        return metrics.formation_error(pos[:, : self.offsets.shape[1]], self.offsets)
+        return swarm_figures(states, self.offsets).formation_error_m
 
     def wait(self, timeout_wall_s: float) -> None:
         """Until the next state arrives (or the timeout)."""

@@ -234,15 +234,15 @@ def _status(args, scenario, bus, n, watchdog) -> int:
     # a swarm that is up is ready to fly: it knows its origin, shape and links (and agents
     # publish their states only once they know the origin)
     settings = [dataclasses.replace(s, revision=pl.new_revision()) for s in scenario.settings(n)]
-    deadline = time.monotonic() + args.ready_timeout
+    ready_by = time.monotonic() + args.ready_timeout
     while True:
         for setting in settings:  # again for an agent that missed them: same revision, no-op
             bus.publish(setting)
         with reporting:
             if reporting.wait_for(lambda: len(states) >= n,
-                                  min(RESEND_S, max(0.0, deadline - time.monotonic()))):
+                                  min(RESEND_S, max(0.0, ready_by - time.monotonic()))):
                 break
-        if time.monotonic() >= deadline:
+        if time.monotonic() >= ready_by:
             raise GroundStationError(
                 f"only {len(states)} of {n} UAVs report on the bus after "
                 f"{args.ready_timeout:.0f} s; see the agents' logs")
