@@ -1,8 +1,8 @@
 """Reading a recording back (see :mod:`groundstation.record`) into plain arrays.
 
-Tlogs are read record by record with pymavlink's v2 parser, which says how many bytes the
-frame in hand still needs (``bytes_needed``), so a file cut short by a kill ends cleanly at
-its last complete record. A damaged swarm-log line is skipped and counted, never fatal.
+Tlogs are read record by record: the frame header gives the record's length, pymavlink's v2
+parser decodes (and CRC-checks) the frames wanted, and a file cut short by a kill ends
+cleanly at its last complete record. A damaged swarm-log line is skipped and counted.
 """
 
 from __future__ import annotations
@@ -19,24 +19,50 @@ from agent.maths.geodesy import global_to_ned
 from groundstation.record import MANIFEST, SWARM_LOG, TLOG_STAMP, RecordingError
 
 
-def read_tlog(path: str | Path) -> Iterator[tuple[float, object]]:
-    """(timestamp_s, message) for every complete, valid frame of a tlog, in order."""
+_V2_MAGIC, _V1_MAGIC = 0xFD, 0xFE
+_MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
+
+
+def read_tlog(path: str | Path, types: set[str] | None = None) -> Iterator[tuple[float, object]]:
+    """(timestamp_s, message) for every complete, valid frame of a tlog, in order.
+
+    With ``types``, frames of other messages are stepped over by their header (length and
+    message id) without being decoded: plots need two message types out of dozens.
+    """
+    wanted = None if types is None else {_MSG_IDS[t] for t in types}
     mav = mavlink2.MAVLink(None)
     mav.robust_parsing = True
     with open(path, "rb") as f:
         while True:
-            stamp = f.read(TLOG_STAMP.size)
-            if len(stamp) < TLOG_STAMP.size:
+            stamp = f.read(TLOG_STAMP.size + 1)
+            if len(stamp) < TLOG_STAMP.size + 1:
                 return
-            t_s = TLOG_STAMP.unpack(stamp)[0] / 1e6
-            msg = None
-            while msg is None:
-                need = mav.bytes_needed()
-                chunk = f.read(need)
-                if len(chunk) < need:
-                    return  # the last record was cut short
-                msg = mav.parse_char(chunk)
-            if msg.get_type() != "BAD_DATA":
+            t_s = TLOG_STAMP.unpack(stamp[:-1])[0] / 1e6
+            magic = stamp[-1]
+            if magic == _V2_MAGIC:
+                header = f.read(9)
+                if len(header) < 9:
+                    return
+                size = 12 + header[0] + (mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+                                         if header[1] & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
+                msgid = header[6] | header[7] << 8 | header[8] << 16
+            elif magic == _V1_MAGIC:
+                header = f.read(5)
+                if len(header) < 5:
+                    return
+                size, msgid = 8 + header[0], header[4]
+            else:
+                return  # not a frame where one must start: the rest cannot be trusted
+            rest = size - 1 - len(header)
+            if wanted is not None and msgid not in wanted:
+                if len(f.read(rest)) < rest:
+                    return
+                continue
+            body = f.read(rest)
+            if len(body) < rest:
+                return  # the last record was cut short
+            msg = mav.parse_char(bytes([magic]) + header + body)
+            if msg is not None and msg.get_type() != "BAD_DATA":
                 yield t_s, msg
 
 
@@ -76,7 +102,7 @@ class Recording:
 
 def _track(sysid: int, path: Path, origin) -> VehicleTrack:
     t, lat, lon, alt, vel, mode_t, modes = [], [], [], [], [], [], []
-    for t_s, msg in read_tlog(path):
+    for t_s, msg in read_tlog(path, {"GLOBAL_POSITION_INT", "HEARTBEAT"}):
         if msg.get_srcSystem() != sysid:
             continue
         kind = msg.get_type()
@@ -95,7 +121,7 @@ def _track(sysid: int, path: Path, origin) -> VehicleTrack:
 
 
 def _first_position(path: Path, sysid: int) -> tuple[float, float, float] | None:
-    for _t, msg in read_tlog(path):
+    for _t, msg in read_tlog(path, {"GLOBAL_POSITION_INT"}):
         if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == sysid:
             return (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
     return None

@@ -85,3 +85,25 @@ def test_a_cut_tlog_ends_at_its_last_complete_record(tmp_path, cut_bytes):
         count += 1
     conn.close()
     assert count == 9
+
+
+def test_signed_and_mavlink1_frames_and_a_type_filter(tmp_path):
+    signed = mavlink2.MAVLink(None, srcSystem=5, srcComponent=1)
+    signed.signing.secret_key = bytes(range(32))
+    signed.signing.sign_outgoing = True
+    from pymavlink.dialects.v10 import ardupilotmega as mavlink1
+
+    v1 = mavlink1.MAVLink(None, srcSystem=6, srcComponent=1)
+    frames = []
+    for k in range(6):
+        pos = mavlink2.MAVLink_global_position_int_message(k, 1, 2, 3, 4, 5, 6, 7, 8)
+        frames.append((T0_S + k, bytes(pos.pack(signed))))
+        frames.append((T0_S + k + 0.5, bytes(mavlink1.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3).pack(v1))))
+    path = tmp_path / "mixed.tlog"
+    _write(path, frames)
+    everything = list(read_tlog(path))
+    assert [(m.get_type(), m.get_srcSystem()) for _, m in everything] == [
+        ("GLOBAL_POSITION_INT", 5), ("HEARTBEAT", 6)] * 6
+    only = list(read_tlog(path, {"GLOBAL_POSITION_INT"}))
+    assert [m.time_boot_ms for _, m in only] == list(range(6))
+    assert [t for t, _ in only] == pytest.approx([T0_S + k for k in range(6)], abs=1e-6)
