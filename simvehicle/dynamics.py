@@ -21,17 +21,20 @@ POSITION_GAIN_PER_S = 1.0
 def _clamp_norm_xy(vec: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """Scale the (north, east) part of each row down to at most ``limit``."""
     norm = np.hypot(vec[:, 0], vec[:, 1])
-    scale = np.minimum(1.0, limit / np.maximum(norm, 1e-9))
     out = vec.copy()
-    out[:, 0] *= scale
-    out[:, 1] *= scale
+    out[:, :2] *= np.minimum(1.0, limit / np.maximum(norm, 1e-9))[:, None]
     return out
+
+
+def _bounded(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    # np.clip costs several times a minimum and a maximum on small arrays.
+    return np.maximum(np.minimum(x, hi), lo)
 
 
 def clamp_velocity(vel_ned_mps, max_xy_mps, max_up_mps, max_down_mps) -> np.ndarray:
     """Velocity setpoints limited to the horizontal speed and the climb and descent rates."""
     out = _clamp_norm_xy(np.asarray(vel_ned_mps, dtype=float), np.asarray(max_xy_mps))
-    out[:, 2] = np.clip(out[:, 2], -np.asarray(max_up_mps), np.asarray(max_down_mps))
+    out[:, 2] = _bounded(out[:, 2], -np.asarray(max_up_mps), np.asarray(max_down_mps))
     return out
 
 
@@ -51,14 +54,13 @@ def guidance_velocity(pos_ned_m, target_ned_m, track_xy, track_z, vel_ff_ned_mps
     """
     err = np.asarray(target_ned_m) - np.asarray(pos_ned_m)
     dist_xy = np.hypot(err[:, 0], err[:, 1])
-    speed_xy = _approach_speed(dist_xy, max_xy_mps, accel_xy_mps2)
-    unit = err[:, :2] / np.maximum(dist_xy, 1e-9)[:, None]
-    dist_z = np.abs(err[:, 2])
-    limit_z = np.where(err[:, 2] < 0.0, max_up_mps, max_down_mps)
-    speed_z = _approach_speed(dist_z, limit_z, accel_z_mps2) * np.sign(err[:, 2])
+    speed_xy = _approach_speed(dist_xy, max_xy_mps, accel_xy_mps2) * track_xy
     vel = np.array(vel_ff_ned_mps, dtype=float)
-    vel[:, :2] += np.where(track_xy[:, None], unit * speed_xy[:, None], 0.0)
-    vel[:, 2] += np.where(track_z, speed_z, 0.0)
+    vel[:, :2] += err[:, :2] * (speed_xy / np.maximum(dist_xy, 1e-9))[:, None]
+    err_z = err[:, 2]
+    climbing = err_z < 0.0
+    limit_z = max_up_mps * climbing + max_down_mps * ~climbing
+    vel[:, 2] += _approach_speed(np.abs(err_z), limit_z, accel_z_mps2) * np.sign(err_z) * track_z
     return clamp_velocity(vel, max_xy_mps, max_up_mps, max_down_mps)
 
 
@@ -72,22 +74,23 @@ def step(pos_ned_m, vel_ned_mps, vel_sp_ned_mps, acc_ff_ned_mps2, powered, groun
     """
     pos = np.asarray(pos_ned_m, dtype=float)
     vel = np.asarray(vel_ned_mps, dtype=float)
+    powered = np.asarray(powered, dtype=bool)
     tau = np.maximum(np.asarray(tau_s, dtype=float), 1e-3)[:, None]
     acc = np.asarray(acc_ff_ned_mps2, dtype=float) + (np.asarray(vel_sp_ned_mps) - vel) / tau
     acc = _clamp_norm_xy(acc, np.asarray(accel_xy_mps2))
-    acc[:, 2] = np.clip(acc[:, 2], -np.asarray(accel_z_mps2), np.asarray(accel_z_mps2))
+    acc_z = np.asarray(accel_z_mps2)
+    acc[:, 2] = _bounded(acc[:, 2], -acc_z, acc_z)
     acc += DRAG_PER_S * (np.asarray(wind_ned_mps) - vel)
-    falling = np.zeros_like(acc)
-    falling[:, 2] = GRAVITY_MPS2
-    acc = np.where(np.asarray(powered)[:, None], acc, falling)
+    if not powered.all():
+        acc[~powered] = (0.0, 0.0, GRAVITY_MPS2)  # motors off: it falls
     new_vel = vel + acc * dt_s
     new_pos = pos + new_vel * dt_s
     ground = np.asarray(ground_down_m, dtype=float)
-    on_ground = new_pos[:, 2] >= ground
-    settled = on_ground & ((new_vel[:, 2] >= 0.0) | ~np.asarray(powered))
-    new_pos[:, 2] = np.minimum(new_pos[:, 2], ground)
-    new_vel = np.where(settled[:, None], 0.0, new_vel)
-    acc = np.where(settled[:, None], 0.0, acc)
+    settled = (new_pos[:, 2] >= ground) & ((new_vel[:, 2] >= 0.0) | ~powered)
+    np.minimum(new_pos[:, 2], ground, out=new_pos[:, 2])
+    if settled.any():
+        new_vel[settled] = 0.0
+        acc[settled] = 0.0
     return new_pos, new_vel, acc
 
 

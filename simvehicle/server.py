@@ -19,7 +19,7 @@ from simvehicle.fleet import Fleet
 from simvehicle.vehicle import SimVehicle
 
 log = logging.getLogger(__name__)
-STEP_S = 0.02
+STEP_S = 0.04  # 25 Hz: ample for a velocity loop with a 0.35 s lag, half the cost of 50 Hz
 MAX_CATCHUP_STEPS = 50
 WALL_TICK_S = 0.2
 MAX_DATAGRAMS_PER_WAKE = 64

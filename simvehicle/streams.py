@@ -33,7 +33,7 @@ DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
                                M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT),
 }
 ADSB_DEFAULT_HZ = 1.0
-MAX_RATE_HZ = 50.0
+MAX_RATE_HZ = 25.0  # one message per simulation step at most
 
 
 class StreamSchedule:

@@ -101,10 +101,17 @@ class MavClient:
                 return False
         return True
 
-    def hello(self) -> object:
-        """Introduce ourselves with a GCS heartbeat and wait for the vehicle's."""
-        self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        return self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1)
+    def hello(self, timeout_s: float = WAIT_S):
+        """Send GCS heartbeats at 1 Hz, as a GCS does, until the vehicle's heartbeat comes
+        (a single datagram can be lost when the vehicle's socket is flooded)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            try:
+                return self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout_s=1.0)
+            except AssertionError:
+                if time.monotonic() >= deadline:
+                    raise
 
     def command(self, command: int, *params: float, target: int = 1, timeout_s: float = WAIT_S):
         """COMMAND_LONG and its COMMAND_ACK."""
