@@ -90,12 +90,16 @@ def resolve_swarm(args, topology_default: str):
 
 def choose_gains(text: str, ws, sigma: float, gain_max: float) -> tuple[float, float, bool]:
     """(k1, k2, designed?) for --gains over the graph(s) ws."""
+    import numpy as np
+
     from agent.errors import AgentError
     from agent.maths.stability import design_gains
 
     given = parse_gains(text)
     if given is not None:
         return given[0], given[1], False
+    if not any(np.any(np.asarray(w) != 0) for w in ws):
+        return 0.4, 0.39, False  # without links the gains act on nothing: the paper's will do
     try:
         k1, k2, _ = design_gains(ws, sigma, bounds=((1e-3, gain_max), (1e-3, gain_max)))
     except AgentError as exc:
