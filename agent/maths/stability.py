@@ -168,7 +168,8 @@ class Analysis:
     sigma: float
     k1: float
     k2: float
-    paper_condition: bool
+    paper_condition: bool  # Theorem III.1 with lambda_N
+    paper_condition_switching: bool  # Theorem III.2 with lambda_m = the Lemma III.2 bound
     spectral_radius: float
     stable: bool
     steps_to_1000x: float | None  # None when it never shrinks
@@ -202,6 +203,7 @@ def analyse(w, sigma: float, k1: float, k2: float) -> Analysis:
         lemma_iii2_bound=lemma_iii2_bound(w),
         sigma=float(sigma), k1=float(k1), k2=float(k2),
         paper_condition=bool(connected and paper_condition(sigma, k1, k2, float(eig[-1]))),
+        paper_condition_switching=paper_condition(sigma, k1, k2, lemma_iii2_bound(w)),
         spectral_radius=radius,
         stable=stable,
         steps_to_1000x=None if math.isinf(steps) else steps,

@@ -53,7 +53,8 @@ def run(args) -> int:
         print(f"lambda_2 {analysis.lambda_2:.4f}, lambda_N {analysis.lambda_max:.4f}, "
               f"Lemma III.2 bound {analysis.lemma_iii2_bound:.4f}")
         print(f"sigma {sigma}, K = [{k1:.6g}, {k2:.6g}]{' (designed)' if designed_now else ''}")
-        print(f"paper condition (Theorem III.1) {analysis.paper_condition}")
+        print(f"paper condition: Theorem III.1 {analysis.paper_condition}, Theorem III.2 "
+              f"(lambda_m = {analysis.lemma_iii2_bound:.4g}) {analysis.paper_condition_switching}")
         print(f"exact spectral radius {analysis.spectral_radius:.6f}: stable {analysis.stable}, "
               f"steps to shrink the error 1000-fold {_steps(analysis.steps_to_1000x)}")
         if designed:

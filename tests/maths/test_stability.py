@@ -145,7 +145,7 @@ def test_assumption1_schedules_converge_and_a_disconnecting_one_does_not():
 
 def test_analyse_reports_the_paper_example_and_refuses_disconnected_graphs():
     a = analyse(paper_topology(), 0.5, 0.4, 0.39)
-    assert a.connected and a.paper_condition and a.stable
+    assert a.connected and a.paper_condition and a.paper_condition_switching and a.stable
     assert a.lemma_iii2_bound == pytest.approx(4.0)
     assert a.steps_to_1000x == steps_to_shrink(a.spectral_radius)
     apart = analyse(make_topology("disk", 11, positions=make_shape("line", 11, 5.0), radius_m=4.0), 0.5, 0.4, 0.39)
