@@ -34,6 +34,9 @@ FORMED_HOLD_S = 2.0
 # At altitude: within this of the takeoff altitude; landed: below this altitude and disarmed.
 ALT_TOLERANCE_M = 1.0
 LANDED_ALT_M = 0.5
+# Separations are measured between states at most this far apart (wall seconds), the older
+# one moved on to the newer one's stamp; older states (a dead agent's) are left out.
+SNAPSHOT_WALL_S = 1.0
 # The watcher re-evaluates the phase (and moves intruders) at least this often, wall seconds.
 TICK_WALL_S = 0.05
 # Settings must be acknowledged (UavState.revisions) within this many wall seconds, and are
@@ -59,15 +62,23 @@ class Every:
 
 
 class SimClock:
-    """Simulated seconds since the run began: every process of a run shares ``speedup``."""
+    """Simulated seconds since the run began: every process of a run shares ``speedup``.
 
-    def __init__(self, speedup: float, wall=time.monotonic):
+    On the wall clock the bus stamps with (``time.time()``, docs/architecture.md), so a
+    state's ``stamp_s`` converts too.
+    """
+
+    def __init__(self, speedup: float, wall=time.time):
         self.speedup = float(speedup)
         self._wall = wall
         self._t0 = wall()
 
     def now_s(self) -> float:
-        return (self._wall() - self._t0) * self.speedup
+        return self.at(self._wall())
+
+    def at(self, stamp_s: float) -> float:
+        """Simulated time of a wall-clock stamp."""
+        return (stamp_s - self._t0) * self.speedup
 
 
 @dataclass
@@ -130,14 +141,18 @@ class FlightWatch:
             self.last_avoid_s = now
         me = np.asarray(s.pos_ned_m)
         for other in self.states.values():
-            if other.id == s.id:
+            dt_wall = s.stamp_s - other.stamp_s
+            if other.id == s.id or abs(dt_wall) > SNAPSHOT_WALL_S:
                 continue
-            d = float(np.linalg.norm(me - np.asarray(other.pos_ned_m)))
+            # both positions at this state's stamp: states of a swarm arrive a period apart
+            there = (np.asarray(other.pos_ned_m)
+                     + np.asarray(other.vel_ned_mps) * dt_wall * self.clock.speedup)
+            d = float(np.linalg.norm(me - there))
             self.min_separation_m = min(self.min_separation_m, d)
             pair = (min(s.id, other.id), max(s.id, other.id))
             if self._entered(pair, d < self.collision_distance_m, self._close):
                 self.collisions += 1
-        for plan, pos in self.live_intruders(now):
+        for plan, pos in self.live_intruders(self.clock.at(s.stamp_s)):
             d = float(np.linalg.norm(me - pos)) - plan.radius_m  # to the intruder's surface
             self.min_intruder_distance_m = min(self.min_intruder_distance_m, d)
             if self._entered((s.id, plan.name), d < self.collision_distance_m,
