@@ -26,7 +26,7 @@ from agent.maths import metrics
 from agent.maths.geodesy import ned_to_global
 from tests.security.bus_clients import Witness, forge, intruder
 from tests.security.conftest import SWARM, VEHICLES
-from tests.security.mav_clients import SimVehicleProcess
+from tests.security.mav_clients import MavClient, SimVehicleProcess, is_armed, vehicle_heartbeat
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
@@ -99,10 +99,15 @@ def _spawn_agent(layout, uav_id: int, url: str, log) -> subprocess.Popen:
 
 
 def _wait_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:
-    seen = threading.Event()
-    threading.Thread(target=lambda: any(text in line for line in proc.stdout) and seen.set(),
-                     daemon=True).start()
-    assert seen.wait(timeout_s), f"no {text!r} within {timeout_s} s (rc={proc.poll()})"
+    done, seen = threading.Event(), []
+
+    def read() -> None:  # until the line, or the end of the output (the process died)
+        seen.append(any(text in line for line in proc.stdout))
+        done.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    done.wait(timeout_s)
+    assert seen == [True], f"no {text!r} within {timeout_s} s (rc={proc.poll()})"
 
 
 @pytest.fixture
@@ -185,3 +190,42 @@ def test_a_stolen_agent_credential_cannot_change_the_flight(layout, flying_swarm
     gs.publish(narrow)
     view.wait_running(narrow)
     view.wait_formed(V3, "the ground station's narrower V")
+
+
+def test_an_agent_with_the_wrong_signing_key_never_flies_its_vehicle(layout, router, tmp_path):
+    # Vehicle 1 signs with uav-1's key; its agent is given uav-2's. A client with the right
+    # key watches the vehicle while the ground station orders a takeoff. (The test above is
+    # the control: with the right keys the same agents fly.)
+    vehicle = SimVehicleProcess("--sysid", "1", f"--home={HOME[0]},{HOME[1]},{HOME[2]}",
+                                "--speedup", str(SPEEDUP), "--signing-key", str(layout.signing_key(1)))
+    observer = MavClient(vehicle.port, layout.signing_key(1).read_bytes())
+    log = open(tmp_path / "agent.log", "w")
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "--id", "1", "--vehicle", vehicle.url,
+         "--zenoh", str(layout.agent_config(1)), "--signing-key", str(layout.signing_key(2)),
+         "--swarm", SWARM, "--speedup", str(SPEEDUP)], stdout=subprocess.PIPE, stderr=log, text=True)
+    try:
+        _wait_line(agent, "ready", 120)
+        with SwarmBus(str(layout.groundstation_config), swarm=SWARM) as gs:
+            view = SwarmView(gs)
+            gs.publish(OriginSetting(lat_deg=HOME[0], lon_deg=HOME[1], alt_m=HOME[2]))
+            gs.publish(FlightSetting(action="takeoff", alt_m=ALT_M, ids=(1,)))
+            ordered_s = time.time()
+            # Stats come once a second; the agent retries its vehicle every few seconds.
+            view.wait_for(lambda _st: 1 in view.stats and view.stats[1].stamp_s > ordered_s + 8,
+                          60, "eight seconds of the agent's stats after the takeoff order")
+            assert view.stats[1].vehicle_link_up is False
+            heartbeat = observer.wait_for(vehicle_heartbeat)
+            assert heartbeat is not None and not is_armed(heartbeat)
+        assert "not reachable" in (tmp_path / "agent.log").read_text()
+    finally:
+        agent.terminate()
+        try:
+            agent.wait(30)
+        except subprocess.TimeoutExpired:
+            agent.kill()
+            agent.wait()
+        agent.stdout.close()
+        log.close()
+        observer.close()
+        vehicle.stop()
