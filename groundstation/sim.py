@@ -93,6 +93,22 @@ class SimConfig:
     body_radius_m: float = 0.5  # UAV radius, for UAV-intruder collisions
     scenario: str = "custom"
 
+    def __post_init__(self) -> None:
+        f = np.asarray(self.offsets, dtype=float)
+        if f.ndim != 2 or f.shape[0] < 1 or f.shape[1] not in (2, 3):
+            raise SimError(f"offsets must be (N, 2) or (N, 3), got shape {f.shape}")
+        for name in ("x0", "v0"):
+            if np.shape(getattr(self, name)) != f.shape:
+                raise SimError(f"{name} must have the offsets' shape {f.shape}")
+        if not (self.sigma > 0 and math.isfinite(self.sigma)):
+            raise SimError(f"sigma must be positive, got {self.sigma}")
+        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 0:
+            raise SimError(f"steps must be a whole number >= 0, got {self.steps!r}")
+        for name in ("tolerance_m", "collision_distance_m", "body_radius_m"):
+            value = getattr(self, name)
+            if not (value > 0 and math.isfinite(value)):
+                raise SimError(f"{name} must be positive, got {value}")
+
 
 @dataclass(frozen=True, eq=False)
 class SimResult:
@@ -327,11 +343,12 @@ def write_run(result: SimResult, out_dir) -> list[Path]:
                              int(result.avoid[t].sum()), f"{up[t]:.4g}"])
     written[2].write_text(json.dumps(summary, indent=2) + "\n")
 
-    label = {"fixed": "fixed topology", "switching": "switching topologies"}.get(cfg.scenario, cfg.scenario)
+    label = {"fixed": " over a fixed topology", "switching": " over switching topologies",
+             "intruder": " with a mobile obstacle"}.get(cfg.scenario, "")
     written.append(plots.plot_trajectories(out / "formation.png", result.positions, links,
-                                           title=f"Formation process over {label}"))
+                                           title=f"Formation process{label}"))
     written.append(plots.plot_velocities(out / "velocities.png", result.time_s, result.velocities,
-                                         title=f"Velocities over {label}"))
+                                         title=f"Velocities{label}"))
     # the fixed graph's radius predicts the decay only when no link ever fails
     written.append(plots.plot_formation_error(out / "formation_error.png", result.time_s,
                                               result.formation_error,

@@ -122,3 +122,16 @@ def test_cli_bad_input_is_a_clear_error(tmp_path, capsys, args, message):
     assert main(["sim", "--steps", "5", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_a_config_that_does_not_fit_is_refused():
+    from groundstation.sim import SimConfig, SimError
+
+    f = paper_v()
+    good = dict(offsets=f, w=paper_topology(), x0=f, v0=np.zeros_like(f), sigma=0.5,
+                gains=Gains(0.4, 0.39), steps=10)
+    SimConfig(**good)
+    for change in ({"x0": f[:5]}, {"sigma": 0.0}, {"steps": -1}, {"tolerance_m": 0.0},
+                   {"offsets": np.zeros((3, 4)), "x0": np.zeros((3, 4)), "v0": np.zeros((3, 4))}):
+        with pytest.raises(SimError):
+            SimConfig(**{**good, **change})
