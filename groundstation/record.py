@@ -179,10 +179,15 @@ async def record(
     say: Callable[[str], None] = print,
     status_period_s: float = 5.0,
     signing_keys: list[bytes | None] | None = None,
+    speedup: float = 1.0,
 ) -> dict:
-    """Record until ``stop`` is set; returns the final manifest."""
+    """Record until ``stop`` is set; returns the final manifest.
+
+    Times in the files are wall-clock; ``speedup`` (simulated seconds per wall second) goes
+    into the manifest so that plots can show simulated time.
+    """
     manifest: dict = {"version": 1, "started_s": time.time(), "swarm": getattr(bus, "swarm", None),
-                      "origin": list(origin) if origin else None, "vehicles": []}
+                      "origin": list(origin) if origin else None, "speedup": float(speedup), "vehicles": []}
     taps = []
     for url, key in zip(urls, signing_keys or [None] * len(urls)):
         tap = _VehicleTap(out_dir)

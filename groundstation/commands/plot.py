@@ -25,7 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="formation for the error when the recording has no swarm log (v, line, ... or a file)")
     parser.add_argument("--spacing", type=float, default=10.0, metavar="M", help="spacing of a named shape (m)")
     parser.add_argument("--origin", metavar="LAT,LON,ALT", help="swarm origin (default: the recording's)")
-    parser.add_argument("--period", type=float, default=0.2, metavar="S", help="time grid step (s)")
+    parser.add_argument("--period", type=float, default=0.2, metavar="S", help="time grid step (wall s)")
+    parser.add_argument("--speedup", type=float, metavar="F",
+                        help="simulated seconds per wall second of the run (default: the recording's, else 1)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,7 +44,10 @@ def run(args: argparse.Namespace) -> int:
     rec = load_recording(args.dir, parse_origin(args.origin) if args.origin else None)
     g = on_grid(rec, args.period)
     out = Path(args.out) if args.out else Path(args.dir) / "plots"
-    t = g.t_s - g.t_s[0]
+    speedup = args.speedup if args.speedup is not None else float(rec.manifest.get("speedup", 1.0))
+    if not speedup > 0:
+        raise GroundStationError("--speedup must be positive")
+    t = (g.t_s - g.t_s[0]) * speedup  # simulated seconds, as the scenario counts them
     n = len(g.ids)
     written = [
         plots.plot_trajectories(out / "trajectories.png", g.pos_ned_m[:, :, :2],

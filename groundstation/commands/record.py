@@ -20,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stream-rate", type=float, default=10.0, metavar="HZ",
                         help="ask ArduPilot vehicles to stream at HZ (0: ask nothing; default 10)")
     parser.add_argument("--origin", metavar="LAT,LON,ALT", help="swarm origin for the plots (default: the bus's, else the first position)")
+    parser.add_argument("--speedup", type=float, default=1.0, metavar="F",
+                        help="the run's simulated seconds per wall second, noted for the plots (default 1)")
     add_bus_options(parser)
 
 
@@ -30,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise GroundStationError("--duration must be a positive number of seconds")
+    if not args.speedup > 0:
+        raise GroundStationError("--speedup must be positive")
     urls = vehicle_urls(args.vehicles, args.count)
     origin = parse_origin(args.origin) if args.origin else None
     keys = signing_keys(args, len(urls))
@@ -53,7 +57,8 @@ async def _record(args, urls, out_dir, bus, origin, keys) -> dict:
     say(f"recording {len(urls)} vehicle(s) into {out_dir}" + ("" if args.duration else "; Ctrl-C to stop"))
     try:
         return await record(urls, out_dir, stop=stop, bus=bus, origin=origin, stream_rate_hz=args.stream_rate,
-                            connect_timeout_s=args.timeout, say=say, signing_keys=keys)
+                            connect_timeout_s=args.timeout, say=say, signing_keys=keys,
+                            speedup=args.speedup)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -66,7 +66,7 @@ def recording(tmp_path_factory):
             assert up.returncode == 0, up.stderr
             rec = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "record", "--out", str(out),
                                     "--vehicles", urls, "--duration", "8", "--zenoh", router.endpoint,
-                                    "--swarm", SWARM], stderr=subprocess.PIPE, text=True)
+                                    "--swarm", SWARM, "--speedup", "5"], stderr=subprocess.PIPE, text=True)
             try:
                 for line in rec.stderr:  # start flying once every vehicle is being recorded
                     if line.startswith("recording vehicle 3"):
@@ -110,3 +110,4 @@ def test_the_recorded_flight_ends_in_the_formation(recording):
     assert np.allclose(end[:, :2].mean(axis=0) - np.mean(OFFSETS, axis=0), [44.5, 30.0], atol=2.0)
     assert np.allclose(end[:, 2], -10.0, atol=0.5)
     assert rec.swarm is not None and set(rec.swarm.modes) == {1, 2, 3}
+    assert rec.manifest["speedup"] == 5.0  # the plots count simulated seconds
