@@ -31,14 +31,20 @@ def add_swarm_arguments(parser: argparse.ArgumentParser) -> None:
                         help="K1,K2 or auto (designed to minimise the spectral radius); default: the scenario's")
     parser.add_argument("--gain-max", type=float, default=1.0,
                         help="upper bound of both gains for --gains auto (default 1, as in the paper)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object (sim: converged_step is the first step after which the "
+                             "formation error stays below --tolerance, null if never; distances in metres, "
+                             "min_intruder_distance_m to the intruder's surface)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from groundstation.sim import DEFAULT_TOLERANCE_M, SCENARIOS
 
     parser.add_argument("--scenario", choices=SCENARIOS, default="fixed",
-                        help="fixed (IV-A), switching (IV-B) or intruder (IV-C); default fixed")
+                        help="fixed (IV-A: random start, 1500 steps, K = 0.4,0.39 over the paper graph), "
+                             "switching (IV-B: the same with Assumption-1 link failures, 2000 steps) or "
+                             "intruder (IV-C: an obstacle crosses the flying V, 600 steps, designed gains "
+                             "over the 4-nearest-neighbour graph); default fixed")
     add_swarm_arguments(parser)
     parser.add_argument("--loss", type=float, default=0.0, help="per-slot Bernoulli link loss probability")
     parser.add_argument("--interval", type=int, default=4, help="switching: interval T in slots (default 4)")
@@ -49,8 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"formation error (m) below which the formation counts as reached (default {DEFAULT_TOLERANCE_M})")
     parser.add_argument("--intruder-speed", type=float, default=4.0, help="intruder speed in m/s (default 4)")
     parser.add_argument("--intruder-radius", type=float, default=1.0, help="intruder radius in m (default 1)")
-    parser.add_argument("--c", type=float, default=None, dest="c_m", help="external safe distance c in m")
-    parser.add_argument("--c0", type=float, default=None, dest="c0_m", help="internal safe distance c0 in m")
+    parser.add_argument("--c", type=float, default=None, dest="c_m",
+                        help="external safe distance c in m (default 12)")
+    parser.add_argument("--c0", type=float, default=None, dest="c0_m",
+                        help="internal safe distance c0 in m (default 2.5)")
     parser.add_argument("--out", default=None, help="directory for run.npz, metrics.csv, summary.json and PNG figures")
 
 
