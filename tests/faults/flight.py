@@ -1,0 +1,116 @@
+"""Formation flight of the fault tests: the swarm's numbers and what "re-formed and healthy" means.
+
+Six UAVs fly the first six offsets of the paper's V at 1.5 x its spacing over the complete
+graph with the paper's gains (as tests/agent/test_e2e_swarm.py does). UAV 6's vehicle is its
+own simvehicle process (restartable alone); UAV 3 reaches the router through a LinkCutter.
+Times given as simulated seconds are turned into wall seconds with ``wall_s``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting, TopologySetting
+from agent.maths import metrics
+from agent.maths.avoidance import AvoidanceParams
+from agent.maths.shapes import paper_v
+from tests.faults.fault_swarm import FaultSwarm
+
+N = 6
+IDS = list(range(1, N + 1))
+CUT_ID = 3
+SPEEDUP = 2.5
+SIGMA_S = 0.5
+ALT_M = 10.0
+PAPER_K = (0.4, 0.39)
+V = 1.5 * paper_v()[:N]  # neighbours 6 m apart: c0 leaves 3.5 m of margin
+FORMED_M = 0.5  # formation error (spread of x_i - f_i) counted as formed
+C0_M = AvoidanceParams().c0_m  # the agents' internal safe distance: no two UAVs closer
+COMPLETE = [(a, b) for a in IDS for b in range(a + 1, N + 1)]
+FRESH_S = 2.0  # wall seconds: a state older than this means the agent is not publishing
+
+
+def wall_s(sim_s: float) -> float:
+    return sim_s / SPEEDUP
+
+
+def formation_error(swarm: FaultSwarm, ids=IDS) -> float:
+    return metrics.formation_error(swarm.positions(ids), V[np.array(ids) - 1])
+
+
+def flying(states, ids=IDS, since_s: float = 0.0) -> bool:
+    now = time.time()
+    return all(i in states and states[i].mode in ("formation", "avoid") and states[i].healthy
+               and states[i].armed and states[i].stamp_s > max(since_s, now - FRESH_S) for i in ids)
+
+
+def wait_formed(swarm: FaultSwarm, what: str, *, since_s: float = 0.0, timeout_sim_s: float = 120.0,
+                ids=IDS) -> float:
+    """Wait until every UAV in ``ids`` flies formation and the V is formed, with states sent
+    after ``since_s``; returns the wall seconds it took."""
+    t0 = time.monotonic()
+    swarm.wait_for(lambda st, _: flying(st, ids, since_s) and formation_error(swarm, ids) < FORMED_M,
+                   wall_s(timeout_sim_s), what)
+    return time.monotonic() - t0
+
+
+def assert_healthy(swarm: FaultSwarm) -> None:
+    """Every process runs; every agent publishes fresh, healthy states and stats with its
+    vehicle link up, flies formation, runs one and the same revision of every setting, and
+    its vehicle streams positions."""
+    for name, proc in swarm.processes().items():
+        assert proc.poll() is None, f"{name} exited with {proc.returncode}"
+    t = time.time()
+    stats = swarm.wait_for(lambda _, s: all(i in s and s[i].stamp_s > t for i in IDS) and s, 10,
+                           "fresh stats from every agent")
+    for i in IDS:
+        assert stats[i].vehicle_link_up, f"agent {i} has no vehicle link"
+        assert time.time() - swarm.watch.last_heard_s(i) < FRESH_S, f"vehicle {i} is silent"
+    states = dict(swarm.latest)
+    assert flying(states), {i: (states[i].mode, states[i].healthy) for i in IDS if i in states}
+    assert len({tuple(sorted(states[i].revisions.items())) for i in IDS}) == 1, \
+        {i: states[i].revisions for i in IDS}
+
+
+def min_separation_since(swarm: FaultSwarm, t0_s: float, what: str) -> float:
+    d, a, b, samples = swarm.watch.min_separation_since(t0_s)
+    print(f"{what}: min separation {d:.2f} m (UAVs {a}, {b}; {samples} vehicle samples)")
+    assert samples > 100, "too few vehicle positions to judge"
+    assert d > C0_M, f"{what}: UAVs {a} and {b} came within {d:.2f} m (c0 = {C0_M} m)"
+    return d
+
+
+def gs(swarm: FaultSwarm, *argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
+    """Run a real `groundstation` command against the swarm."""
+    exe = str(Path(sys.executable).with_name("groundstation"))
+    return subprocess.run([exe, *argv, "--zenoh", swarm.endpoint, "--swarm", swarm.name],
+                          capture_output=True, text=True, timeout=timeout_s)
+
+
+def start_flying_swarm(tmp_path: Path) -> FaultSwarm:
+    """Router, vehicles and agents started, the V formed at ALT_M; the caller stops it."""
+    s = FaultSwarm(N, tmp_path, speedup=SPEEDUP, cut_id=CUT_ID, name="faults")
+    try:
+        s.start()
+        s.set_origin()
+        s.publish(TopologySetting(n=N, edges=COMPLETE, name="complete"))
+        s.publish(GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S))
+        formation = FormationSetting(offsets_ned_m=V, shape="v", spacing_m=1.5, alt_m=ALT_M)
+        s.publish(formation)
+        s.wait_for(lambda st, _: all(i in st and st[i].revisions.get("formation") == formation.revision
+                                     for i in IDS), 60, "agents running the formation")
+        s.publish(FlightSetting(action="takeoff", alt_m=ALT_M))
+        s.wait_for(lambda st, _: all(i in st and st[i].mode == "hold" and abs(st[i].pos_ned_m[2] + ALT_M) < 0.5
+                                     for i in IDS), wall_s(120), "every UAV hovering at the takeoff altitude")
+        s.publish(FlightSetting(action="start"))
+        took = wait_formed(s, "the V formed from the row")
+        print(f"V formed from the row in {took * SPEEDUP:.0f} simulated s")
+        return s
+    except BaseException:
+        s.stop()
+        raise

@@ -1,0 +1,137 @@
+"""Bounded floods for resource tests: bus messages on state keys, and UDP datagrams.
+
+Both are seeded, bounded in count and in time, and go to loopback only.
+
+The bus flood runs in its own process (``python -m tests.faults.floods ENDPOINT SWARM COUNT
+MAX_S SEED``), so the test process's own subscriber is not what slows it down. It puts, in
+a seeded mix, on ``swarm/<s>/uav/<id>/state``:
+
+- valid ``UavState``s of UAV ids FAKE_IDS (not in the swarm, far away), so they pass every
+  check and reach the neighbour tables;
+- garbage bytes, JSON that is not a state, a state whose sender is not the key's id, a NaN,
+  and an over-size payload (over MAX_PAYLOAD_BYTES), all of which must be counted and dropped.
+
+It prints ``flooded N messages in T s``.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+import time
+
+import numpy as np
+import zenoh
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from agent.bus import keys
+from agent.bus.payloads import MAX_PAYLOAD_BYTES, UavState, encode
+from agent.bus.zconfig import client_config
+
+FAKE_IDS = range(200, 255)
+FAR_NORTH_M = 5000.0  # fake UAVs stand this far off: out of every sensing radius
+
+
+def bus_messages(swarm: str, count: int, seed: int):
+    """(key, payload) pairs of the bus flood, about half of them valid."""
+    rng = np.random.default_rng(seed)
+    oversize = b"{" + b" " * (MAX_PAYLOAD_BYTES + 16) + b"}"
+    for k in range(count):
+        uav_id = int(FAKE_IDS[k % len(FAKE_IDS)])
+        key = keys.state_key(swarm, uav_id)
+        kind = k % 8
+        if kind < 4:
+            state = UavState(id=uav_id, seq=k, stamp_s=time.time(), pos_ned_m=(FAR_NORTH_M, float(uav_id), -10.0),
+                             vel_ned_mps=(0.0, 0.0, 0.0), mode="formation")
+            yield key, encode(state)
+        elif kind == 4:
+            yield key, rng.bytes(int(rng.integers(1, 400)))
+        elif kind == 5:
+            yield key, json.dumps({"v": 1, "type": "state", "sender": "7", "id": 7, "seq": k,
+                                   "stamp_s": time.time(), "pos_ned_m": [0, 0, 0],
+                                   "vel_ned_mps": [0, 0, 0]}).encode()
+        elif kind == 6:
+            yield key, (b'{"v":1,"type":"state","sender":"%d","id":%d,"seq":1,"stamp_s":1,'
+                        b'"pos_ned_m":[NaN,0,0],"vel_ned_mps":[0,0,0]}' % (uav_id, uav_id))
+        else:
+            yield key, oversize if k % 64 == 7 else b"[" * 5_000  # nested deeper than the JSON reader recurses
+
+
+def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int) -> tuple[int, float]:
+    t0 = time.monotonic()
+    sent = 0
+    with zenoh.open(client_config(endpoint)) as session:
+        publishers: dict[str, zenoh.Publisher] = {}
+        for key, payload in bus_messages(swarm, count, seed):
+            pub = publishers.get(key)
+            if pub is None:
+                pub = publishers[key] = session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+            pub.put(payload)
+            sent += 1
+            if time.monotonic() - t0 > max_s:
+                break
+    return sent, time.monotonic() - t0
+
+
+def mavlink_datagrams(count: int, seed: int, target_sysid: int):
+    """Datagrams of the UDP flood: valid frames (GCS heartbeats, a command for another
+    system), truncated and corrupted frames, and random bytes."""
+    rng = np.random.default_rng(seed)
+    mav = mavlink2.MAVLink(None, srcSystem=252, srcComponent=190)
+    heartbeat = mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav)
+    other = mav.command_long_encode(target_sysid + 1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                                    0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+    for k in range(count):
+        kind = k % 5
+        if kind == 0:
+            yield heartbeat
+        elif kind == 1:
+            yield other
+        elif kind == 2:
+            yield heartbeat[: int(rng.integers(1, len(heartbeat)))]
+        elif kind == 3:
+            bad = bytearray(other)
+            bad[int(rng.integers(1, len(bad)))] ^= 0xFF
+            yield bytes(bad)
+        else:
+            yield rng.bytes(int(rng.integers(1, 1400)))
+
+
+def flood_udp(address: tuple[str, int], count: int, max_s: float, *, seed: int, target_sysid: int,
+              sources: int = 1) -> tuple[int, float]:
+    """Send ``count`` datagrams to ``address`` from ``sources`` sockets (round robin)."""
+    assert address[0] == "127.0.0.1"
+    socks = []
+    t0 = time.monotonic()
+    sent = 0
+    try:
+        for _ in range(sources):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            socks.append(s)
+        for k, datagram in enumerate(mavlink_datagrams(count, seed, target_sysid)):
+            try:
+                socks[k % sources].sendto(datagram, address)
+                sent += 1
+            except (BlockingIOError, ConnectionRefusedError):
+                pass  # a full send buffer or an ICMP error of an earlier datagram
+            if time.monotonic() - t0 > max_s:
+                break
+    finally:
+        for s in socks:
+            s.close()
+    return sent, time.monotonic() - t0
+
+
+def main(argv: list[str]) -> int:
+    endpoint, swarm, count, max_s, seed = argv
+    sent, took_s = flood_bus(endpoint, swarm, int(count), float(max_s), int(seed))
+    print(f"flooded {sent} messages in {took_s:.1f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,138 @@
+"""Ground truth for fault tests: every vehicle's position straight from its simvehicle.
+
+A simvehicle streams every frame to every client that sent it a datagram recently
+(simvehicle/clients.py), so one UDP socket that sends a GCS HEARTBEAT to each vehicle once a
+second receives the GLOBAL_POSITION_INT stream the agents asked for, without asking for
+anything itself. That keeps working while the bus is down (router restarted, a link cut),
+when the agents' own states cannot be seen, so the minimum separation over a whole flight
+is measured here, in 3-D, from the vehicles themselves.
+"""
+
+from __future__ import annotations
+
+import selectors
+import socket
+import threading
+import time
+from collections import deque
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from agent.maths.geodesy import global_to_ned
+
+HEARTBEAT_PERIOD_S = 1.0
+#: A position older than this (wall seconds) is left out of the separation: a vehicle that
+#: stopped streaming (restarting) must not be compared at a stale place.
+MAX_AGE_S = 0.5
+OWN_SYSID = 251
+
+
+class VehicleWatch:
+    """Latest NED position of each vehicle and the minimum 3-D separation seen over time."""
+
+    def __init__(self, urls: dict[int, str], origin: tuple[float, float, float]) -> None:
+        self.origin = origin
+        self._targets = {sysid: _address(url) for sysid, url in urls.items()}
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.setblocking(False)
+        self._mav = mavlink2.MAVLink(None, srcSystem=OWN_SYSID, srcComponent=190)
+        self._parsers: dict[tuple[str, int], mavlink2.MAVLink] = {}
+        self._lock = threading.Lock()
+        self.pos: dict[int, tuple[float, np.ndarray]] = {}  # sysid -> (wall s, NED m)
+        self.heard_s: dict[int, float] = {}
+        # (wall s, separation m, sysid a, sysid b) of every position sample
+        self.samples: deque[tuple[float, float, int, int]] = deque(maxlen=500_000)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vehicle-watch", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self._sock.close()
+
+    def _send_heartbeats(self) -> None:
+        frame = self._mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID,
+                                           0, 0, mavlink2.MAV_STATE_ACTIVE).pack(self._mav)
+        for address in self._targets.values():
+            try:
+                self._sock.sendto(frame, address)
+            except OSError:
+                pass  # a vehicle restarting: ICMP unreachable comes back on the socket
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._sock, selectors.EVENT_READ)
+        next_beat = 0.0
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_beat:
+                    self._send_heartbeats()
+                    next_beat = now + HEARTBEAT_PERIOD_S
+                if sel.select(timeout=0.2):
+                    self._drain()
+        finally:
+            sel.close()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                data, address = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue  # ICMP error of an earlier send: read on
+            parser = self._parsers.get(address)
+            if parser is None:
+                parser = self._parsers[address] = mavlink2.MAVLink(None)
+                parser.robust_parsing = True
+            try:
+                msgs = parser.parse_buffer(data) or []
+            except mavlink2.MAVError:
+                continue
+            for msg in msgs:
+                if msg.get_type() == "GLOBAL_POSITION_INT":
+                    self._on_position(msg)
+
+    def _on_position(self, msg) -> None:
+        sysid = msg.get_srcSystem()
+        if sysid not in self._targets or (msg.lat == 0 and msg.lon == 0):
+            return
+        now = time.time()
+        ned = global_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, self.origin)
+        with self._lock:
+            self.pos[sysid] = (now, ned)
+            self.heard_s[sysid] = now
+            others = [(j, p) for j, (t, p) in self.pos.items() if j != sysid and now - t <= MAX_AGE_S]
+            if others:
+                d = [float(np.linalg.norm(p - ned)) for _, p in others]
+                k = int(np.argmin(d))
+                self.samples.append((now, d[k], sysid, others[k][0]))
+
+    # --- what tests read ----------------------------------------------------------------
+
+    def min_separation_since(self, t0_s: float) -> tuple[float, int, int, int]:
+        """(metres, sysid a, sysid b, samples) of the closest approach of any two vehicles
+        measured since wall time ``t0_s``."""
+        with self._lock:
+            window = [s for s in self.samples if s[0] >= t0_s]
+        if not window:
+            return float("inf"), 0, 0, 0
+        t, d, a, b = min(window, key=lambda s: s[1])
+        return d, a, b, len(window)
+
+    def positions_ned(self, ids) -> np.ndarray:
+        with self._lock:
+            return np.array([self.pos[i][1] for i in ids])
+
+    def last_heard_s(self, sysid: int) -> float:
+        with self._lock:
+            return self.heard_s.get(sysid, 0.0)
+
+
+def _address(url: str) -> tuple[str, int]:
+    host, port = url.split("://", 1)[1].rsplit(":", 1)
+    return host, int(port)
