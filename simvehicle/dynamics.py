@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 GRAVITY_MPS2 = 9.80665
-# Air drag on the body couples the vehicle to the wind (1/s); with the lagged velocity loop
-# it leaves a small steady offset in wind, as a real copter's position loop briefly does.
+# Air drag on the body couples the vehicle to the wind (1/s): in a steady wind the velocity
+# loop is left with an offset of about DRAG * tau / (1 + DRAG * tau) of the wind speed.
 DRAG_PER_S = 0.15
 POSITION_GAIN_PER_S = 1.0
 
@@ -39,10 +39,11 @@ def clamp_velocity(vel_ned_mps, max_xy_mps, max_up_mps, max_down_mps) -> np.ndar
 
 
 def _approach_speed(dist_m, max_mps, accel_mps2):
-    # Fastest speed from which the vehicle can still brake to a stop at the target,
-    # linear close in so the approach ends without chattering.
+    # A speed from which the vehicle can still brake to a stop at the target: braking at
+    # half its acceleration limit leaves room for the velocity loop's lag. Linear close in,
+    # so the approach ends without chattering.
     return np.minimum(np.minimum(max_mps, POSITION_GAIN_PER_S * dist_m),
-                      np.sqrt(2.0 * accel_mps2 * dist_m))
+                      np.sqrt(accel_mps2 * dist_m))
 
 
 def guidance_velocity(pos_ned_m, target_ned_m, track_xy, track_z, vel_ff_ned_mps,
@@ -80,7 +81,9 @@ def step(pos_ned_m, vel_ned_mps, vel_sp_ned_mps, acc_ff_ned_mps2, powered, groun
     acc = _clamp_norm_xy(acc, np.asarray(accel_xy_mps2))
     acc_z = np.asarray(accel_z_mps2)
     acc[:, 2] = _bounded(acc[:, 2], -acc_z, acc_z)
-    acc += DRAG_PER_S * (np.asarray(wind_ned_mps) - vel)
+    # Air drag on the airspeed; the autopilot feeds forward the drag it expects at its own
+    # setpoint in still air, so only the wind leaves an offset.
+    acc += DRAG_PER_S * (np.asarray(wind_ned_mps) + np.asarray(vel_sp_ned_mps) - vel)
     if not powered.all():
         acc[~powered] = (0.0, 0.0, GRAVITY_MPS2)  # motors off: it falls
     new_vel = vel + acc * dt_s

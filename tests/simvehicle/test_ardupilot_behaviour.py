@@ -104,15 +104,20 @@ def test_guided_velocity_then_timeout_holds_in_guided():
     with running_server(speedup=4) as server, MavClient(port_of(server)) as c:
         c.hello()
         _airborne(c)
-        end = None
-        for _ in range(40):  # 2 s of 20 Hz velocity setpoints: 2 m/s north
+        moving = None
+        for _ in range(400):  # 2 m/s north, re-sent at every position report until tracked
             c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
                                                      0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0)
-            c.poll()
-            end = c.wait("LOCAL_POSITION_NED", timeout_s=1.0)
-        assert abs(end.vx - 2.0) < 0.2 and abs(end.vy) < 0.1, "does not track the velocity setpoint"
-        stopped = c.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx) < 0.05, timeout_s=10)
-        assert stopped.x > end.x + 0.5, "stopped before the 3 s guided timeout"
+            m = c.wait("LOCAL_POSITION_NED", timeout_s=2.0)
+            if abs(m.vx - 2.0) < 0.1:
+                moving = m
+                break
+        assert moving is not None, "does not track the velocity setpoint"
+        assert abs(moving.vy) < 0.1 and abs(moving.vz) < 0.1
+        stopped = c.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx) < 0.05, timeout_s=20)
+        # GUID_TIMEOUT is 3 s after the last setpoint, which came just after `moving`.
+        assert 2500 < stopped.time_boot_ms - moving.time_boot_ms < 7000
+        assert stopped.x > moving.x + 4.0, "stopped before the 3 s guided timeout"
         # Still in GUIDED, and holding: the position no longer changes.
         assert c.wait("HEARTBEAT").custom_mode == GUIDED
         later = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > stopped.time_boot_ms + 2000)
