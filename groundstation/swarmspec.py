@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,8 +26,9 @@ from groundstation.launcher import ProcessSpec
 VEHICLE_BASE_PORT = 14560
 VEHICLE_PORT_STEP = 10
 ZENOH_PORT = 7447
-# UAVs start on a grid south of the origin, this far apart: clear of each other and of the V.
+# UAVs start in a line south of the origin, this far apart (see home_positions).
 HOME_SPACING_M = 5.0
+HOME_BEHIND_M = 10.0
 DEFAULT_SWARM = "default"
 COMPOSE_IMAGE = "swarm-stack:latest"
 COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for every service
@@ -112,13 +114,16 @@ def program_path(name: str) -> str:
     return found
 
 
-def home_positions(n: int, origin: tuple[float, float, float],
+def home_positions(origin: tuple[float, float, float], lateral_m: Sequence[float],
                    spacing_m: float = HOME_SPACING_M) -> list[tuple[float, float, float]]:
-    """(lat, lon, alt) of each UAV's home: rows of ceil(sqrt(n)) south of the origin."""
-    cols = int(np.ceil(np.sqrt(n)))
-    i = np.arange(n)
-    ned = np.stack([-(1 + i // cols) * spacing_m,
-                    (i % cols - (cols - 1) / 2.0) * spacing_m,
+    """(lat, lon, alt) of each UAV's home: a line abreast HOME_BEHIND_M south of the origin,
+    ``spacing_m`` apart, the UAVs in the west-to-east order of their formation slots
+    (``lateral_m``: each slot's east offset), as a crew would lay them out, so that no two
+    paths cross while the shape forms."""
+    lateral = np.asarray(lateral_m, dtype=float)
+    n = len(lateral)
+    rank = np.argsort(np.argsort(lateral, kind="stable"), kind="stable")
+    ned = np.stack([np.full(n, -HOME_BEHIND_M), (rank - (n - 1) / 2.0) * spacing_m,
                     np.zeros(n)], axis=1)
     lat, lon, alt = geodesy.ned_to_global(ned, origin)
     # 7 decimals of a degree is 1 cm: short, exact enough, and stable in compose.yaml
@@ -126,14 +131,22 @@ def home_positions(n: int, origin: tuple[float, float, float],
             for a, b, c in zip(lat, lon, alt)]
 
 
+def scenario_homes(scenario, n: int) -> list[tuple[float, float, float]]:
+    """Homes for ``n`` UAVs flying ``scenario`` (groundstation.scenario.Scenario)."""
+    o = scenario.origin
+    offsets = np.array(scenario.formation_setting(n).offsets_ned_m)
+    return home_positions((o.lat_deg, o.lon_deg, o.alt_m), offsets[:, 1])
+
+
 def _probe(*args: str) -> tuple[str, ...]:
     return ("python", "-m", "groundstation.probe", *args)
 
 
-def swarm_services(n: int, net: Addressing, *, origin: tuple[float, float, float],
+def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, float, float]],
                    swarm: str = DEFAULT_SWARM, speedup: str = "1",
                    seed: int = 1) -> list[Service]:
-    """Router, vehicles 1..n and agents 1..n, each with its command line."""
+    """Router, vehicles 1..n (vehicle i at ``homes[i-1]``) and agents 1..n, each with its
+    command line."""
     if not 1 <= n <= len(net.vehicle_ports):
         raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
     services = [Service(
@@ -141,7 +154,9 @@ def swarm_services(n: int, net: Addressing, *, origin: tuple[float, float, float
         ("groundstation", "router", "--listen", net.router_listen),
         ROUTER_READY,
         healthcheck=_probe("tcp", f"127.0.0.1:{net.zenoh_port}"))]
-    for uav_id, home in zip(range(1, n + 1), home_positions(n, origin)):
+    if len(homes) != n:
+        raise GroundStationError(f"{n} vehicles, but {len(homes)} home positions")
+    for uav_id, home in zip(range(1, n + 1), homes):
         services.append(Service(
             f"vehicle-{uav_id}", "vehicle",
             ("simvehicle", "--instance", str(uav_id - 1), "--sysid", str(uav_id),
@@ -213,11 +228,12 @@ def _flow(items: tuple[str, ...]) -> str:
     return "[" + ", ".join(_q(a) for a in items) + "]"
 
 
-def compose_services(n: int, *, scenario: str = "demo", swarm: str = DEFAULT_SWARM,
-                     origin: tuple[float, float, float]) -> list[Service]:
+def compose_services(n: int, scenario, *, swarm: str = DEFAULT_SWARM) -> list[Service]:
+    """The swarm's services and the ground station flying ``scenario`` (a Scenario)."""
     net = Addressing.compose(n)
-    return [*swarm_services(n, net, origin=origin, swarm=swarm, speedup=COMPOSE_SPEEDUP),
-            groundstation_service(n, net, scenario=scenario, swarm=swarm,
+    return [*swarm_services(n, net, homes=scenario_homes(scenario, n), swarm=swarm,
+                            speedup=COMPOSE_SPEEDUP),
+            groundstation_service(n, net, scenario=scenario.name, swarm=swarm,
                                   speedup=COMPOSE_SPEEDUP)]
 
 
@@ -259,9 +275,7 @@ def demo_compose(n: int = 11) -> str:
     """The committed docker/compose.yaml: the demo scenario's swarm."""
     from groundstation.scenario import load_scenario
 
-    demo = load_scenario("demo")
-    origin = (demo.origin.lat_deg, demo.origin.lon_deg, demo.origin.alt_m)
-    return render_compose(compose_services(n, scenario="demo", origin=origin), n)
+    return render_compose(compose_services(n, load_scenario("demo")), n)
 
 
 if __name__ == "__main__":

@@ -122,8 +122,9 @@ def run(args: argparse.Namespace) -> int:
             sup = stack.enter_context(Supervisor(run_dir))
             t0 = time.monotonic()
             if not args.attach:
-                services = swarmspec.swarm_services(n, net, origin=origin, swarm=args.swarm,
-                                                    speedup=speedup)
+                services = swarmspec.swarm_services(
+                    n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
+                    speedup=speedup)
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)

@@ -7,9 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.maths import geodesy
+from agent.maths import geodesy, shapes
 from groundstation.swarmspec import (HOME_SPACING_M, Addressing, demo_compose, home_positions,
                                      swarm_services)
+
+HOMES3 = home_positions((47.397742, 8.545594, 488.0), [0.0, 2.0, -2.0])
 
 REPO = Path(__file__).resolve().parents[2]
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -24,7 +26,7 @@ def test_compose_file_is_what_swarmspec_renders():
 def test_native_services_pair_each_agent_with_its_vehicle():
     ports = (15001, 15011, 15021)
     net = Addressing.native(ports, 17447)
-    services = swarm_services(3, net, origin=ORIGIN, swarm="t1", speedup="4")
+    services = swarm_services(3, net, homes=HOMES3, swarm="t1", speedup="4")
     by_name = {s.name: s for s in services}
     assert list(by_name) == ["router", "vehicle-1", "vehicle-2", "vehicle-3",
                              "agent-1", "agent-2", "agent-3"]
@@ -40,9 +42,10 @@ def test_native_services_pair_each_agent_with_its_vehicle():
 
 
 def test_compose_and_native_differ_only_in_addresses():
+    homes = home_positions(ORIGIN, np.arange(11.0))
     native = swarm_services(11, Addressing.native(tuple(range(20000, 20011)), 20100),
-                            origin=ORIGIN, speedup="S")
-    compose = swarm_services(11, Addressing.compose(11), origin=ORIGIN, speedup="S")
+                            homes=homes, speedup="S")
+    compose = swarm_services(11, Addressing.compose(11), homes=homes, speedup="S")
     assert [s.name for s in native] == [s.name for s in compose]
     for a, b in zip(native, compose):
         differing = [(x, y) for x, y in zip(a.argv, b.argv) if x != y]
@@ -71,9 +74,12 @@ def test_compose_file_structure():
     assert doc["networks"]["swarm"]["internal"] is True
 
 
-def test_homes_are_distinct_and_spaced():
-    homes = np.array(home_positions(11, ORIGIN))
+def test_homes_line_up_in_the_order_of_the_formation_slots():
+    lateral = shapes.make_shape("v", 11, 4.0)[:, 1]  # east offsets: 0, 2, -2, 4, -4, ...
+    homes = np.array(home_positions(ORIGIN, lateral))
     ned = geodesy.global_to_ned(homes[:, 0], homes[:, 1], homes[:, 2], ORIGIN)
     d = np.linalg.norm(ned[:, None, :2] - ned[None, :, :2], axis=2) + np.eye(11) * 1e9
     assert d.min() == pytest.approx(HOME_SPACING_M, abs=0.02)
     assert np.all(ned[:, 0] < 0)  # south of the origin, clear of the V that forms about it
+    # west to east in the same order as the slots: no two paths to the V cross
+    assert list(np.argsort(ned[:, 1])) == list(np.argsort(lateral))
