@@ -12,10 +12,10 @@ Decisions where the paper leaves room (see DESIGN.md):
   sideways (so a UAV does not try to outrun a faster obstacle along its path but widens the
   miss distance). Its dot product with the obstacle-to-UAV direction is never negative.
   ``tests/maths/test_avoidance.py`` flies both readings against an oncoming obstacle.
-- a_i2's heading = phi_a mean_j(w_ij v_j/|v_j|) + phi_p P_i + phi_n e_i. The alignment term averages over
-  the communication neighbours of W(t), as in the paper. P_i is Pearce et al. (PNAS 2014)'s
-  projection term over the UAVs the focal UAV senses (every other row within
-  ``sense_radius_m``): each sensed UAV of radius ``body_radius_m`` at distance d shades the
+- a_i2's heading = phi_a mean_j(w_ij v_j/|v_j|) + phi_p P_i + phi_n e_i. The alignment term
+  averages over the communication neighbours of W(t), as in the paper. P_i is Pearce et al. (PNAS 2014)'s
+  projection term over the UAVs the focal UAV senses (the ``max_sensed`` nearest other rows
+  within ``sense_radius_m``): each sensed UAV of radius ``body_radius_m`` at distance d shades the
   directions within asin(body/d) of it; P_i is the mean of the unit vectors pointing at the
   boundary of the union of those shadows. In 2-D the boundary is a set of points on the
   circle and P_i is exact. In 3-D the shadows are spherical caps; the boundary of their union is
@@ -40,8 +40,9 @@ Decisions where the paper leaves room (see DESIGN.md):
   into a neighbour, aligning never undoes an escape). Measured over 64 seeded runs of the
   intruder scenario: no UAV touched the intruder and 2 runs had a UAV pair closer than 1 m
   (a plain sum had 3 such runs in 32). The controller is a heuristic, not a proof of safety.
-  Then the sum s of the three terms (each of length at most 1) is a direction, not an acceleration a vehicle can fly:
-  u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration limit.
+- The sum s of the three terms (each of length at most 1) is a direction, not an acceleration
+  a vehicle can fly: u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration
+  limit.
 
 A local call (the agent: itself at row 0, others after) gives row 0 the same u as the full
 swarm call if its arrays hold every UAV within ``sense_radius_m`` of it (rows outside its
@@ -74,7 +75,9 @@ class AvoidanceParams:
     UAV in avoidance returns to formation only once the obstacle is c + hysteresis away;
     sense_radius_m: how far a UAV senses other UAVs for the projection term; body_radius_m:
     a UAV's radius (the size of the shadow it casts); lookahead_s: how far ahead the internal
-    safe distance is checked at the current velocities.
+    safe distance is checked at the current velocities; max_sensed: at most this many of the
+    nearest UAVs within the sensing radius count (farther ones cast small shadows, mostly
+    behind nearer ones, and in 3-D the exact projection costs the square of the count).
     """
 
     c_m: float = 12.0
@@ -87,8 +90,11 @@ class AvoidanceParams:
     sense_radius_m: float = 20.0
     body_radius_m: float = 0.5
     lookahead_s: float = 2.0
+    max_sensed: int = 24
 
     def __post_init__(self) -> None:
+        if isinstance(self.max_sensed, bool) or not isinstance(self.max_sensed, int) or self.max_sensed < 1:
+            raise ParameterError(f"avoidance max_sensed must be a positive integer, got {self.max_sensed!r}")
         values = {name: getattr(self, name) for name in self.__dataclass_fields__}
         for name, value in values.items():
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -195,13 +201,16 @@ def _circular_union(group: np.ndarray, lo: np.ndarray, width: np.ndarray, n_grou
     return comp_g[ok], comp_s[ok], comp_e[ok], full
 
 
-def _sensed_pairs(x: np.ndarray, rows: np.ndarray, radius_m: float):
-    """(focal row, other row, distance) for every other UAV within radius of a focal row."""
-    sdm = cKDTree(x[rows]).sparse_distance_matrix(cKDTree(x), radius_m, output_type="ndarray")
-    focal = rows[sdm["i"]]
-    other = sdm["j"].astype(int)
-    keep = focal != other
-    return focal[keep], other[keep], sdm["v"][keep]
+def _sensed_pairs(x: np.ndarray, rows: np.ndarray, params: AvoidanceParams):
+    """(focal row, other row, distance) for the nearest ``max_sensed`` other UAVs within
+    ``sense_radius_m`` of each focal row."""
+    k = min(params.max_sensed + 1, len(x))
+    dist, idx = cKDTree(x).query(x[rows], k=k, distance_upper_bound=params.sense_radius_m)
+    dist, idx = dist.reshape(len(rows), k), idx.reshape(len(rows), k)
+    focal = np.repeat(rows, k)
+    other, dist = idx.ravel(), dist.ravel()
+    keep = np.isfinite(dist) & (other != focal)  # misses come back as inf / len(x)
+    return focal[keep], other[keep], dist[keep]
 
 
 def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s: float):
@@ -370,7 +379,7 @@ def keep_clear(x, v, u_formation, params: AvoidanceParams) -> np.ndarray:
     acceleration limit, the sum scaled like (17): for UAVs with no obstacle near but another
     UAV inside c0, so they keep re-forming while they clear each other."""
     x = np.asarray(x, dtype=float)
-    focal, other, _ = _sensed_pairs(x, np.arange(len(x)), params.sense_radius_m)
+    focal, other, _ = _sensed_pairs(x, np.arange(len(x)), params)
     a3 = repulsion_direction(x, v, params, focal, other)
     s = a3 + _without_component_against(
         cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
@@ -399,7 +408,7 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     n_nbrs = np.asarray((w_rows != 0).sum(axis=1)).reshape(-1)
     align = np.divide(w_rows @ unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
-    focal, other, _ = _sensed_pairs(x, rows, params.sense_radius_m)
+    focal, other, _ = _sensed_pairs(x, rows, params)
     projection = projection_term(x, focal, other, params.body_radius_m)[rows]
     if noise is not None:
         e = unit(np.asarray(noise, dtype=float).reshape(n, dim)[rows])
