@@ -160,7 +160,7 @@ def test_avoidance_input_never_exceeds_the_acceleration_limit_and_repels_close_u
     {"phi_a": 0.5, "phi_p": 0.3, "phi_n": 0.1},
     {"phi_a": 1.2, "phi_p": -0.3, "phi_n": 0.1},
     {"c_m": 0.0}, {"c0_m": -1.0}, {"accel_mps2": float("nan")}, {"hysteresis_m": -1.0},
-    {"lookahead_s": -0.5}, {"c_m": "ten"},
+    {"lookahead_s": -0.5}, {"c_m": "ten"}, {"max_sensed": 0},
 ])
 def test_bad_avoidance_parameters_give_a_clear_error(kwargs):
     with pytest.raises(AgentError) as info:
