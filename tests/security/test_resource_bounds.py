@@ -1,0 +1,115 @@
+"""A flood on the secure bus does not grow an agent's memory without bound.
+
+The most a stolen agent credential may publish is its own state and stats. Agent 2's
+credentials flood agent 2's state key (valid states and hostile payloads, as fast as Zenoh
+takes them) at a real swarm-agent 1 process, in a warm-up and three flood phases. Resident
+memory moves by a few MB from phase to phase (the allocator), so the bound is on the growth
+over the last two phases: under MAX_GROWTH_KB, about 180 bytes per payload; a per-payload leak
+of that size or more fails. Agent 1's own stats count every hostile payload as dropped.
+"""
+
+from __future__ import annotations
+
+import random
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import zenoh
+
+from agent.bus.payloads import UavStats, encode, key_for
+from agent.bus.session import SwarmBus
+from tests.security.bus_clients import state
+from tests.security.conftest import SWARM, free_port
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
+
+WARMUP = (5_000, 500)  # (valid states, hostile payloads)
+FLOOD = (20_000, 2_000)  # of each of the three flood phases
+MAX_GROWTH_KB = 8_000  # over the last two flood phases: about 180 bytes per payload
+
+
+def _rss_kb(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+
+
+def _hostile(rng: random.Random, seq: int) -> bytes:
+    """A state with two random bytes changed and a NUL put in: JSON allows a NUL nowhere, so it
+    is always a drop."""
+    data = bytearray(encode(state(2, seq=seq)))
+    for _ in range(2):
+        data[rng.randrange(len(data))] = rng.randrange(256)
+    data[rng.randrange(len(data))] = 0
+    return bytes(data)
+
+
+class StatsWatch:
+    """Agent 1's newest UavStats, as the ground station sees them."""
+
+    def __init__(self, gs: SwarmBus) -> None:
+        self._cond = threading.Condition()
+        self.latest: UavStats | None = None
+        gs.on_stats(self._on_stats)
+
+    def _on_stats(self, stats: UavStats, _recv_s: float) -> None:
+        if stats.id == 1:
+            with self._cond:
+                self.latest = stats
+                self._cond.notify_all()
+
+    def wait_bad_payloads(self, at_least: int, timeout_s: float) -> UavStats:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self.latest is None or self.latest.bad_payloads < at_least:
+                left = deadline - time.monotonic()
+                assert left > 0, f"agent 1 counted {self.latest and self.latest.bad_payloads} bad payloads, " \
+                                 f"expected {at_least}"
+                self._cond.wait(left)
+            return self.latest
+
+
+def test_a_flood_of_one_agents_keys_leaves_another_agents_memory_bounded(layout, router, tmp_path):
+    rng = random.Random(11)
+    log = open(tmp_path / "agent.log", "w")
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "--id", "1", "--vehicle", f"udpout://127.0.0.1:{free_port()}",
+         "--zenoh", str(layout.agent_config(1)), "--swarm", SWARM],
+        stdout=subprocess.PIPE, stderr=log, text=True)
+    try:
+        assert "ready" in agent.stdout.readline()
+        with SwarmBus(str(layout.groundstation_config), swarm=SWARM) as gs, \
+                SwarmBus(str(layout.agent_config(2)), swarm=SWARM) as flooder:
+            watch = StatsWatch(gs)
+            key = key_for(SWARM, state(2, seq=0))
+            seq, hostile_sent, rss = 0, 0, []
+            t0 = time.monotonic()
+            for valid, hostile in (WARMUP, FLOOD, FLOOD, FLOOD):
+                for n in range(valid):
+                    if n % (valid // hostile) == 0:
+                        flooder.session.put(key, _hostile(rng, seq),
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
+                        hostile_sent += 1
+                    flooder.session.put(key, encode(state(2, seq=seq)),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+                    seq += 1
+                # Its stats (1 Hz) show when agent 1 has been through the phase's payloads.
+                got = watch.wait_bad_payloads(hostile_sent, timeout_s=120)
+                rss.append(_rss_kb(agent.pid))
+            elapsed_s = time.monotonic() - t0
+        print(f"\nflood: {seq + hostile_sent} payloads in {elapsed_s:.1f} s; agent 1 RSS (kB) "
+              f"after each phase {rss}; {got.bad_payloads} dropped and counted", file=sys.stderr)
+        assert got.bad_payloads == hostile_sent  # every hostile one: mutated bytes never pass
+        assert rss[-1] - rss[1] < MAX_GROWTH_KB
+        assert agent.poll() is None
+    finally:
+        agent.terminate()
+        try:
+            agent.wait(30)
+        except subprocess.TimeoutExpired:
+            agent.kill()
+            agent.wait()
+        agent.stdout.close()
+        log.close()
