@@ -29,8 +29,8 @@ from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile, masked_adjacency
+from agent.maths.stability import laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
-from agent.maths.stability import spectral_radius, laplacian_spectrum
 from agent.maths.topology import validate_adjacency
 from groundstation.errors import GroundStationError
 
@@ -198,7 +198,7 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
     sep = np.empty(steps + 1)
     idist = np.full(steps + 1, np.inf)
     links_up = np.empty(steps)
-    uav_pairs: set[tuple[int, int]] = set()
+    close_codes: list[np.ndarray] = []  # i * n + j of each pair closer than the collision distance
     hit_intruder = np.zeros((n, m), dtype=bool)
     avoid = np.zeros(n, dtype=bool)
 
@@ -209,8 +209,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         vdis[t] = metrics.velocity_disagreement(v)
         agg[t] = metrics.aggregation_coefficient(x)
         sep[t] = metrics.min_separation(x)
-        for a, b in metrics.close_pairs(x, config.collision_distance_m):
-            uav_pairs.add((int(a), int(b)))
+        pairs = metrics.close_pairs(x, config.collision_distance_m)
+        close_codes.append(pairs[:, 0] * n + pairs[:, 1])
         if m:
             surface = np.linalg.norm(x[:, None, :] - obstacles.pos_m[None], axis=2) - obstacles.radius_m
             idist[t] = surface.min()
@@ -236,7 +236,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         velocities=velocities, avoid=avoid_log, intruder_pos=intruder_pos, formation_error=err,
         velocity_disagreement=vdis, aggregation=agg, min_separation=sep,
         min_intruder_distance=idist, links_up_fraction=links_up,
-        collision_pairs=len(uav_pairs), intruder_collisions=int(np.count_nonzero(hit_intruder)),
+        collision_pairs=len(np.unique(np.concatenate(close_codes))),
+        intruder_collisions=int(np.count_nonzero(hit_intruder)),
     )
 
 
