@@ -38,8 +38,9 @@ Decisions where the paper leaves room (see DESIGN.md):
 - Priorities: a_i3 first (the UAVs closest to a collision are each other's), then a_i1, then
   a_i2: a lower term loses any component against a higher one (the escape never pushes a UAV
   into a neighbour, aligning never undoes an escape). Measured over 64 seeded runs of the
-  intruder scenario: no UAV touched the intruder and 2 runs had a UAV pair closer than 1 m
-  (a plain sum had 3 such runs in 32). The controller is a heuristic, not a proof of safety.
+  intruder scenario (seeds 0-63, 400 steps): no UAV touched the intruder and one or two runs
+  (which ones moves with rounding: the runs are chaotic) had a UAV pair closer than 1 m; a
+  plain sum had 3 such runs in 32. The controller is a heuristic, not a proof of safety.
 - The sum s of the three terms (each of length at most 1) is a direction, not an acceleration
   a vehicle can fly: u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration
   limit.

@@ -49,8 +49,9 @@ def test_switching_scenario_loses_links_and_still_forms():
 
 @pytest.mark.parametrize("seed", range(4))
 def test_intruder_scenario_every_uav_keeps_clear_and_the_formation_reforms(seed):
-    """Over seeds 0-63 no UAV came within touching distance of the intruder; 2 of the 64 runs
-    had one UAV pair closer than 1 m (the avoidance controller is a heuristic, not a proof)."""
+    """Over seeds 0-63 no UAV came within touching distance of the intruder; one or two of the
+    64 runs had a UAV pair closer than 1 m (the avoidance controller is a heuristic, not a
+    proof); seeds 0-3 are simply the first four."""
     d = SCENARIO_DEFAULTS["intruder"]
     f = paper_v()
     w = make_topology(d.topology, 11, positions=f, k=d.knn_k)
