@@ -230,7 +230,7 @@ class FlightWatch:
                 "measured_p": round(dropped / total, 4) if total else None}
 
 
-@dataclass
+@dataclass(frozen=True)
 class PhaseResult:
     name: str
     ok: bool
