@@ -29,7 +29,7 @@ from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile, masked_adjacency
-from agent.maths.stability import laplacian_spectrum, spectral_radius
+from agent.maths.stability import MODELS, laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
 from agent.maths.topology import validate_adjacency
 from groundstation.errors import GroundStationError
@@ -92,8 +92,13 @@ class SimConfig:
     collision_distance_m: float = 1.0  # UAV-UAV centre distance counted as a collision
     body_radius_m: float = 0.5  # UAV radius, for UAV-intruder collisions
     scenario: str = "custom"
+    # "paper": x(t+1) = x(t) + sigma v(t), model (1); "commanded": x(t+1) = x(t) + sigma v(t+1),
+    # what a vehicle flying each velocity setpoint for a period does (agent.maths.stability)
+    model: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise SimError(f"model must be one of {MODELS}, got {self.model!r}")
         f = np.asarray(self.offsets, dtype=float)
         if f.ndim != 2 or f.shape[0] < 1 or f.shape[1] not in (2, 3):
             raise SimError(f"offsets must be (N, 2) or (N, 3), got shape {f.shape}")
@@ -149,6 +154,7 @@ class SimResult:
             "sigma": float(cfg.sigma),
             "gains": [float(cfg.gains.k1), float(cfg.gains.k2)],
             "seed": int(cfg.seed),
+            "model": cfg.model,
             "tolerance_m": float(cfg.tolerance_m),
             "converged_step": self.converged_step(),
             "final_formation_error": float(self.formation_error[-1]),
@@ -228,7 +234,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
                             config.limits, config.sigma, rng)
         avoid = step.avoid
         avoid_log[t] = avoid
-        x, v = x + config.sigma * v, step.v_cmd
+        x = x + config.sigma * (v if config.model == "paper" else step.v_cmd)
+        v = step.v_cmd
     record(steps, _intruder_state(config.intruders, steps * config.sigma, dim))
 
     return SimResult(
@@ -275,7 +282,7 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
                  steps: int, seed: int, links: LinkProfile | None = None,
                  avoidance: AvoidanceParams | None = None, limits: VehicleLimits | None = None,
                  intruder: IntruderScenario = IntruderScenario(),
-                 tolerance_m: float = DEFAULT_TOLERANCE_M) -> SimConfig:
+                 tolerance_m: float = DEFAULT_TOLERANCE_M, model: str = "paper") -> SimConfig:
     """A SimConfig for one of the paper's scenarios (see the module docstring)."""
     offsets = np.asarray(offsets, dtype=float)
     n, dim = offsets.shape
@@ -287,7 +294,7 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
             links = replace(links, schedule="assumption1", interval_slots=4, kappa_slots=2)
         return SimConfig(offsets=offsets, w=w, x0=x0, v0=v0, sigma=sigma, gains=gains,
                          steps=steps, seed=seed, links=links, avoidance=avoidance,
-                         limits=limits, tolerance_m=tolerance_m, scenario=scenario)
+                         limits=limits, tolerance_m=tolerance_m, scenario=scenario, model=model)
     if scenario == "intruder":
         heading = np.zeros(dim)
         heading[0] = 1.0
@@ -306,7 +313,8 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
                          steps=steps, seed=seed, links=links, avoidance=avoidance,
                          limits=limits, intruders=(body,), tolerance_m=tolerance_m,
                          body_radius_m=avoidance.body_radius_m,
-                         collision_distance_m=2 * avoidance.body_radius_m, scenario=scenario)
+                         collision_distance_m=2 * avoidance.body_radius_m, scenario=scenario,
+                         model=model)
     raise SimError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
 
 
@@ -319,7 +327,7 @@ def write_run(result: SimResult, out_dir) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     cfg = result.config
     summary = result.summary()
-    radius = spectral_radius(laplacian_spectrum(cfg.w), cfg.sigma, cfg.gains.k1, cfg.gains.k2)
+    radius = spectral_radius(laplacian_spectrum(cfg.w), cfg.sigma, cfg.gains.k1, cfg.gains.k2, cfg.model)
     summary["predicted_spectral_radius"] = radius
     links = np.stack(np.nonzero(np.triu(cfg.w, k=1)), axis=1)
     written = [out / "run.npz", out / "metrics.csv", out / "summary.json"]

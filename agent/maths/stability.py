@@ -9,6 +9,13 @@ The formation is reached from every start exactly when the graph is connected an
 radius max over non-zero lambda of rho(M(lambda)) is below 1; the error then shrinks like
 radius^t. Theorem III.1's ``sigma k1 < k2 < 4 k1 / lambda_N`` (0 < k1, k2 < 1) is sufficient
 only; Theorem III.2 uses lambda_m >= rho(L_j) of every switching graph instead of lambda_N.
+
+``model="commanded"`` analyses the loop a real vehicle closes instead: it flies the commanded
+velocity over the period, x(t+1) = x(t) + sigma v(t+1), so
+
+    M(lambda) = [[1 - sigma^2 lambda k1, sigma - sigma^2 lambda k2], [-sigma lambda k1, 1 - sigma lambda k2]]
+
+with z^2 - (2 - sigma lambda k2 - sigma^2 lambda k1) z + (1 - sigma lambda k2) = 0.
 """
 
 from __future__ import annotations
@@ -47,24 +54,43 @@ def paper_condition(sigma: float, k1: float, k2: float, lambda_max: float) -> bo
     return bool(sigma * k1 < k2 < (4 * k1 / lambda_max if lambda_max > 0 else math.inf))
 
 
-def closed_loop_matrix(sigma: float, lam: float, k1: float, k2: float) -> np.ndarray:
+MODELS = ("paper", "commanded")
+
+
+def _check_model(model: str) -> None:
+    if model not in MODELS:
+        raise ParameterError(f"model must be one of {MODELS}, got {model!r}")
+
+
+def closed_loop_matrix(sigma: float, lam: float, k1: float, k2: float, model: str = "paper") -> np.ndarray:
+    _check_model(model)
+    if model == "commanded":
+        return np.array([[1.0 - sigma**2 * lam * k1, sigma - sigma**2 * lam * k2],
+                         [-sigma * lam * k1, 1.0 - sigma * lam * k2]])
     return np.array([[1.0, sigma], [-sigma * lam * k1, 1.0 - sigma * lam * k2]])
 
 
-def mode_radius(sigma: float, lam, k1, k2) -> np.ndarray:
+def mode_radius(sigma: float, lam, k1, k2, model: str = "paper") -> np.ndarray:
     """rho(M(lambda)) for arrays of lambda, k1, k2 (broadcast), from the quadratic's roots."""
+    _check_model(model)
     lam = np.asarray(lam, dtype=float)
-    b = 2.0 - sigma * lam * np.asarray(k2, dtype=float)
-    c = 1.0 - sigma * lam * k2 + sigma**2 * lam * np.asarray(k1, dtype=float)
+    k1 = np.asarray(k1, dtype=float)
+    k2 = np.asarray(k2, dtype=float)
+    if model == "commanded":
+        b = 2.0 - sigma * lam * k2 - sigma**2 * lam * k1
+        c = 1.0 - sigma * lam * k2
+    else:
+        b = 2.0 - sigma * lam * k2
+        c = 1.0 - sigma * lam * k2 + sigma**2 * lam * k1
     disc = np.sqrt((b * b - 4.0 * c).astype(complex))
     return np.maximum(np.abs((b + disc) / 2.0), np.abs((b - disc) / 2.0))
 
 
-def spectral_radius(eigenvalues, sigma: float, k1: float, k2: float) -> float:
+def spectral_radius(eigenvalues, sigma: float, k1: float, k2: float, model: str = "paper") -> float:
     """Exact radius over the non-zero eigenvalues (0 when there are none)."""
     lam = np.asarray(eigenvalues, dtype=float)
     lam = lam[lam > ZERO_EIG_TOL]
-    return float(mode_radius(sigma, lam, k1, k2).max()) if len(lam) else 0.0
+    return float(mode_radius(sigma, lam, k1, k2, model).max()) if len(lam) else 0.0
 
 
 def steps_to_shrink(radius: float, factor: float = 1000.0) -> float:
@@ -121,7 +147,7 @@ def _nonzero_eigenvalues(ws) -> np.ndarray:
 
 
 def design_gains(ws, sigma: float, bounds=((1e-3, 1.0), (1e-3, 1.0)),
-                 grid: int = 80) -> tuple[float, float, float]:
+                 grid: int = 80, model: str = "paper") -> tuple[float, float, float]:
     """K = (k1, k2) within ``bounds`` minimising the worst spectral radius over the non-zero
     eigenvalues of the graph (or graphs) ``ws``; returns (k1, k2, radius).
 
@@ -137,14 +163,14 @@ def design_gains(ws, sigma: float, bounds=((1e-3, 1.0), (1e-3, 1.0)),
     k1s = np.geomspace(k1_lo, k1_hi, grid)
     k2s = np.geomspace(k2_lo, k2_hi, grid)
     g1, g2 = np.meshgrid(k1s, k2s, indexing="ij")
-    worst = mode_radius(sigma, lam[None, None, :], g1[..., None], g2[..., None]).max(axis=2)
+    worst = mode_radius(sigma, lam[None, None, :], g1[..., None], g2[..., None], model).max(axis=2)
     best = np.unravel_index(np.argmin(worst), worst.shape)
     start = np.array([g1[best], g2[best]])
     lo, hi = np.array([k1_lo, k2_lo]), np.array([k1_hi, k2_hi])
 
     def objective(k):
         k = np.clip(k, lo, hi)
-        return float(mode_radius(sigma, lam, k[0], k[1]).max())
+        return float(mode_radius(sigma, lam, k[0], k[1], model).max())
 
     res = minimize(objective, start, method="Nelder-Mead",
                    options={"xatol": 1e-7, "fatol": 1e-10, "maxiter": 2000})
@@ -173,6 +199,7 @@ class Analysis:
     spectral_radius: float
     stable: bool
     steps_to_1000x: float | None  # None when it never shrinks
+    model: str = "paper"
 
     def to_dict(self) -> dict:
         out = dict(self.__dict__)
@@ -180,8 +207,10 @@ class Analysis:
         return out
 
 
-def analyse(w, sigma: float, k1: float, k2: float) -> Analysis:
-    """Spectrum, the paper's condition, the exact radius and the predicted convergence of W."""
+def analyse(w, sigma: float, k1: float, k2: float, model: str = "paper") -> Analysis:
+    """Spectrum, the paper's condition, the exact radius (of ``model``, see the module
+    docstring) and the predicted convergence of W."""
+    _check_model(model)
     w = validate_adjacency(w)
     for name, value in (("sigma", sigma), ("k1", k1), ("k2", k2)):
         if not (isinstance(value, (int, float)) and math.isfinite(value)):
@@ -190,7 +219,7 @@ def analyse(w, sigma: float, k1: float, k2: float) -> Analysis:
         raise ParameterError(f"sigma must be positive, got {sigma}")
     eig = laplacian_spectrum(w)
     connected = is_connected(w)
-    radius = spectral_radius(eig, sigma, k1, k2)
+    radius = spectral_radius(eig, sigma, k1, k2, model)
     stable = bool(connected and len(eig) > 1 and radius < 1.0) or len(eig) == 1
     steps = steps_to_shrink(radius) if stable else math.inf
     return Analysis(
@@ -207,4 +236,5 @@ def analyse(w, sigma: float, k1: float, k2: float) -> Analysis:
         spectral_radius=radius,
         stable=stable,
         steps_to_1000x=None if math.isinf(steps) else steps,
+        model=model,
     )

@@ -31,10 +31,11 @@ def run(args) -> int:
         raise GroundStationError(f"--sigma must be positive, got {sigma}")
     gains_text = args.gains or "0.4,0.39"
     try:
-        k1, k2, designed_now = choose_gains(gains_text, [w], sigma, args.gain_max)
-        analysis = analyse(w, sigma, k1, k2)
+        k1, k2, designed_now = choose_gains(gains_text, [w], sigma, args.gain_max, args.model)
+        analysis = analyse(w, sigma, k1, k2, args.model)
         try:
-            d1, d2, d_radius = design_gains(w, sigma, bounds=((1e-3, args.gain_max), (1e-3, args.gain_max)))
+            d1, d2, d_radius = design_gains(w, sigma, bounds=((1e-3, args.gain_max), (1e-3, args.gain_max)),
+                                            model=args.model)
             designed = {"k1": d1, "k2": d2, "spectral_radius": d_radius,
                         "steps_to_1000x": None if d_radius >= 1 else steps_to_shrink(d_radius)}
         except AgentError:
@@ -55,7 +56,7 @@ def run(args) -> int:
         print(f"sigma {sigma}, K = [{k1:.6g}, {k2:.6g}]{' (designed)' if designed_now else ''}")
         print(f"paper condition: Theorem III.1 {analysis.paper_condition}, Theorem III.2 "
               f"(lambda_m = {analysis.lemma_iii2_bound:.4g}) {analysis.paper_condition_switching}")
-        print(f"exact spectral radius {analysis.spectral_radius:.6f}: stable {analysis.stable}, "
+        print(f"exact spectral radius ({analysis.model} model) {analysis.spectral_radius:.6f}: stable {analysis.stable}, "
               f"steps to shrink the error 1000-fold {_steps(analysis.steps_to_1000x)}")
         if designed:
             print(f"designed gains K = [{designed['k1']:.6g}, {designed['k2']:.6g}]: radius "

@@ -31,6 +31,9 @@ def add_swarm_arguments(parser: argparse.ArgumentParser) -> None:
                         help="K1,K2 or auto (designed to minimise the spectral radius); default: the scenario's")
     parser.add_argument("--gain-max", type=float, default=1.0,
                         help="upper bound of both gains for --gains auto (default 1, as in the paper)")
+    parser.add_argument("--model", choices=("paper", "commanded"), default="paper",
+                        help="position update: paper x(t+1) = x + sigma v(t) (model (1)), or commanded "
+                             "x(t+1) = x + sigma v(t+1) (a vehicle flying each velocity setpoint); default paper")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object (sim: converged_step is the first step after which the "
                              "formation error stays below --tolerance, null if never; distances in metres, "
@@ -96,7 +99,7 @@ def resolve_swarm(args, topology_default: str):
     return offsets, w
 
 
-def choose_gains(text: str, ws, sigma: float, gain_max: float) -> tuple[float, float, bool]:
+def choose_gains(text: str, ws, sigma: float, gain_max: float, model: str = "paper") -> tuple[float, float, bool]:
     """(k1, k2, designed?) for --gains over the graph(s) ws."""
     import numpy as np
 
@@ -109,7 +112,7 @@ def choose_gains(text: str, ws, sigma: float, gain_max: float) -> tuple[float, f
     if not any(np.any(np.asarray(w) != 0) for w in ws):
         return 0.4, 0.39, False  # without links the gains act on nothing: the paper's will do
     try:
-        k1, k2, _ = design_gains(ws, sigma, bounds=((1e-3, gain_max), (1e-3, gain_max)))
+        k1, k2, _ = design_gains(ws, sigma, bounds=((1e-3, gain_max), (1e-3, gain_max)), model=model)
     except AgentError as exc:
         raise GroundStationError(str(exc)) from exc
     return k1, k2, True
@@ -139,14 +142,14 @@ def run(args) -> int:
         ws = [w]
         if args.scenario == "switching" or args.loss > 0:
             ws += [link_mask(links, w, t) for t in range(64)]  # design for the graphs it will fly
-        k1, k2, _ = choose_gains(args.gains or defaults.gains, ws, sigma, args.gain_max)
+        k1, k2, _ = choose_gains(args.gains or defaults.gains, ws, sigma, args.gain_max, args.model)
         avoidance = None
         if args.scenario == "intruder":
             base = AvoidanceParams()
             avoidance = replace(base, c_m=base.c_m if args.c_m is None else args.c_m,
                                 c0_m=base.c0_m if args.c0_m is None else args.c0_m)
         config = build_config(args.scenario, offsets, w, sigma, Gains(k1, k2), steps, args.seed,
-                              links=links, avoidance=avoidance, tolerance_m=args.tolerance,
+                              links=links, avoidance=avoidance, tolerance_m=args.tolerance, model=args.model,
                               intruder=IntruderScenario(intruder_speed_mps=args.intruder_speed,
                                                         intruder_radius_m=args.intruder_radius))
         result = run_lockstep(config)

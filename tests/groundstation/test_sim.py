@@ -27,12 +27,12 @@ def test_runs_are_deterministic_per_seed():
     assert not np.array_equal(a.positions, c.positions)
 
 
-@pytest.mark.parametrize("gains", [(0.4, 0.39), "designed"])
-def test_fixed_scenario_converges_when_the_spectral_radius_says(gains):
+@pytest.mark.parametrize("gains,model", [((0.4, 0.39), "paper"), ("designed", "paper"), ((0.4, 0.39), "commanded")])
+def test_fixed_scenario_converges_when_the_spectral_radius_says(gains, model):
     w = paper_topology()
-    k1, k2 = design_gains(w, 0.5)[:2] if gains == "designed" else gains
-    radius = spectral_radius(laplacian_spectrum(w), 0.5, k1, k2)
-    result = run_lockstep(build_config("fixed", paper_v(), w, 0.5, Gains(k1, k2), 1600, seed=1))
+    k1, k2 = design_gains(w, 0.5, model=model)[:2] if gains == "designed" else gains
+    radius = spectral_radius(laplacian_spectrum(w), 0.5, k1, k2, model)
+    result = run_lockstep(build_config("fixed", paper_v(), w, 0.5, Gains(k1, k2), 1600, seed=1, model=model))
     step = result.converged_step()
     predicted = math.log(result.formation_error[0] / result.config.tolerance_m) / -math.log(radius)
     assert step is not None and 0.7 * predicted <= step <= 1.1 * predicted

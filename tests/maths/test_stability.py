@@ -89,12 +89,30 @@ def test_the_paper_condition_is_sufficient_but_not_necessary():
     assert radius < spectral_radius(laplacian_spectrum(paper_topology()), 0.5, 0.4, 0.39)
 
 
-def test_mode_radius_is_the_closed_loop_matrix_spectral_radius():
+@pytest.mark.parametrize("model", ["paper", "commanded"])
+def test_mode_radius_is_the_closed_loop_matrix_spectral_radius(model):
     rng = np.random.default_rng(2)
     for _ in range(200):
         sigma, lam, k1, k2 = rng.uniform(0.01, 2), rng.uniform(0.01, 10), rng.uniform(0, 2), rng.uniform(0, 2)
-        exact = np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(sigma, lam, k1, k2))))
-        assert mode_radius(sigma, lam, k1, k2) == pytest.approx(exact, rel=1e-9, abs=1e-12)
+        exact = np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(sigma, lam, k1, k2, model))))
+        assert mode_radius(sigma, lam, k1, k2, model) == pytest.approx(exact, rel=1e-9, abs=1e-12)
+
+
+def test_commanded_model_predicts_a_vehicle_that_flies_its_setpoint():
+    # x(t+1) = x(t) + sigma v(t+1): the loop an agent closes through a velocity-tracking vehicle
+    f, w, sigma, k1, k2 = paper_v(), make_topology("ring", 11), 0.5, 0.4, 0.39
+    radius = spectral_radius(laplacian_spectrum(w), sigma, k1, k2, "commanded")
+    assert radius != pytest.approx(spectral_radius(laplacian_spectrum(w), sigma, k1, k2), abs=1e-3)
+    rng = np.random.default_rng(0)
+    x, v = rng.uniform(-20, 20, size=f.shape), rng.uniform(-1, 1, size=f.shape)
+    err = []
+    for _ in range(600):
+        err.append(math.hypot(formation_error(x, f), formation_error(v, np.zeros_like(v))))
+        v = v + sigma * formation_input(x, v, f, w, k1, k2)
+        x = x + sigma * v
+    assert measured_rate(np.array(err), 200, 600) == pytest.approx(radius, abs=2e-3)
+    with pytest.raises(ValueError):
+        spectral_radius(laplacian_spectrum(w), sigma, k1, k2, "euler")
 
 
 def test_designed_gains_beat_a_fine_grid_within_bounds():
