@@ -5,7 +5,8 @@
 #   docker/make-wheelhouse.sh && docker compose build && docker compose up
 #
 # flies the demo scenario with 11 UAVs and prints the ground station's JSON summary; figures
-# and the recording land in ./runs. SWARM_SPEEDUP=4 docker compose up runs it 4x faster.
+# and the recording land in ./runs; the ground station then exits and the swarm keeps running
+# until Ctrl-C or `docker compose down`. SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
 # Offline (no registry, no package index): docker/make-base-image.sh, then
 # BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose build.
 
