@@ -210,13 +210,13 @@ COMPOSE_HEADER = """\
 # groundstation/swarmspec.py, the description the native launcher uses too; a test checks
 # this file is up to date. Do not edit by hand.
 #
-#   docker/make-wheelhouse.sh && docker compose build && docker compose up
+#   docker/make-wheelhouse.sh && docker compose up      (from docker/)
 #
-# flies the demo scenario with {n} UAVs and prints the ground station's JSON summary; figures
+# builds the one image all services run (the first time), then flies the demo scenario with {n} UAVs and prints the ground station's JSON summary; figures
 # and the recording land in ./runs; the ground station then exits and the swarm keeps running
 # until Ctrl-C or `docker compose down`. SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
 # Offline (no registry, no package index): docker/make-base-image.sh, then
-# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose build.
+# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose up.
 """
 
 
