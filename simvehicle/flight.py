@@ -16,7 +16,7 @@ import numpy as np
 
 from simvehicle import mission as mi
 from simvehicle.autopilots.base import (
-    RESULT_ACCEPTED, RESULT_DENIED, RESULT_FAILED, RESULT_UNSUPPORTED, Behaviour, Flavour, Mode,
+    RESULT_ACCEPTED, RESULT_DENIED, RESULT_FAILED, Behaviour, Flavour, Mode,
 )
 from simvehicle.fleet import Fleet
 from simvehicle.params import ParamStore
@@ -32,6 +32,7 @@ LAND_SLOW_BELOW_M = 10.0    # final descent at the land speed below this height
 AIRBORNE_ABOVE_M = 0.3      # landed detection: below this and not climbing
 TOUCHDOWN_CONFIRM_S = 1.0
 MAX_YAW_RATE_RADPS = math.radians(90.0)
+BRAKED_MPS = 0.1            # braking ends, and holding starts, below this ground speed
 
 
 class FlightEvents(Protocol):
@@ -90,12 +91,12 @@ class FlightController:
         self._last_any_setpoint_s = -math.inf  # applied or not (PX4 watches the stream)
         self._setpoint_needs_refresh = False   # velocity/accel setpoints expire
         self._accel_only = False
-        self.last_setpoint: Setpoint | None = None      # the last one applied
         self._received_setpoint: Setpoint | None = None
         self._mode_before_auto: Mode | None = None
         self._ground_since_s: float | None = None
         self._touchdown_since_s: float | None = None
         self._phase = ""                       # sub-state of RTL / LAND / mission items
+        self._braking = False
         self._speed_override_mps: float | None = None
         self.mission_seq = 0
         self.mission_state = MISSION_STATE_NO_MISSION
@@ -126,6 +127,11 @@ class FlightController:
     def height_m(self) -> float:
         """Height above the ground under the vehicle."""
         return float(self.fleet.ground[self.row] - self.pos[2])
+
+    @property
+    def _first_item(self) -> int:
+        """Index of the first mission item flown (ArduPilot's item 0 is home)."""
+        return 1 if self.flavour.mission_home_at_zero else 0
 
     def prearm_ok(self) -> bool:
         return self.gps_fix and self.home is not None
@@ -172,6 +178,7 @@ class FlightController:
         self._apply_limits()
 
     def _hold_at(self, target_ned: np.ndarray, track_z: bool = True) -> None:
+        self._braking = False
         f, i = self.fleet, self.row
         f.target[i] = target_ned
         f.track_xy[i] = True
@@ -181,6 +188,21 @@ class FlightController:
 
     def _hold_here(self) -> None:
         self._hold_at(self.pos.copy())
+
+    def _brake(self) -> None:
+        """Stop, then hold where the vehicle came to rest (ArduCopter's BRAKE, LOITER entry,
+        guided timeout; PX4's Hold): horizontal velocity to zero, altitude kept."""
+        f, i = self.fleet, self.row
+        self._hold_at(self.pos.copy())
+        f.track_xy[i] = False
+        self._braking = True
+
+    def _check_braking(self) -> None:
+        if self._braking and math.hypot(self.vel[0], self.vel[1]) < BRAKED_MPS:
+            self._braking = False
+            target = self.fleet.target[self.row].copy()
+            target[:2] = self.pos[:2]
+            self._hold_at(target)
 
     # ------------------------------------------------------------------ modes
     def set_mode(self, mode: Mode, *, commanded: bool = True) -> int:
@@ -202,7 +224,7 @@ class FlightController:
         self.mode = mode
         self._phase = ""
         self._failsafe_active = self._failsafe_active and not commanded
-        self._enter(mode, previous)
+        self._enter(mode)
         self._apply_limits()
         return RESULT_ACCEPTED
 
@@ -217,20 +239,19 @@ class FlightController:
             return "Switching to Offboard is currently not available"
         if b is Behaviour.AUTO:
             items = self._mission_items()
-            first = 1 if self.flavour.mission_home_at_zero else 0
+            first = self._first_item
             if len(items) <= first:
                 return "Auto: no mission"
-            if self.flavour.name == "ardupilot" and self.armed and not self.flying \
+            if self.flavour.needs_takeoff_command and self.armed and not self.flying \
                     and not any(it.command == mi.NAV_TAKEOFF for it in items[first:first + 1]):
                 return "Auto: Missing Takeoff Cmd"
         return ""
 
-    def _enter(self, mode: Mode, previous: Mode) -> None:
+    def _enter(self, mode: Mode) -> None:
         b = mode.behaviour
         self._takeoff_down_m = None if b is not Behaviour.TAKEOFF else self._takeoff_down_m
         if b in (Behaviour.HOLD, Behaviour.MANUAL):
-            if mode.name == "BRAKE" or self.flying:
-                self._hold_here()
+            self._brake()  # BRAKE, LOITER and Hold stop where they are; no RC to steer
         elif b is Behaviour.GUIDED:
             self._hold_here()
             self._setpoint_needs_refresh = False
@@ -240,7 +261,7 @@ class FlightController:
         elif b is Behaviour.AUTO:
             self._item_started = False
             if self.mission_state in (MISSION_STATE_NO_MISSION, MISSION_STATE_COMPLETE):
-                self.mission_seq = 1 if self.flavour.mission_home_at_zero else 0
+                self.mission_seq = self._first_item
                 self._jump_counts.clear()
                 self.events.mission_current_changed()
             self.mission_state = MISSION_STATE_ACTIVE
@@ -263,7 +284,7 @@ class FlightController:
                 reason = "PreArm: Need 3D Fix"
             elif not self.mode.armable:
                 reason = "Arm: Mode not armable"
-            elif self.mode.behaviour is Behaviour.AUTO and self.flavour.name == "ardupilot" \
+            elif self.mode.behaviour is Behaviour.AUTO and self.flavour.needs_takeoff_command \
                     and not int(self.params.si("auto_options", 0)) & 1:
                 reason = "Arm: Mode not armable"
             elif self.mode.behaviour is Behaviour.GUIDED \
@@ -277,7 +298,7 @@ class FlightController:
         self.auto_armed = False
         self.fleet.powered[self.row] = True
         self._ground_since_s = self.time_s
-        self._set_home_here()
+        self.set_home_here()
         self._hold_here()
         self.events.statustext(SEVERITY_INFO, "Arming motors")
         if self.mode.behaviour is Behaviour.GUIDED and self._received_setpoint is not None \
@@ -290,7 +311,7 @@ class FlightController:
             return RESULT_ACCEPTED
         if self.flying and not force:
             self.events.statustext(SEVERITY_CRITICAL, "Disarm: vehicle is flying")
-            return RESULT_DENIED if self.flavour.name == "px4" else RESULT_FAILED
+            return self.flavour.mode_refused_result
         self._disarm()
         return RESULT_ACCEPTED
 
@@ -305,7 +326,7 @@ class FlightController:
             restored, self._mode_before_auto = self._mode_before_auto, None
             self.set_mode(restored, commanded=False)
 
-    def _set_home_here(self) -> None:
+    def set_home_here(self) -> None:
         self.home = self.fleet.global_position(self.row)
         self.home_ned = self.pos.copy()
         self.events.home_changed()
@@ -320,10 +341,12 @@ class FlightController:
         return RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ commands
-    def takeoff(self, alt_param: float, lat_deg: float = math.nan, lon_deg: float = math.nan) -> int:
-        if not self.armed or self.flying and self.flavour.name == "ardupilot":
+    def takeoff(self, alt_param: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF straight up from here (param7: ArduCopter metres above home,
+        PX4 metres AMSL or NaN for MIS_TAKEOFF_ALT above home)."""
+        if not self.armed or self.flying and self.flavour.needs_takeoff_command:
             self.events.statustext(SEVERITY_WARNING, "Takeoff: not armed or already flying")
-            return RESULT_FAILED if self.flavour.name == "ardupilot" else self.flavour.mode_refused_result
+            return self.flavour.mode_refused_result
         home_alt = self.home[2] if self.home else self.fleet.global_position(self.row)[2]
         if self.flavour.takeoff_alt_amsl:
             alt_amsl = alt_param if math.isfinite(alt_param) else home_alt + self.params.si("takeoff_alt_m")
@@ -334,7 +357,7 @@ class FlightController:
         target_down = self._down_of_amsl(alt_amsl)
         if target_down >= self.pos[2] - 0.5:
             return RESULT_FAILED
-        if self.flavour.name == "ardupilot":
+        if self.flavour.needs_takeoff_command:
             if self.mode.behaviour is not Behaviour.GUIDED:
                 self.events.statustext(SEVERITY_WARNING, "Takeoff: not in GUIDED")
                 return RESULT_FAILED
@@ -357,8 +380,10 @@ class FlightController:
         return self.set_mode(self._behaviour_mode(Behaviour.RTL))
 
     def change_speed(self, speed_type: float, speed_mps: float) -> int:
-        if not math.isfinite(speed_mps) or speed_type not in (0, 1):
-            return RESULT_DENIED if not math.isfinite(speed_mps) else RESULT_ACCEPTED
+        if not math.isfinite(speed_mps):
+            return RESULT_DENIED
+        if speed_type not in (0, 1):
+            return RESULT_ACCEPTED  # climb and descent speeds: accepted, not modelled
         if speed_mps == -2.0:
             self._speed_override_mps = None
         elif speed_mps > 0.0:
@@ -371,7 +396,7 @@ class FlightController:
         result = self.set_mode(self._behaviour_mode(Behaviour.AUTO))
         if result != RESULT_ACCEPTED:
             return result
-        first_index = 1 if self.flavour.mission_home_at_zero else 0
+        first_index = self._first_item
         if math.isfinite(first) and int(first) >= first_index and int(first) < len(self._mission_items()):
             self.set_mission_current(int(first))
         self.auto_armed = True
@@ -394,7 +419,7 @@ class FlightController:
         """A new mission was uploaded: restart it (ArduCopter and PX4 both reset the current
         item, unless flying it, where the index is kept if still valid)."""
         items = self._mission_items()
-        first = 1 if self.flavour.mission_home_at_zero else 0
+        first = self._first_item
         if len(items) <= first:
             self.mission_state = MISSION_STATE_NO_MISSION
             self.mission_seq = first
@@ -411,7 +436,7 @@ class FlightController:
         if not self.flying:
             return RESULT_DENIED
         b = self.mode.behaviour
-        if self.flavour.name == "px4":
+        if self.flavour.reposition_holds:
             if b is not Behaviour.HOLD:
                 if not change_mode:
                     return RESULT_DENIED
@@ -440,10 +465,10 @@ class FlightController:
         self._received_setpoint = sp
         if self.mode.behaviour is not Behaviour.GUIDED or not self.armed:
             return False
-        if self.flavour.name == "ardupilot" and (not self.auto_armed or self._takeoff_down_m is not None):
+        if self.flavour.needs_takeoff_command and (not self.auto_armed or self._takeoff_down_m is not None):
             return False  # ArduCopter: only after a takeoff completes
         self._last_setpoint_s = self.time_s
-        self.last_setpoint = sp
+        self._braking = False
         f, i = self.fleet, self.row
         pos = sp.pos_ned_m
         vel = sp.vel_ned_mps
@@ -457,8 +482,6 @@ class FlightController:
         self._accel_only = pos is None and vel is None and acc is not None
         # Position targets are kept; velocity and acceleration targets time out.
         self._setpoint_needs_refresh = vel is not None or acc is not None
-        if not self.flying and (f.vel_ff[i][2] < 0.0 or (track[2] and f.target[i][2] < self.pos[2] - 0.3)):
-            self.landed_state = LANDED_STATE_IN_AIR  # PX4 offboard takes off by climbing
         self._yaw_target = sp.yaw_rad
         self._yaw_rate_cmd = sp.yaw_rate_radps if sp.yaw_rad is None else None
         return True
@@ -477,7 +500,7 @@ class FlightController:
             self._setpoint_needs_refresh = False
             self._accel_only = False
             self._yaw_rate_cmd = None
-            self._hold_here()
+            self._brake()
 
     # ------------------------------------------------------------------ per-step logic
     def tick(self, time_s: float, gcs_silent_s: float | None) -> None:
@@ -503,6 +526,7 @@ class FlightController:
             self._run_land()
         elif b is Behaviour.RTL and self.armed:
             self._run_rtl()
+        self._check_braking()
         self._update_landed()
         self._update_yaw(dt)
 
@@ -510,7 +534,7 @@ class FlightController:
         self.gps_fix = True
         self.ekf_origin = self.fleet.global_position(self.row)
         self.ekf_origin_ned = self.pos.copy()
-        self._set_home_here()
+        self.set_home_here()
         self.events.statustext(SEVERITY_INFO, "EKF3 IMU0 is using GPS")
 
     def _update_battery(self, dt: float) -> None:
@@ -571,7 +595,7 @@ class FlightController:
             target = home.copy()
             target[2] = self.fleet.target[self.row][2]
             self._hold_at(target)
-            if math.hypot(*(self.pos[:2] - home[:2])) < max(self.params.si("wp_radius_m"), 0.5) * 0.5 + 0.3:
+            if math.hypot(*(self.pos[:2] - home[:2])) < max(self.params.si("wp_radius_m"), 0.5):
                 self._phase = "land"
         if self._phase == "land":
             self._hold_at(np.array([home[0], home[1], self.pos[2]]), track_z=False)
@@ -594,17 +618,16 @@ class FlightController:
         else:
             self._touchdown_since_s = None
         if self.landed_state == LANDED_STATE_ON_GROUND:
-            climbing = self._takeoff_down_m is not None or (not self.flavour.name == "ardupilot"
-                                                            and self.height_m > AIRBORNE_ABOVE_M)
-            if climbing:
+            if self.height_m > AIRBORNE_ABOVE_M:
+                self.landed_state = LANDED_STATE_IN_AIR  # lifted off without a takeoff (OFFBOARD)
+                self._ground_since_s = None
+            elif self._takeoff_down_m is not None:
                 self._ground_since_s = None
             elif self._ground_since_s is None:
                 self._ground_since_s = self.time_s
             elif self.time_s - self._ground_since_s >= self.params.si("disarm_delay_s"):
                 self.events.statustext(SEVERITY_INFO, "Disarming: landed and idle")
                 self._disarm()
-        elif self.height_m > AIRBORNE_ABOVE_M and self.landed_state == LANDED_STATE_ON_GROUND:
-            self.landed_state = LANDED_STATE_IN_AIR
 
     def _touchdown(self) -> None:
         self._touchdown_since_s = None
@@ -680,7 +703,7 @@ class FlightController:
         items = self._mission_items()
         if self.mission_state == MISSION_STATE_COMPLETE or self.mission_seq >= len(items):
             return
-        if self.flavour.name == "ardupilot" and not self.auto_armed:
+        if self.flavour.needs_takeoff_command and not self.auto_armed:
             return  # ArduCopter on the ground in AUTO waits for MISSION_START
         for _ in range(len(items)):  # run do-commands until a navigation item holds us
             item = items[self.mission_seq]
@@ -705,7 +728,7 @@ class FlightController:
                 return
         elif item.command == mi.DO_SET_HOME:
             if item.param1 == 1:
-                self._set_home_here()
+                self.set_home_here()
             else:
                 self.set_home(item.lat_deg, item.lon_deg, item.z)
         self._advance()
@@ -740,7 +763,7 @@ class FlightController:
             elif item.command == mi.NAV_LAND:
                 self._phase = "land-approach"
             self._apply_limits()
-            if item.command not in (mi.NAV_RETURN_TO_LAUNCH,):
+            if item.command != mi.NAV_RETURN_TO_LAUNCH:
                 self._hold_at(self._item_target(item))
         if item.command == mi.NAV_RETURN_TO_LAUNCH:
             self._run_rtl()  # the same climb, return and land as RTL mode
@@ -762,7 +785,7 @@ class FlightController:
         if item.command == mi.NAV_LOITER_UNLIM:
             return
         radius = self.params.si("wp_radius_m")
-        if self.flavour.name == "px4" and item.command == mi.NAV_WAYPOINT and item.param2 > 0.0:
+        if self.flavour.wp_radius_from_item and item.command == mi.NAV_WAYPOINT and item.param2 > 0.0:
             radius = item.param2
         if float(np.linalg.norm(self.pos - f.target[i])) <= max(radius, 0.3):
             self.events.mission_item_reached(self.mission_seq)

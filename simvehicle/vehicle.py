@@ -318,10 +318,10 @@ class SimVehicle:
         elif c.frame is not None and not self.flavour.takeoff_alt_amsl and c.frame not in mi.RELATIVE_FRAMES \
                 and math.isfinite(alt) and self.flight.home is not None:
             alt -= self.flight.home[2]
-        return self.flight.takeoff(alt, c.p[4], c.p[5])
+        return self.flight.takeoff(alt)
 
     def _cmd_set_mode(self, c: "_Command") -> int:
-        if not int(c.p[0]) & 1 if math.isfinite(c.p[0]) else True:
+        if not (math.isfinite(c.p[0]) and int(c.p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
             return RESULT_UNSUPPORTED  # only custom modes are meaningful to both firmwares
         mode = self.flavour.mode_from_command(c.p[1], c.p[2])
         if mode is None:
@@ -373,7 +373,7 @@ class SimVehicle:
         if c.p[0] == 1.0:
             if not self.flight.gps_fix:
                 return RESULT_FAILED
-            self.flight._set_home_here()
+            self.flight.set_home_here()
             return RESULT_ACCEPTED
         return self.flight.set_home(c.p[4], c.p[5], c.p[6])
 
@@ -499,9 +499,9 @@ _YAW_RATE_IGNORE = 2048
 
 
 def _vector(values, mask: int, bits: tuple[int, int, int], per_axis: bool) -> np.ndarray | None:
-    """The components of a setpoint group its type_mask keeps (NaN per ignored axis for
-    PX4), or None when the whole group is ignored. ArduCopter uses a group only when none
-    of its three bits is set... and ignores it when all are; a partial mask counts as used."""
+    """The components of a setpoint group that its type_mask keeps, or None when all three
+    bits are set. Per axis (PX4) an ignored axis becomes NaN; per group (ArduCopter) a
+    partly set mask uses all three, as ArduCopter does. Non-finite used values: None."""
     ignored = [bool(mask & b) for b in bits]
     if all(ignored):
         return None

@@ -76,5 +76,8 @@ ARDUCOPTER = Flavour(
     manual_needs_rc=False,
     setpoint_per_axis=False,
     yaw_follows_course=True,
+    needs_takeoff_command=True,
+    reposition_holds=False,
+    wp_radius_from_item=False,
     custom_from_command=lambda main, sub: main,
 )

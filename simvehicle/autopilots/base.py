@@ -129,6 +129,14 @@ class Flavour:
     setpoint_per_axis: bool
     # ArduCopter turns to face its course when no yaw is commanded; PX4 keeps its heading.
     yaw_follows_course: bool
+    # ArduCopter's "auto_armed": on the ground it takes off only in GUIDED, follows GUIDED
+    # setpoints only after a takeoff, arms in AUTO only if AUTO_OPTIONS allows, and waits in
+    # AUTO for MISSION_START. PX4 flies from the ground in OFFBOARD and starts missions itself.
+    needs_takeoff_command: bool
+    # PX4: MAV_CMD_DO_REPOSITION switches to Hold; ArduCopter takes it only in GUIDED.
+    reposition_holds: bool
+    # PX4 takes a waypoint's acceptance radius from param2; ArduCopter uses WPNAV_RADIUS.
+    wp_radius_from_item: bool
     # DO_SET_MODE (param2, param3) -> HEARTBEAT custom_mode
     custom_from_command: Callable[[int, int], int]
     _by_name: dict[str, Mode] = field(init=False, repr=False, compare=False)

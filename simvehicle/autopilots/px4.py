@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from simvehicle.autopilots.base import (
     CAP_PARAM_ENCODE_BYTEWISE, CAPS_COMMON, FLAG_AUTO, FLAG_CUSTOM, FLAG_GUIDED,
-    FLAG_MANUAL_INPUT, FLAG_STABILIZE, PARAM_INT32, PARAM_REAL32, RESULT_TEMPORARILY_REJECTED,
+    FLAG_MANUAL_INPUT, FLAG_STABILIZE, PARAM_INT32, RESULT_TEMPORARILY_REJECTED,
     SIM_PARAMS, Behaviour, Flavour, Mode, ParamSpec,
 )
 
@@ -89,5 +89,8 @@ PX4 = Flavour(
     manual_needs_rc=True,
     setpoint_per_axis=True,
     yaw_follows_course=False,
+    needs_takeoff_command=False,
+    reposition_holds=True,
+    wp_radius_from_item=True,
     custom_from_command=_from_command,
 )
