@@ -39,21 +39,26 @@ COMMANDS: dict[str, str] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the subcommand named in ``argv`` gets its options (None: all do), so
+    one command's imports never slow down another's start."""
     parser = argparse.ArgumentParser(prog="groundstation", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = None if argv is None else next((a for a in argv if a in COMMANDS), None)
     for name, module_path in COMMANDS.items():
         module = importlib.import_module(module_path)
         # A module may serve several subcommands (HELP a dict by name, args.command says which).
         text = module.HELP[name] if isinstance(module.HELP, dict) else module.HELP
         cmd_parser = sub.add_parser(name, help=text, description=text)
-        module.add_arguments(cmd_parser)
+        if chosen is None or name == chosen:
+            module.add_arguments(cmd_parser)
         cmd_parser.set_defaults(_run=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(argv).parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except GroundStationError as exc:
