@@ -51,10 +51,28 @@ def signing_keys(args: argparse.Namespace, count: int) -> list[bytes | None]:
         raise GroundStationError(f"--signing-key {args.signing_key}: {exc}") from exc
 
 
-def add_bus_options(p: argparse.ArgumentParser) -> None:
-    """--zenoh (optional: without it the command uses MAVLink only) and --swarm."""
+def add_bus_options(p: argparse.ArgumentParser, settings: bool = False) -> None:
+    """--zenoh (optional: without it the command uses MAVLink only) and --swarm; with
+    ``settings`` also --force and --ack-timeout for the settings it sends to the agents."""
     p.add_argument("--zenoh", metavar="FILE|ENDPOINT", help="the swarm's Zenoh router (or a config file)")
     p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus (default: default)")
+    if settings:
+        from groundstation.swarm_control import ACK_TIMEOUT_S
+
+        p.add_argument("--ack-timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
+                       help=f"seconds to wait for every agent to apply what is sent (default {ACK_TIMEOUT_S:g})")
+        p.add_argument("--force", action="store_true", help="send it even though the agents would refuse it")
+
+
+def swarm_or_none(args: argparse.Namespace):
+    """The running swarm (groundstation.swarm_control) if ``--zenoh`` was given, else None."""
+    import contextlib
+
+    if not getattr(args, "zenoh", None):
+        return contextlib.nullcontext(None)
+    from groundstation.swarm_control import swarm_control
+
+    return swarm_control(args)
 
 
 def say(text: str) -> None:

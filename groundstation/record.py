@@ -180,8 +180,9 @@ async def record(
     status_period_s: float = 5.0,
     signing_keys: list[bytes | None] | None = None,
     speedup: float = 1.0,
+    duration_s: float | None = None,
 ) -> dict:
-    """Record until ``stop`` is set; returns the final manifest.
+    """Record until ``stop`` is set (or for ``duration_s`` once recording); returns the manifest.
 
     Times in the files are wall-clock; ``speedup`` (simulated seconds per wall second) goes
     into the manifest so that plots can show simulated time.
@@ -195,7 +196,7 @@ async def record(
         taps.append(tap)
     swarm_log = None
     if bus is not None:
-        current = bus.fetch_settings()
+        current = await asyncio.to_thread(bus.fetch_settings)
         formation = current.get("formation")
         swarm_log = SwarmLog(out_dir / SWARM_LOG,
                              np.array(formation.offsets_ned_m, dtype=float) if formation else None)
@@ -217,6 +218,10 @@ async def record(
     _write_manifest(out_dir, manifest)
     try:
         await asyncio.gather(*(tap.link.open() for tap in taps))
+        if duration_s is not None:
+            asyncio.get_running_loop().call_later(duration_s, stop.set)
+        # the launcher waits for this line: from here on nothing is missed
+        say(f"recording {len(urls)} vehicle(s) into {out_dir}" + ("" if duration_s else "; Ctrl-C to stop"))
 
         async def connect(tap: _VehicleTap) -> None:
             try:

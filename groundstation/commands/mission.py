@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from groundstation.command_options import (
-    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_keys,
+    add_bus_options, add_vehicle_options, parse_origin, say, signing_keys, swarm_or_none,
 )
 
 HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--keep-partial", action="store_true",
                     help="if some vehicles fail, keep the new mission on those that took it (default: give every vehicle its old one back)")
     up.add_argument("--dry-run", action="store_true", help="validate and show the per-vehicle copies; send nothing")
-    add_bus_options(up)
+    add_bus_options(up, settings=True)
 
     down = sub.add_parser("download", help="print a vehicle's mission as QGC WPL 110")
     down.add_argument("--id", type=int, required=True, metavar="I", help="UAV id (the vehicle's sysid)")
@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             else " (with --zenoh: and the agents' route)"))
         add_vehicle_options(p)
         p.add_argument("--ids", metavar="I,...", help="only these UAV ids")
-        add_bus_options(p)
+        add_bus_options(p, settings=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,21 +70,22 @@ def _upload(args: argparse.Namespace) -> int:
     from groundstation.missions import load_mission
 
     mission = load_mission(args.file)  # refuses a bad file before any vehicle or bus is contacted
-    with open_bus(args) as bus:
-        return _upload_with(args, mission, bus)
+    with swarm_or_none(args) as swarm:
+        return _upload_with(args, mission, swarm)
 
 
-def _upload_with(args: argparse.Namespace, mission, bus) -> int:
+def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
     import numpy as np
 
     from agent.maths.shapes import ShapeError, load_shape, resolve_shape, rotate_heading
     from groundstation.errors import GroundStationError
     from groundstation.mission_upload import Outcome, upload_swarm
     from groundstation.missions import mission_speed_mps, offset_copy, route_setting
+    from groundstation.swarm_control import SettingRefused, report
     from groundstation.vehicle_link import vehicle_urls
 
     urls = [] if args.dry_run and not (args.vehicles or args.count) else vehicle_urls(args.vehicles, args.count)
-    current = bus.fetch_settings() if bus is not None else {}
+    current = swarm.current if swarm is not None else {}
     if args.origin:
         origin = parse_origin(args.origin)
     elif "origin" in current:
@@ -117,27 +118,34 @@ def _upload_with(args: argparse.Namespace, mission, bus) -> int:
         raise GroundStationError(f"--speed must be a positive number of m/s, got {speed}")
     route = route_setting(mission, origin, speed)
     say(f"{args.file}: {len(mission)} item(s); the formation centre's route has "
-         f"{len(route.waypoints_ned_m)} waypoint(s) at {speed:g} m/s")
+        f"{len(route.waypoints_ned_m)} waypoint(s) at {speed:g} m/s")
+    if swarm is not None:
+        # the agents must be able to fly the route before any vehicle is changed for it
+        if not args.dry_run:
+            swarm.require_members()
+        reason = swarm.refusal(route)
+        if reason is not None and not args.force:
+            raise SettingRefused(f"route refused, nothing uploaded: {reason} (--force sends it anyway)")
     if args.dry_run:
         for uav_id, offset in enumerate(offsets, start=1):
             first = next(it for it in offset_copy(mission, offset, origin).items if it.has_position)
             print(f"UAV {uav_id}: offset N {offset[0]:+.1f} E {offset[1]:+.1f} m, first waypoint "
                   f"{first.lat_deg:.7f}, {first.lon_deg:.7f}, {first.z:g} m")
         return 0
-    report = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
-                                      connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
-                                      signing_keys=signing_keys(args, len(urls))))
-    for v in report.vehicles:
+    outcome = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
+                                       connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
+                                       signing_keys=signing_keys(args, len(urls))))
+    for v in outcome.vehicles:
         line = f"vehicle {v.sysid if v.sysid is not None else '?'} {v.url}: {v.outcome.value}"
         if v.outcome is Outcome.UPLOADED:
             line += f" ({v.items} items, verified)"
         if v.error:
             line += f": {v.error}"
         print(line)
-    if report.exit_code == 0 and bus is not None:
-        bus.publish(route)
-        say(f"route published to the agents of swarm {args.swarm!r} (revision {route.revision})")
-    return report.exit_code
+    if outcome.exit_code != 0 or swarm is None:
+        return outcome.exit_code
+    applied = swarm.send(route, force=True, timeout_s=args.ack_timeout)  # checked above
+    return report(applied, f"{len(route.waypoints_ned_m)} waypoints at {speed:g} m/s")
 
 
 def _download(args: argparse.Namespace) -> int:
@@ -226,25 +234,30 @@ def _flight(args: argparse.Namespace, action: str) -> int:
     if args.zenoh:
         from agent.bus.payloads import RouteSetting
 
-        with open_bus(args) as bus:
-            bus.publish(RouteSetting(waypoints_ned_m=(), speed_mps=0.0))
-        say(f"empty route published to swarm {args.swarm!r}")
+        code = max(code, _send_to_agents(args, RouteSetting(waypoints_ned_m=(), speed_mps=0.0), "no route"))
     return code
 
 
 def _flight_on_bus(args: argparse.Namespace, action: str, ids: list[int] | None) -> int:
     from agent.bus.payloads import FlightSetting, PayloadError
-    from groundstation.errors import GroundStationError
+    from groundstation.swarm_control import SettingRefused
 
     try:
         setting = FlightSetting(action=action, ids=tuple(ids or ()))
     except PayloadError as exc:
-        raise GroundStationError(str(exc)) from exc
-    with open_bus(args) as bus:
-        bus.publish(setting)
+        raise SettingRefused(f"{action}: {exc}") from exc
     who = "every UAV" if not ids else "UAV(s) " + ",".join(map(str, ids))
-    print(f"{action} sent to {who} of swarm {args.swarm!r} (revision {setting.revision})")
-    return 0
+    return _send_to_agents(args, setting, f"{action} for {who}")
+
+
+def _send_to_agents(args: argparse.Namespace, setting, what: str) -> int:
+    """Check, send and see applied by every agent, as the ground station's other settings."""
+    from groundstation.swarm_control import report
+
+    with swarm_or_none(args) as swarm:
+        if setting.KIND == "flight" and setting.ids:
+            swarm.members &= frozenset(setting.ids)
+        return report(swarm.send(setting, force=args.force, timeout_s=args.ack_timeout), what)
 
 
 async def _flight_async(urls: list[str], timeout_s: float, ids: list[int] | None, action: str,

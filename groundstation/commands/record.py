@@ -52,13 +52,10 @@ async def _record(args, urls, out_dir, bus, origin, keys) -> dict:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    if args.duration is not None:
-        loop.call_later(args.duration, stop.set)
-    say(f"recording {len(urls)} vehicle(s) into {out_dir}" + ("" if args.duration else "; Ctrl-C to stop"))
     try:
         return await record(urls, out_dir, stop=stop, bus=bus, origin=origin, stream_rate_hz=args.stream_rate,
                             connect_timeout_s=args.timeout, say=say, signing_keys=keys,
-                            speedup=args.speedup)
+                            speedup=args.speedup, duration_s=args.duration)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -1,8 +1,11 @@
-"""A stand-in for a swarm's agents on a real Zenoh router, for the recorder and plot tests.
+"""A stand-in for a swarm's agents on a real Zenoh router, for the ground station's tests.
 
-It joins the bus the way an agent does (a SwarmBus client that serves its settings and holds
-a presence token) and publishes UavStates for the given ids at a fixed rate: the UAVs hold
-the formation exactly, and every ``avoid_every`` states UAV 1 reports the avoidance mode.
+It joins the bus the way agents do (a SwarmBus client holding the presence tokens, taking
+every setting it hears into its store, serving that store to late joiners, and reporting the
+revisions it runs in its states) and publishes UavStates for the given ids at a fixed rate:
+the UAVs hold the formation exactly, and every ``avoid_every`` states UAV 1 reports the
+avoidance mode. It applies what it hears without the agents' checks: the ground station's
+own check (swarm_control) is what the tests look at.
 """
 
 from __future__ import annotations
@@ -49,8 +52,11 @@ class SwarmFeed:
         self.origin = OriginSetting(lat_deg=HOME[0], lon_deg=HOME[1], alt_m=HOME[2])
         self.formation = FormationSetting(offsets_ned_m=OFFSETS, shape="custom")
         self._bus = SwarmBus(endpoint, SWARM).open()
-        self._bus.serve_settings(SettingsStore([self.origin, self.formation]))
-        self._bus.declare_presence(self.ids[0])
+        self.store = SettingsStore([self.origin, self.formation])
+        self._bus.serve_settings(self.store)
+        self._bus.on_settings(lambda setting, _recv_s: self.store.offer(setting))
+        for uav_id in self.ids:
+            self._bus.declare_presence(uav_id)
         self._period_s = 1.0 / rate_hz
         self._avoid_every = avoid_every
         self._stop = threading.Event()
@@ -61,13 +67,14 @@ class SwarmFeed:
     def _run(self) -> None:
         seq = 0
         while not self._stop.wait(self._period_s):
+            revisions = self.store.revisions()
             for uav_id in self.ids:
                 north, east = np.add(CENTRE_NE, OFFSETS[uav_id - 1])
                 avoiding = uav_id == 1 and (seq // self._avoid_every) % 2 == 1
                 self._bus.publish(UavState(id=uav_id, seq=seq, stamp_s=time.time(),
                                            pos_ned_m=(float(north), float(east), -10.0), vel_ned_mps=(0.0, 0.0, 0.0),
                                            mode="avoid" if avoiding else "formation", armed=True,
-                                           autopilot="simvehicle"))
+                                           autopilot="simvehicle", revisions=revisions))
             seq += 1
             self.published = seq
 

@@ -243,22 +243,39 @@ def test_clear_start_and_pause(swarm, tmp_path):
 def test_with_the_bus_the_swarms_formation_is_used_and_the_agents_get_the_route(swarm, tmp_path):
     import queue
 
+    from agent.bus.payloads import GainsSetting
     from agent.bus.session import SwarmBus
     from groundstation.missions import route_ned
     from tests.groundstation.swarm_feed import OFFSETS, SWARM, Router, SwarmFeed
 
     apm, px4 = swarm
     urls = apm.urls + px4.urls
+    _upload_ok(_write(tmp_path / "start.plan", json.dumps(plan(PLAN_ITEMS))), urls)
+    before = flown(urls, {1, 2})
     router = Router()
     feed = SwarmFeed(router.endpoint)  # serves the swarm's origin and formation, as agents do
     heard: queue.Queue = queue.Queue()
     listener = SwarmBus(router.endpoint, SWARM).open()
+    path = _write(tmp_path / "route.waypoints", WPL)
+    upload = ("mission", "upload", str(path), "--vehicles", ",".join(urls), "--zenoh", router.endpoint,
+              "--swarm", SWARM)
     try:
         listener.on_settings(lambda setting, _recv_s: heard.put(setting))
-        path = _write(tmp_path / "route.waypoints", WPL)
-        done = gs("mission", "upload", str(path), "--vehicles", ",".join(urls), "--zenoh", router.endpoint,
-                  "--swarm", SWARM)
+        # gains that are stable in formation but not with the route's leader pulling every
+        # UAV: the agents would refuse the route, so no vehicle is touched
+        listener.publish(GainsSetting(k1=0.05, k2=1.3, sigma_s=0.5))
+        assert heard.get(timeout=10).KIND == "gains"
+        refused = gs(*upload)
+        assert refused.returncode == 2
+        assert "route refused, nothing uploaded: UAV 1 would refuse it: gains are unstable" in refused.stderr
+        after = flown(urls, {1, 2})
+        assert after.keys() == before.keys() and all(differences(before[i], after[i]) == [] for i in before)
+
+        listener.publish(GainsSetting(k1=0.4, k2=0.39, sigma_s=0.5))
+        assert heard.get(timeout=10).KIND == "gains"
+        done = gs(*upload)
         assert done.returncode == 0, done.stderr
+        assert "route: 3 waypoints at 6 m/s; running on 3/3 UAVs" in done.stdout  # the agents applied it
         route = heard.get(timeout=10)
         assert route.KIND == "route"
         mission = parse_mission(WPL)
@@ -270,6 +287,7 @@ def test_with_the_bus_the_swarms_formation_is_used_and_the_agents_get_the_route(
 
         paused = gs("mission", "pause", "--zenoh", router.endpoint, "--swarm", SWARM, "--ids", "2")
         assert paused.returncode == 0, paused.stderr
+        assert "running on 1/1 UAVs" in paused.stdout
         flight = heard.get(timeout=10)
         assert (flight.KIND, flight.action, flight.ids) == ("flight", "pause", (2,))
     finally:
