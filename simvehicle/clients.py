@@ -1,14 +1,15 @@
 """The peers a vehicle answers: every address that sent a datagram recently.
 
 Like ArduPilot's UDP server port, but a peer that stays quiet for ``timeout_s`` (wall clock)
-is forgotten, so a vehicle does not stream to clients that went away. Permanent peers (the
+is forgotten, so a vehicle does not stream to clients that went away; only valid MAVLink
+makes a peer (see ``SimVehicle.handle_datagram``). Permanent peers (the
 ``--gcs`` target) are never forgotten. Each peer has its own parser, so a broken datagram
 from one can never mix with another's bytes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 Address = tuple[str, int]
@@ -21,8 +22,6 @@ class Client:
     parser: Any
     last_heard_s: float
     permanent: bool = False
-    # (srcSystem, srcComponent) pairs seen from this peer: a heartbeat marks a GCS.
-    systems: set[tuple[int, int]] = field(default_factory=set)
 
 
 class ClientTable:

@@ -211,14 +211,24 @@ class SimVehicle:
         return parser
 
     def handle_datagram(self, data: bytes, address: Address) -> None:
-        """Parse one datagram from ``address`` and act on every message in it."""
+        """Parse one datagram from ``address`` and act on every message in it.
+
+        Only a datagram with a valid (and, with signing, correctly signed) message makes its
+        sender a client or keeps it one: noise from spoofed addresses gets no streams.
+        """
         now = self._wall()
         self.counters.datagrams += 1
         client = self.clients.get(address)
-        if client is None:
-            client = self.clients.add(Client(address, self._new_parser(), now))
-        client.last_heard_s = now
-        parser = client.parser
+        parser = client.parser if client is not None else self._new_parser()
+        msgs = self._parse(parser, data)
+        if any(m.get_type() != "BAD_DATA" for m in msgs):
+            if client is None:
+                client = self.clients.add(Client(address, parser, now))
+            client.last_heard_s = now
+        for msg in msgs:
+            self._dispatch(msg, client)
+
+    def _parse(self, parser, data: bytes) -> list:
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises a few non-MAVError errors on hostile input
@@ -230,10 +240,9 @@ class SimVehicle:
             parser.buf = bytearray()
             parser.buf_index = 0
             parser.expected_length = M.HEADER_LEN_V1 + 2
-        for msg in msgs:
-            self._dispatch(msg, client)
+        return msgs
 
-    def _dispatch(self, msg, client: Client) -> None:
+    def _dispatch(self, msg, client: Client | None) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")):
@@ -252,7 +261,6 @@ class SimVehicle:
             return
         self.counters.by_type[mtype] = self.counters.by_type.get(mtype, 0) + 1
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
-        client.systems.add(peer)
         try:
             handler(msg, peer, client)
         except Exception:

@@ -138,6 +138,7 @@ def test_truncated_and_corrupted_frames_are_counted_as_bad_data():
     vehicle.handle_datagram(b"\x00garbage", PEER)                   # not MAVLink at all
     assert vehicle.counters.bad_data == 3
     assert vehicle.counters.messages == 0
+    assert len(vehicle.clients) == 0, "noise must not make its sender a client"
     assert _answers(vehicle, sent)
 
 
@@ -156,6 +157,7 @@ def test_unsigned_badly_signed_and_stale_frames_are_refused_when_signing():
     assert vehicle.counters.messages == 1
     vehicle.handle_datagram(good[1], ("127.0.0.1", 40002))  # the same frame replayed elsewhere
     assert vehicle.counters.messages == 1 and vehicle.counters.bad_signature == len(refused) + 1
+    assert vehicle.clients.addresses() == [PEER], "only the correctly signed sender is a client"
 
 
 def test_a_real_process_survives_a_flood_of_hostile_datagrams():
