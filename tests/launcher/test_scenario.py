@@ -36,7 +36,7 @@ def test_demo_is_shipped_and_describes_the_papers_v():
     # the paper's f_1..f_11 with 4 m spacing, up to a common translation
     assert metrics.formation_error(np.array(formation.offsets_ned_m), shapes.paper_v()) < 1e-9
     topo = demo.topology_setting(11)
-    assert len(topo.edges) == 10 and topo.n == 11
+    assert len(topo.edges) == 11 and topo.n == 11  # the ring over the V
     assert [s.KIND for s in demo.settings(11)] == [
         "origin", "formation", "topology", "gains", "avoidance", "links"]
     # the intruder is aimed at the formation's centre, which it reaches while its track lives
