@@ -535,7 +535,8 @@ class FlightController:
         self.ekf_origin = self.fleet.global_position(self.row)
         self.ekf_origin_ned = self.pos.copy()
         self.set_home_here()
-        self.events.statustext(SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+        if self.flavour.gps_fix_text:
+            self.events.statustext(SEVERITY_INFO, self.flavour.gps_fix_text)
 
     def _update_battery(self, dt: float) -> None:
         current_a = 12.0 if self.armed else 0.4

@@ -79,5 +79,6 @@ ARDUCOPTER = Flavour(
     needs_takeoff_command=True,
     reposition_holds=False,
     wp_radius_from_item=False,
+    gps_fix_text="EKF3 IMU0 is using GPS",
     custom_from_command=lambda main, sub: main,
 )

@@ -137,6 +137,8 @@ class Flavour:
     reposition_holds: bool
     # PX4 takes a waypoint's acceptance radius from param2; ArduCopter uses WPNAV_RADIUS.
     wp_radius_from_item: bool
+    # STATUSTEXT when the position estimate first uses GPS ("" sends none).
+    gps_fix_text: str
     # DO_SET_MODE (param2, param3) -> HEARTBEAT custom_mode
     custom_from_command: Callable[[int, int], int]
     _by_name: dict[str, Mode] = field(init=False, repr=False, compare=False)

@@ -92,5 +92,6 @@ PX4 = Flavour(
     needs_takeoff_command=False,
     reposition_holds=True,
     wp_radius_from_item=True,
+    gps_fix_text="",
     custom_from_command=_from_command,
 )
