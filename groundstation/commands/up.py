@@ -99,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.launcher import Supervisor, make_run_dir
     from groundstation.scenario import load_scenario
 
+    started_s = time.monotonic()
     _check_args(args)
     n = args.vehicles
     scenario = load_scenario(args.scenario) if args.scenario else load_scenario("demo")
@@ -138,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             bus = stack.enter_context(SwarmBus(net.zenoh_endpoint, args.swarm))
             watchdog = _Watchdog(sup, log, {c.name for c in sup.children} - {recorder.name})
             if args.scenario:
-                return _fly(args, scenario, bus, n, run_dir, watchdog, recorder)
+                return _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s)
             return _status(args, scenario, bus, n, watchdog)
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -171,7 +172,7 @@ class _Watchdog:
             self.sup.restart(child)
 
 
-def _fly(args, scenario, bus, n, run_dir, watchdog, recorder) -> int:
+def _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s: float) -> int:
     from groundstation.scenario_run import ScenarioRun
 
     flight = ScenarioRun(scenario, bus, n, args.speedup, link_loss=args.link_loss,
@@ -184,6 +185,8 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder) -> int:
     summary["recording"] = str((run_dir / "recording").resolve())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))  # kept if plots fail
     summary["figures"] = _figures(run_dir)
+    # from `up` to here; stopping the processes takes a few seconds more
+    summary["wall_time_s"] = round(time.monotonic() - started_s, 1)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     if args.json:
         print(json.dumps(summary), flush=True)
