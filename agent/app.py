@@ -53,7 +53,12 @@ STATS_PERIOD_S = 1.0  # wall seconds between UavStats
 RECONNECT_WAIT_S = 1.0  # wall seconds between vehicle connection attempts
 CONNECT_TIMEOUT_S = 5.0
 HOLD_ON_EXIT_TIMEOUT_S = 3.0
+BRAKE_S = 0.2  # vehicle seconds of zero-velocity setpoints before a hold
+FLIGHT_COMMAND_TIMEOUT_S = 60.0  # wall seconds; a takeoff at real time fits easily
 FLYING_MODES = ("formation", "avoid")
+#: Setpoints re-sent this often (vehicle time) between control steps: the 10 Hz both
+#: autopilots are happy with, and no more (an agent's CPU goes mostly into MAVLink).
+SETPOINT_RATE_HZ = 10.0
 
 
 @dataclass(frozen=True)
@@ -179,7 +184,7 @@ class Agent:
                 self.vehicle = await Vehicle.connect(
                     self.options.vehicle_url, target_sysid=self.uav_id,
                     signing_key=self.options.signing_key, speedup=self.options.speedup,
-                    timeout_s=CONNECT_TIMEOUT_S)
+                    timeout_s=CONNECT_TIMEOUT_S, setpoint_rate_hz=SETPOINT_RATE_HZ)
             except AgentError as exc:
                 log.warning("vehicle %d not reachable at %s: %s; retrying", self.uav_id,
                             self.options.vehicle_url, exc)
@@ -211,9 +216,12 @@ class Agent:
             if not cmd.applies_to(self.uav_id):
                 continue
             try:
-                await self._fly(cmd)
-            except (AgentError, ValueError) as exc:
-                log.warning("flight command %r failed on UAV %d: %s", cmd.action, self.uav_id, exc)
+                await asyncio.wait_for(self._fly(cmd), FLIGHT_COMMAND_TIMEOUT_S)
+            except (AgentError, ValueError, asyncio.TimeoutError) as exc:
+                log.warning("flight command %r failed on UAV %d: %s", cmd.action, self.uav_id,
+                            str(exc) or "no answer in time")
+                if cmd.action == "hold":
+                    await self._hold_by_setpoints()
 
     async def _fly(self, cmd: FlightSetting) -> None:
         vehicle = self.vehicle
@@ -236,6 +244,9 @@ class Agent:
             pass  # the route leader stops (agent.loop.ControlStep.leader); formation goes on
         elif cmd.action == "hold":
             self.mode = "hold"
+            if vehicle.velocity_control:  # brake at once; the mode change may take a while
+                vehicle.set_velocity_ned((0.0, 0.0, 0.0), alt_m=vehicle.state.alt_m)
+                await asyncio.sleep(BRAKE_S / self.options.speedup)  # let the streamer send it
             await vehicle.hold()
         elif cmd.action == "land":
             self.mode = "land"
@@ -243,6 +254,16 @@ class Agent:
         elif cmd.action == "rtl":
             self.mode = "rtl"
             await vehicle.rtl()
+
+    async def _hold_by_setpoints(self) -> None:
+        """The autopilot did not take its hold mode: hold with zero-velocity setpoints."""
+        vehicle = self.vehicle
+        try:
+            await asyncio.wait_for(vehicle.start_velocity_control(), FLIGHT_COMMAND_TIMEOUT_S)
+            vehicle.set_velocity_ned((0.0, 0.0, 0.0), alt_m=vehicle.state.alt_m)
+            log.warning("UAV %d holds with zero-velocity setpoints instead", self.uav_id)
+        except (AgentError, asyncio.TimeoutError) as exc:
+            log.error("UAV %d cannot be made to hold: %s", self.uav_id, str(exc) or "no answer in time")
 
     @staticmethod
     def _airborne(state, min_alt_m: float = 1.0) -> bool:
@@ -254,6 +275,7 @@ class Agent:
         if not self._airborne(state):
             raise AgentError(f"UAV {self.uav_id} is not flying: take off first")
         self._hold_alt_m = state.alt_m
+        self.control.reset()
         await vehicle.start_velocity_control()
         self.mode = "formation"
 

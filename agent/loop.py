@@ -7,7 +7,8 @@ obstacles, the time) into a velocity setpoint, following docs/architecture.md:
    ``stale_after_periods`` control periods, after the link's added delay) and whose link the
    link model lets through at this slot (loss, bursts, Assumption-1 schedule, range); each
    outcome is counted per link.
-2. rows for the maths: this UAV at row 0, the neighbours after with their W weights (a star
+2. rows for the maths (neighbours' positions moved on along their velocity by the age of
+   their state, so a period-old state does not hide metres of motion): this UAV at row 0, the neighbours after with their W weights (a star
    around row 0), plus every other fresh UAV within the sensing radius with weight 0 (the
    avoidance controller's projection and repulsion terms sense UAVs, they do not talk to
    them). Row 0 of :func:`agent.maths.algorithm1.control_step` on these arrays is this UAV's
@@ -45,6 +46,15 @@ from agent.stats import AgentCounters, Rolling
 #: An intruder track not refreshed for this many simulated seconds is forgotten (a ground
 #: station that injects a track once lets the agents extrapolate it along its velocity).
 INTRUDER_EXPIRE_S = 60.0
+
+
+#: How far the commanded velocity reference may run ahead of the measured one (m/s).
+VREF_MAX_LAG_MPS = 1.5
+
+
+def _cap(vec: np.ndarray, cap: float) -> np.ndarray:
+    norm = float(np.linalg.norm(vec))
+    return vec if norm <= cap else vec * (cap / norm)
 
 
 @dataclass(frozen=True)
@@ -88,6 +98,7 @@ class ControlStep:
         self.stale_after_periods = stale_after_periods
         self.rng = np.random.default_rng([seed, own_id])
         self.avoiding = False
+        self.v_ref: np.ndarray | None = None  # the velocity commanded at the last step
         self.counters = AgentCounters()
         self.neighbour_age_s = Rolling()
 
@@ -133,13 +144,18 @@ class ControlStep:
         dim, n, row = cfg.dim, cfg.n, cfg.row
         pos3 = np.asarray(pos_ned_m, dtype=float)
         vel3 = np.asarray(vel_ned_mps, dtype=float)
-        x0, v0 = pos3[:dim], vel3[:dim]
+        x0 = pos3[:dim]
+        v0 = self._own_velocity(vel3[:dim])
         period = self.period_s(cfg)
         profile = cfg.links
 
-        fresh = {f.uav_id: f for f in table.fresh(now_s, self.stale_after_periods * period,
-                                                    profile.delay_s / self.speedup)
+        delay_wall_s = profile.delay_s / self.speedup
+        fresh = {f.uav_id: f for f in table.fresh(now_s, self.stale_after_periods * period, delay_wall_s)
                  if 1 <= f.uav_id <= n}
+        # Dead reckoning over the bus latency: a neighbour's state is up to a period old, and
+        # at avoidance speeds that is metres. An added link delay stays a delay.
+        pos_now = {j: (np.asarray(fr.state.pos_ned_m)[:dim] + np.asarray(fr.state.vel_ned_mps)[:dim]
+                       * max(0.0, fr.age_s - delay_wall_s) * self.speedup) for j, fr in fresh.items()}
         w_row = cfg.w[row]
         linked = [j for j in np.flatnonzero(w_row) + 1]
         candidates = [j for j in linked if j in fresh]
@@ -148,7 +164,7 @@ class ControlStep:
                 self.counters.link(j).stale += 1
         up_ids: list[int] = []
         if candidates:
-            pos_c = np.array([fresh[j].state.pos_ned_m for j in candidates])[:, :dim]
+            pos_c = np.array([pos_now[j] for j in candidates])
             dist = np.linalg.norm(pos_c - x0, axis=1)
             up = links_up(profile, np.full(len(candidates), self.own_id), np.array(candidates),
                           self.slot(cfg, now_s), dist)
@@ -165,10 +181,9 @@ class ControlStep:
                     c.dropped += 1
 
         sense_r = cfg.avoidance.sense_radius_m
-        sensed = [j for j, f in fresh.items() if j not in up_ids
-                  and np.linalg.norm(np.asarray(f.state.pos_ned_m)[:dim] - x0) <= sense_r]
+        sensed = [j for j in fresh if j not in up_ids and np.linalg.norm(pos_now[j] - x0) <= sense_r]
         ids = [self.own_id, *up_ids, *sorted(sensed)]
-        x = np.vstack([x0] + [np.asarray(fresh[j].state.pos_ned_m)[:dim] for j in ids[1:]])
+        x = np.vstack([x0] + [pos_now[j] for j in ids[1:]])
         v = np.vstack([v0] + [np.asarray(fresh[j].state.vel_ned_mps)[:dim] for j in ids[1:]])
         f = cfg.offsets_m[np.array(ids) - 1]
         w = np.zeros((len(ids), len(ids)))
@@ -186,6 +201,7 @@ class ControlStep:
             u += leader_input(cfg, x0, v0, *leader)
         v_cmd = clamp_velocity(v0[None], (v0 + cfg.sigma_s * u)[None], cfg.sigma_s, cfg.limits,
                                x0[None])[0]
+        self.v_ref = v_cmd
 
         if dim == 3:
             return StepOutput(v_cmd, None, self.avoiding, tuple(up_ids), u)
@@ -193,6 +209,25 @@ class ControlStep:
         if cfg.formation_alt_m is not None:
             alt = cfg.origin[2] + cfg.formation_alt_m
         return StepOutput(np.array([v_cmd[0], v_cmd[1], 0.0]), alt, self.avoiding, tuple(up_ids), u)
+
+    def _own_velocity(self, measured: np.ndarray) -> np.ndarray:
+        """This UAV's v(t) for the step: the velocity it commanded last step (the paper's
+        v_i(t) of (1)), kept within VREF_MAX_LAG_MPS of the measured one.
+
+        A multirotor follows a velocity setpoint with a lag; integrating v + sigma u from the
+        measured velocity would lose that lag's worth of every step's change (the vehicle never
+        quite gets the acceleration asked for), making the loop softer than the model and the
+        avoidance slower to react. Clipping to the measured velocity keeps a vehicle that cannot
+        follow (wind, a limit, a mode change) from winding the reference up.
+        """
+        if self.v_ref is None or len(self.v_ref) != len(measured):
+            return measured
+        return measured + _cap(self.v_ref - measured, VREF_MAX_LAG_MPS)
+
+    def reset(self) -> None:
+        """Forget the last command (the vehicle left velocity control)."""
+        self.v_ref = None
+        self.avoiding = False
 
     def _obstacles(self, cfg: ControllerConfig, now_s: float, x0: np.ndarray,
                    obstacles: list[Obstacle]) -> Obstacles:

@@ -49,7 +49,7 @@ def test_local_step_equals_row_of_full_swarm_step(own_id):
                         cfg.sigma_s, np.random.default_rng(0))
     step = ControlStep(own_id)
     out = step.step(cfg, NOW, [*x[own_id - 1], -10.0], [*v[own_id - 1], 0.0],
-                    table_for(own_id, x, v))
+                    table_for(own_id, x, v, stamp_s=NOW))
     assert np.allclose(out.u, full.u[own_id - 1])
     assert not out.avoid
     assert set(out.neighbours) == set(np.flatnonzero(cfg.w[own_id - 1]) + 1)
@@ -57,6 +57,19 @@ def test_local_step_equals_row_of_full_swarm_step(own_id):
     # the clamp: the step's change of velocity never exceeds a_max * sigma
     dv = out.vel_ned_mps[:2] - v[own_id - 1]
     assert np.linalg.norm(dv) <= cfg.limits.max_accel_mps2 * cfg.sigma_s + 1e-9
+
+
+def test_neighbour_states_are_dead_reckoned_over_their_age():
+    cfg = swarm_config(4)
+    x, v = random_swarm()
+    age_s, speedup = 0.1, 2.0
+    moved = x + v * age_s * speedup  # where the neighbours are now
+    moved[3] = x[3]
+    full = control_step(moved, v, cfg.offsets_m, cfg.w, None, None, cfg.gains, cfg.avoidance, None,
+                        cfg.sigma_s, np.random.default_rng(0))
+    out = ControlStep(4, speedup=speedup).step(cfg, NOW, [*x[3], -10.0], [*v[3], 0.0],
+                                               table_for(4, x, v, stamp_s=NOW - age_s))
+    assert np.allclose(out.u, full.u[3])
 
 
 def test_stale_neighbour_counts_as_broken_link():
