@@ -188,3 +188,17 @@ def test_every_recent_client_gets_the_streams():
         b.wait("GLOBAL_POSITION_INT")
         a.wait("GLOBAL_POSITION_INT")
         assert len(server.vehicles[0].clients) == 2
+
+
+def test_global_position_target_in_relative_altitude_frame():
+    with running_server(speedup=8) as server, MavClient(port_of(server)) as c:
+        c.hello()
+        _airborne(c, 5.0)
+        home = c.wait("GLOBAL_POSITION_INT")
+        lat = home.lat
+        lon = home.lon + int(round(20.0 / (111319.49 * 0.81548) * 1e7))  # ~20 m east at -35.36
+        c.mav.set_position_target_global_int_send(0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8,
+                                                  lat, lon, 12.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        there = c.wait("LOCAL_POSITION_NED", lambda m: abs(m.y - 20.0) < 0.3 and abs(m.z + 12.0) < 0.3,
+                       timeout_s=40)
+        assert abs(there.x) < 0.3

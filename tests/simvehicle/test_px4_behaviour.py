@@ -133,3 +133,20 @@ def test_disarm_returns_to_offboard_where_arming_then_fails():
             "arming in OFFBOARD without setpoints must fail"
         assert _set_mode(c, 4, 3).result == M.MAV_RESULT_ACCEPTED
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_reposition_goes_to_a_point_in_hold():
+    with running_server("--autopilot", "px4", speedup=8) as server, MavClient(port_of(server)) as c:
+        c.hello()
+        c.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & PREARM)
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        assert c.command(M.MAV_CMD_NAV_TAKEOFF, math.nan, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+        c.wait("HEARTBEAT", lambda m: m.custom_mode == LOITER, timeout_s=30)
+        here = c.wait("GLOBAL_POSITION_INT")
+        north = here.lat + int(round(15.0 / 111319.49 * 1e7))
+        c.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                               -1, 1, 0, math.nan, north, here.lon, 6.0)
+        ack = c.wait("COMMAND_ACK", lambda m: m.command == M.MAV_CMD_DO_REPOSITION)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        c.wait("LOCAL_POSITION_NED", lambda m: abs(m.x - 15.0) < 0.3 and abs(m.z + 6.0) < 0.3, timeout_s=40)
+        assert c.wait("HEARTBEAT").custom_mode == LOITER
