@@ -79,7 +79,7 @@ class FaultSwarm(Swarm):
         self.cutter = LinkCutter(self.endpoint)
         self._start_solo("udpin://127.0.0.1:0")
         super().start()  # agents for every url, the solo vehicle's included
-        self.watch = VehicleWatch(self.urls, self.origin)
+        self.watch = VehicleWatch(self.urls, self.origin, self.speedup)
         return self
 
     def _start_solo(self, listen: str) -> None:

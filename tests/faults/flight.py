@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting, TopologySetting
-from agent.maths import metrics
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.shapes import paper_v
 from tests.faults.fault_swarm import FaultSwarm
@@ -29,7 +28,10 @@ SIGMA_S = 0.5
 ALT_M = 10.0
 PAPER_K = (0.4, 0.39)
 V = 1.5 * paper_v()[:N]  # neighbours 6 m apart: c0 leaves 3.5 m of margin
-FORMED_M = 0.5  # formation error (spread of x_i - f_i) counted as formed
+# Formed: every UAV within SLOT_M of its slot (x_i - f_i about their mean) and none faster
+# than STILL_MPS (the V holds its place: consensus (12) would keep any common drift).
+SLOT_M = 1.0
+STILL_MPS = 0.5
 C0_M = AvoidanceParams().c0_m  # the agents' internal safe distance: no two UAVs closer
 COMPLETE = [(a, b) for a in IDS for b in range(a + 1, N + 1)]
 FRESH_S = 2.0  # wall seconds: a state older than this means the agent is not publishing
@@ -39,8 +41,15 @@ def wall_s(sim_s: float) -> float:
     return sim_s / SPEEDUP
 
 
-def formation_error(swarm: FaultSwarm, ids=IDS) -> float:
-    return metrics.formation_error(swarm.positions(ids), V[np.array(ids) - 1])
+def slot_error_m(swarm: FaultSwarm, ids=IDS, offsets=V) -> float:
+    """The largest distance of a UAV from its slot in the formation (about their mean)."""
+    y = swarm.positions(ids) - np.asarray(offsets)[np.array(ids) - 1]
+    return float(np.linalg.norm(y - y.mean(axis=0), axis=1).max())
+
+
+def formed(swarm: FaultSwarm, ids=IDS, offsets=V, still: bool = True) -> bool:
+    return slot_error_m(swarm, ids, offsets) < SLOT_M and (
+        not still or float(np.linalg.norm(swarm.velocities(ids), axis=1).max()) < STILL_MPS)
 
 
 def flying(states, ids=IDS, since_s: float = 0.0) -> bool:
@@ -50,13 +59,40 @@ def flying(states, ids=IDS, since_s: float = 0.0) -> bool:
 
 
 def wait_formed(swarm: FaultSwarm, what: str, *, since_s: float = 0.0, timeout_sim_s: float = 120.0,
-                ids=IDS) -> float:
-    """Wait until every UAV in ``ids`` flies formation and the V is formed, with states sent
-    after ``since_s``; returns the wall seconds it took."""
+                ids=IDS, offsets=V, still: bool = True) -> float:
+    """Wait until every UAV in ``ids`` flies formation and ``offsets`` (the V) are formed,
+    with states sent after ``since_s``; returns the wall seconds it took."""
     t0 = time.monotonic()
-    swarm.wait_for(lambda st, _: flying(st, ids, since_s) and formation_error(swarm, ids) < FORMED_M,
+    swarm.wait_for(lambda st, _: flying(st, ids, since_s) and formed(swarm, ids, offsets, still),
                    wall_s(timeout_sim_s), what)
     return time.monotonic() - t0
+
+
+def settle(swarm: FaultSwarm) -> float:
+    """Hold, then fly formation again from rest, until the V is formed and still; returns
+    the wall seconds it took. Forming after large moves leaves the V a common velocity,
+    which consensus (12) keeps for ever: the faults must hit a V that holds its place."""
+    t0 = time.monotonic()
+    swarm.publish(FlightSetting(action="hold"))
+    swarm.wait_for(lambda st, _: all(st[i].mode == "hold" and np.linalg.norm(st[i].vel_ned_mps) < 0.1
+                                     for i in IDS), wall_s(60), "every UAV holding still")
+    swarm.publish(FlightSetting(action="start"))
+    wait_formed(swarm, "the V flying again from rest")
+    return time.monotonic() - t0
+
+
+def recover(swarm: FaultSwarm, grounded=()) -> None:
+    """Bring the swarm back to a still V after a test that failed mid-fault: every UAV
+    holds, the ``grounded`` ones take off again, then the V forms and settles."""
+    swarm.publish(FlightSetting(action="hold"))
+    if grounded:
+        swarm.publish(FlightSetting(action="takeoff", alt_m=ALT_M, ids=list(grounded)))
+        swarm.wait_for(lambda st, _: all(st[i].armed and abs(st[i].pos_ned_m[2] + ALT_M) < 0.5
+                                         and st[i].mode == "hold" for i in grounded),
+                       wall_s(90), "the grounded UAVs back at altitude")
+    swarm.publish(FlightSetting(action="start"))
+    wait_formed(swarm, "the V formed again", still=False)
+    settle(swarm)
 
 
 def assert_healthy(swarm: FaultSwarm) -> None:
@@ -78,10 +114,16 @@ def assert_healthy(swarm: FaultSwarm) -> None:
 
 
 def min_separation_since(swarm: FaultSwarm, t0_s: float, what: str) -> float:
-    d, a, b, samples = swarm.watch.min_separation_since(t0_s)
-    print(f"{what}: min separation {d:.2f} m (UAVs {a}, {b}; {samples} vehicle samples)")
+    d, a, b, t, samples = swarm.watch.min_separation_since(t0_s)
+    print(f"{what}: min separation {d:.2f} m (UAVs {a}, {b}, {(t - t0_s) * SPEEDUP:.1f} simulated s "
+          f"in; {samples} vehicle samples)")
     assert samples > 100, "too few vehicle positions to judge"
-    assert d > C0_M, f"{what}: UAVs {a} and {b} came within {d:.2f} m (c0 = {C0_M} m)"
+    if d <= C0_M:
+        around = [f"{tr - t:+.2f} s UAV {st.id} {st.mode} {np.round(st.pos_ned_m[:2], 2).tolist()} "
+                  f"v {np.round(st.vel_ned_mps[:2], 2).tolist()} n {list(st.neighbours)}"
+                  for tr, st in swarm.history_since(t - 4.0) if st.id in (a, b) and tr < t + 1.0]
+        raise AssertionError(f"{what}: UAVs {a} and {b} came within {d:.2f} m (c0 = {C0_M} m); "
+                             "their states on the bus around then:\n" + "\n".join(around))
     return d
 
 
@@ -108,7 +150,8 @@ def start_flying_swarm(tmp_path: Path) -> FaultSwarm:
         s.wait_for(lambda st, _: all(i in st and st[i].mode == "hold" and abs(st[i].pos_ned_m[2] + ALT_M) < 0.5
                                      for i in IDS), wall_s(120), "every UAV hovering at the takeoff altitude")
         s.publish(FlightSetting(action="start"))
-        took = wait_formed(s, "the V formed from the row")
+        took = wait_formed(s, "the V formed from the row", still=False)
+        took += settle(s)
         print(f"V formed from the row in {took * SPEEDUP:.0f} simulated s")
         return s
     except BaseException:

@@ -14,10 +14,16 @@ import time
 import numpy as np
 import pytest
 
-from tests.faults.flight import (CUT_ID, IDS, SPEEDUP, assert_healthy, gs, min_separation_since,
-                                 wait_formed, wall_s)
+from agent.bus.payloads import FormationSetting
+from tests.faults.flight import (ALT_M, CUT_ID, IDS, SIGMA_S, SLOT_M, SPEEDUP, V, assert_healthy, flying,
+                                 gs, min_separation_since, recover, wait_formed, wall_s)
 
 pytestmark = pytest.mark.e2e
+
+WIDER_V = V * (2.0 / 1.5)  # the formation commanded while links are lossy
+LOSS_WALL_S = 10.0
+CUT_SIM_S = 20.0  # 40 slots of sigma: twenty times what Assumption 1 allows
+GROUNDED_SIM_S = 10.0
 
 
 def test_each_agent_killed_and_restarted_in_turn(swarm):
@@ -33,3 +39,117 @@ def test_each_agent_killed_and_restarted_in_turn(swarm):
           "simulated s")
     min_separation_since(swarm, t0, "agents killed in turn")
     assert_healthy(swarm)
+
+
+def test_the_router_restarted_on_the_same_endpoint(swarm):
+    t0 = time.time()
+    swarm.restart_router()
+    restarted = time.time()
+    # States flow again (the test's own bus reconnected too) and every agent hears every other.
+    swarm.wait_for(lambda st, _: all(i in st and st[i].stamp_s > restarted
+                                     and set(st[i].neighbours) == set(IDS) - {i} for i in IDS),
+                   60, "every agent hearing every other through the new router")
+    back_s = time.time() - restarted
+    took = wait_formed(swarm, "the V after the router restart", since_s=restarted)
+    print(f"router restarted: states flowing between all agents {back_s:.1f} wall s after it was ready, "
+          f"V formed {took * SPEEDUP:.1f} simulated s later")
+    min_separation_since(swarm, t0, "router restarted")
+    assert_healthy(swarm)
+
+
+def test_half_the_links_lost_for_ten_seconds_while_the_v_changes(swarm):
+    t0 = time.time()
+    r = gs(swarm, "links", "set", "--loss", "0.5", "--seed", "11")
+    assert r.returncode == 0, r.stderr
+    lossy = time.time()
+    dropped0 = {i: sum(link.dropped for link in swarm.stats[i].links) for i in IDS}
+    swarm.publish(FormationSetting(offsets_ned_m=WIDER_V, shape="v", spacing_m=2.0, alt_m=ALT_M))
+    # Ten wall seconds under loss, watched: the agents keep flying and count the drops.
+    swarm.wait_for(lambda st, s: time.time() > lossy + LOSS_WALL_S and flying(st)
+                   and all(sum(link.dropped for link in s[i].links) > dropped0[i] + 10 for i in IDS),
+                   LOSS_WALL_S + 30, "ten seconds of 50 % loss")
+    r = gs(swarm, "links", "clear")
+    assert r.returncode == 0, r.stderr
+    cleared = time.time()
+    took = wait_formed(swarm, "the wider V after the loss", since_s=cleared, offsets=WIDER_V)
+    print(f"50 % loss for {cleared - lossy:.0f} wall s: wider V formed {took * SPEEDUP:.1f} simulated s "
+          "after the loss was cleared")
+    swarm.publish(FormationSetting(offsets_ned_m=V, shape="v", spacing_m=1.5, alt_m=ALT_M))
+    wait_formed(swarm, "the V back")
+    min_separation_since(swarm, t0, "50 % loss")
+    assert_healthy(swarm)
+
+
+def test_one_uav_cut_off_from_all_its_neighbours_then_restored(swarm):
+    victim, others = CUT_ID, [i for i in IDS if i != CUT_ID]
+    t0 = time.time()
+    swarm.cutter.cut()
+    cut = time.time()
+    swarm.wait_for(lambda st, _: all(st[i].stamp_s > cut and victim not in st[i].neighbours for i in others), 30, f"every neighbour losing UAV {victim}")
+    # Assumption 1 lets a link fail for at most T/2 = 2 slots (1 simulated s) of every
+    # interval; this cut lasts CUT_SIM_S. The rest fly on, and so does the cut UAV's agent:
+    # its vehicle keeps streaming and keeps its place (no neighbours pull it anywhere).
+    swarm.wait_for(lambda st, _: time.time() > cut + wall_s(CUT_SIM_S) and flying(st, others), wall_s(CUT_SIM_S) + 30,
+                   f"{CUT_SIM_S} simulated s without UAV {victim}")
+    assert time.time() - swarm.watch.last_heard_s(victim) < 1.0
+    assert swarm.agents[victim].poll() is None
+    swarm.cutter.restore()
+    restored = time.time()
+    swarm.wait_for(lambda st, _: all(i in st and st[i].stamp_s > restored
+                                     and set(st[i].neighbours) == set(IDS) - {i} for i in IDS),
+                   60, f"UAV {victim} linked to every neighbour again")
+    took = wait_formed(swarm, "the V after the cut", since_s=restored)
+    print(f"UAV {victim} cut off for {restored - cut:.1f} wall s ({(restored - cut) * SPEEDUP / SIGMA_S:.0f} slots): "
+          f"relinked and V formed {took * SPEEDUP:.1f} simulated s after the restore "
+          f"({swarm.cutter.refused} reconnects refused during the cut)")
+    min_separation_since(swarm, t0, "one UAV cut off")
+    assert_healthy(swarm)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "a rebooted vehicle drags the whole swarm: after the reboot the vehicle is disarmed on the "
+    "ground, but agent.vehicle.vehicle.Vehicle._recover restores velocity control (GUIDED) and "
+    "agent.app.Agent._tick keeps self.mode == 'formation', so the agent goes on publishing "
+    "UavStates with mode 'formation' (armed false) from the ground; agent.loop.ControlStep.step "
+    "takes any fresh neighbour state into consensus (12) whatever its mode or armed flag, so the "
+    "other agents fly at the speed limit toward the grounded UAV's slot, and after it rejoins the "
+    "V keeps the common velocity it gained (measured: 8 m/s toward it, then 4 m/s drift for ever)"))
+def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
+    victim = swarm.solo_id
+    others = [i for i in IDS if i != victim]
+    t0 = time.time()
+    try:
+        assert swarm.kill_vehicle() == -signal.SIGKILL
+        swarm.wait_for(lambda _, s: s[victim].stamp_s > t0 and not s[victim].vehicle_link_up, 30,
+                       f"agent {victim} reporting its vehicle link down")
+        swarm.start_vehicle()
+        booted = time.time()
+        # The vehicle boots on the ground, disarmed: the agent finds it again by itself.
+        back = swarm.wait_for(lambda st, s: s[victim].stamp_s > booted and s[victim].vehicle_link_up
+                              and st[victim].stamp_s > booted and st[victim].healthy
+                              and not st[victim].armed and st[victim].pos_ned_m[2] > -1.0 and st,
+                              60, f"agent {victim} reconnected to the rebooted vehicle")
+        # While it stands there the others keep their V where it was: a UAV on the ground is
+        # no formation neighbour. Watched for GROUNDED_SIM_S of the grounded agent's states.
+        centre0 = swarm.positions(others).mean(axis=0)
+        seq0 = back[victim].seq
+        swarm.wait_for(lambda st, _: st[victim].seq > seq0 + GROUNDED_SIM_S / SIGMA_S, wall_s(GROUNDED_SIM_S) + 30,
+                       f"{GROUNDED_SIM_S} simulated s of UAV {victim} on the ground")
+        moved = float(np.linalg.norm(swarm.positions(others).mean(axis=0) - centre0))
+        print(f"vehicle {victim} rebooted: the others' centre moved {moved:.1f} m while it stood on the ground "
+              f"(agent {victim} in mode {swarm.latest[victim].mode!r})")
+        assert moved < SLOT_M, f"the V moved {moved:.1f} m toward a UAV standing on the ground"
+        # The operator flies it back into the V.
+        r = gs(swarm, "takeoff", "--ids", str(victim), "--alt", str(ALT_M))
+        assert r.returncode == 0, r.stderr
+        swarm.wait_for(lambda st, _: st[victim].armed and abs(st[victim].pos_ned_m[2] + ALT_M) < 0.5
+                       and st[victim].mode == "hold", wall_s(60), f"UAV {victim} back at altitude")
+        r = gs(swarm, "start", "--ids", str(victim))
+        assert r.returncode == 0, r.stderr
+        took = wait_formed(swarm, f"the V with UAV {victim} back", since_s=booted)
+        print(f"vehicle {victim} restarted: V re-formed {took * SPEEDUP:.1f} simulated s after the start command")
+        min_separation_since(swarm, t0, "vehicle restarted")
+        assert_healthy(swarm)
+    except BaseException:
+        recover(swarm, grounded=[victim])  # leave a still V to the tests after this one
+        raise

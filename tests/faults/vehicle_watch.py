@@ -23,16 +23,18 @@ from agent.maths.geodesy import global_to_ned
 
 HEARTBEAT_PERIOD_S = 1.0
 #: A position older than this (wall seconds) is left out of the separation: a vehicle that
-#: stopped streaming (restarting) must not be compared at a stale place.
-MAX_AGE_S = 0.5
+#: stopped streaming (restarting) must not be compared at a stale place. Younger ones are
+#: carried forward along their velocity to the instant of the sample they are compared with.
+MAX_AGE_S = 0.25
 OWN_SYSID = 251
 
 
 class VehicleWatch:
     """Latest NED position of each vehicle and the minimum 3-D separation seen over time."""
 
-    def __init__(self, urls: dict[int, str], origin: tuple[float, float, float]) -> None:
+    def __init__(self, urls: dict[int, str], origin: tuple[float, float, float], speedup: float) -> None:
         self.origin = origin
+        self.speedup = speedup
         self._targets = {sysid: _address(url) for sysid, url in urls.items()}
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(("127.0.0.1", 0))
@@ -40,7 +42,7 @@ class VehicleWatch:
         self._mav = mavlink2.MAVLink(None, srcSystem=OWN_SYSID, srcComponent=190)
         self._parsers: dict[tuple[str, int], mavlink2.MAVLink] = {}
         self._lock = threading.Lock()
-        self.pos: dict[int, tuple[float, np.ndarray]] = {}  # sysid -> (wall s, NED m)
+        self.pos: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}  # sysid -> (wall s, NED m, NED m/s)
         self.heard_s: dict[int, float] = {}
         # (wall s, separation m, sysid a, sysid b) of every position sample
         self.samples: deque[tuple[float, float, int, int]] = deque(maxlen=500_000)
@@ -103,10 +105,12 @@ class VehicleWatch:
             return
         now = time.time()
         ned = global_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, self.origin)
+        vel = np.array([msg.vx, msg.vy, msg.vz]) * 0.01
         with self._lock:
-            self.pos[sysid] = (now, ned)
+            self.pos[sysid] = (now, ned, vel)
             self.heard_s[sysid] = now
-            others = [(j, p) for j, (t, p) in self.pos.items() if j != sysid and now - t <= MAX_AGE_S]
+            others = [(j, p + v * (now - t) * self.speedup) for j, (t, p, v) in self.pos.items()
+                      if j != sysid and now - t <= MAX_AGE_S]
             if others:
                 d = [float(np.linalg.norm(p - ned)) for _, p in others]
                 k = int(np.argmin(d))
@@ -114,15 +118,15 @@ class VehicleWatch:
 
     # --- what tests read ----------------------------------------------------------------
 
-    def min_separation_since(self, t0_s: float) -> tuple[float, int, int, int]:
-        """(metres, sysid a, sysid b, samples) of the closest approach of any two vehicles
-        measured since wall time ``t0_s``."""
+    def min_separation_since(self, t0_s: float) -> tuple[float, int, int, float, int]:
+        """(metres, sysid a, sysid b, wall time, samples) of the closest approach of any two
+        vehicles measured since wall time ``t0_s``."""
         with self._lock:
             window = [s for s in self.samples if s[0] >= t0_s]
         if not window:
-            return float("inf"), 0, 0, 0
+            return float("inf"), 0, 0, t0_s, 0
         t, d, a, b = min(window, key=lambda s: s[1])
-        return d, a, b, len(window)
+        return d, a, b, t, len(window)
 
     def positions_ned(self, ids) -> np.ndarray:
         with self._lock:
