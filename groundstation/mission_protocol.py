@@ -30,7 +30,15 @@ MISSION = mavlink2.MAV_MISSION_TYPE_MISSION
 
 
 class MissionTransferError(GroundStationError):
-    """An upload, download or clear that did not complete."""
+    """An upload, download or clear that did not complete.
+
+    ``transient`` is True when trying again may work (no answer, a transfer the vehicle gave
+    up on); False when the vehicle refused what it was sent.
+    """
+
+    def __init__(self, text: str, transient: bool = True) -> None:
+        super().__init__(text)
+        self.transient = transient
 
 
 class UploadUnconfirmed(MissionTransferError):
@@ -112,7 +120,8 @@ async def upload(link: VehicleLink, items: list[MissionItem], on_progress: OnPro
         tries = 0
         if msg.get_type() == "MISSION_ACK":
             if msg.type != mavlink2.MAV_MISSION_ACCEPTED:
-                raise MissionTransferError(f"{link.url}: vehicle refused the mission: {_result_name(msg.type)}")
+                raise MissionTransferError(f"{link.url}: vehicle refused the mission: {_result_name(msg.type)}",
+                                           transient=msg.type == mavlink2.MAV_MISSION_OPERATION_CANCELLED)
             if sent_upto != len(items) - 1:
                 raise MissionTransferError(f"{link.url}: vehicle acknowledged after {sent_upto + 1} of {len(items)} items")
             return

@@ -47,6 +47,7 @@ class VehicleResult:
     outcome: Outcome = Outcome.KEPT_OLD
     items: int = 0
     error: str = ""
+    transient: bool = False  # its upload broke off and may go through if tried again
 
 
 @dataclass
@@ -60,6 +61,12 @@ class SwarmUploadReport:
         if any(v.outcome is Outcome.UNKNOWN for v in self.vehicles):
             return 3
         return 0 if all(v.outcome is Outcome.UPLOADED for v in self.vehicles) else 1
+
+    @property
+    def worth_retrying(self) -> bool:
+        """No vehicle is in doubt, and some upload broke off for want of an answer (not refused,
+        not a vehicle that never answered at all)."""
+        return self.exit_code == 1 and any(v.transient for v in self.vehicles)
 
 
 class OffsetError(GroundStationError, ValueError):
@@ -124,7 +131,7 @@ async def upload_swarm(
                                         return_exceptions=True)
         failures = [(l, r, p) for l, r, p in zip(links, report.vehicles, prepared) if isinstance(p, BaseException)]
         for link, res, exc in failures:
-            res.error = _describe(exc)
+            res.error = _describe(exc)  # not worth retrying: --timeout already said how long to wait
             if link.peer_signs and not link.signing:
                 res.error += " (the vehicle signs its frames: give --signing-key)"
         sysids = [l.sysid for l in links]
@@ -156,6 +163,7 @@ async def upload_swarm(
         for res, exc in zip(report.vehicles, results):
             if isinstance(exc, BaseException):
                 res.error = _describe(exc)
+                res.transient = getattr(exc, "transient", False)
                 res.outcome = Outcome.UNKNOWN
                 say(f"vehicle {res.sysid}: upload failed: {res.error}")
         if failed:

@@ -161,8 +161,10 @@ class VehicleLink:
             return
         msg = await self.recv(lambda m: self.sysid is not None, timeout_s)
         if msg is None:
-            raise VehicleLinkError(f"{self.url}: no HEARTBEAT from a vehicle within {timeout_s:g} s "
-                                   "(is it running, and is the URL right?)")
+            hint = "is it running, is the URL right"
+            hint += ", is the signing key its own?" if self.signing else \
+                ", or does it want signed frames (--signing-key)?"
+            raise VehicleLinkError(f"{self.url}: no HEARTBEAT from a vehicle within {timeout_s:g} s ({hint})")
 
     @property
     def is_ardupilot(self) -> bool:

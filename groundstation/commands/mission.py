@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--speed", type=float, metavar="M/S", help="route speed for the agents (default: the mission's DO_CHANGE_SPEED, else 5)")
     up.add_argument("--keep-partial", action="store_true",
                     help="if some vehicles fail, keep the new mission on those that took it (default: give every vehicle its old one back)")
+    up.add_argument("--attempts", type=int, default=3, metavar="N",
+                    help="try the whole upload up to N times while it fails only for want of an answer "
+                         "(every vehicle then still holds its old mission; default 3)")
     up.add_argument("--dry-run", action="store_true", help="validate and show the per-vehicle copies; send nothing")
     add_bus_options(up, settings=True)
 
@@ -132,9 +135,16 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
             print(f"UAV {uav_id}: offset N {offset[0]:+.1f} E {offset[1]:+.1f} m, first waypoint "
                   f"{first.lat_deg:.7f}, {first.lon_deg:.7f}, {first.z:g} m")
         return 0
-    outcome = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
-                                       connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
-                                       signing_keys=signing_keys(args, len(urls))))
+    if args.attempts < 1:
+        raise GroundStationError("--attempts must be at least 1")
+    keys = signing_keys(args, len(urls))
+    for attempt in range(1, args.attempts + 1):
+        outcome = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
+                                           connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
+                                           signing_keys=keys))
+        if not outcome.worth_retrying or attempt == args.attempts:
+            break
+        say(f"attempt {attempt} of {args.attempts} failed for want of an answer; trying again")
     for v in outcome.vehicles:
         line = f"vehicle {v.sysid if v.sysid is not None else '?'} {v.url}: {v.outcome.value}"
         if v.outcome is Outcome.UPLOADED:

@@ -308,7 +308,9 @@ def test_signed_vehicles_take_missions_only_from_a_key_holder(tmp_path):
                      "--origin", ORIGIN_ARG, "--timeout", "20")
         assert refused.returncode == 1  # unsigned: the vehicles do not answer, nothing is uploaded
         assert "nothing uploaded" in refused.stderr
-        assert refused.stdout.count("the vehicle signs its frames: give --signing-key") == 2
+        # a vehicle that requires signing ignores an unsigned client altogether (or, if it
+        # streams to it, refuses its requests): either way the client is told why
+        assert refused.stdout.count("--signing-key") == 2
         accepted = gs("mission", "upload", str(path), "--vehicles", ",".join(signed.urls), "--formation", "line",
                       "--origin", ORIGIN_ARG, "--signing-key", str(key_file))
         assert accepted.returncode == 0, accepted.stderr
