@@ -253,7 +253,7 @@ class FlightController:
         if b in (Behaviour.HOLD, Behaviour.MANUAL):
             self._brake()  # BRAKE, LOITER and Hold stop where they are; no RC to steer
         elif b is Behaviour.GUIDED:
-            self._hold_here()
+            self._brake()  # until the first setpoint, hold where it stops
             self._setpoint_needs_refresh = False
             self._accel_only = False
             if self.flavour.offboard_min_rate_hz is not None and self._received_setpoint is not None:
