@@ -38,7 +38,7 @@ def _time_boot_ms(v: SimVehicle) -> int:
     return int(v.flight.time_s * 1000.0) & 0xFFFFFFFF
 
 
-def _noisy_position(v: SimVehicle) -> tuple[np.ndarray, float, float, float]:
+def reported_position(v: SimVehicle) -> tuple[np.ndarray, float, float, float]:
     """Fleet-frame position and (lat, lon, alt) as the GPS reports them (SIM_GPS_NOISE)."""
     pos = v.fleet.pos[v.row]
     lat, lon, alt = v.fleet.global_position(v.row)
@@ -76,7 +76,7 @@ def _battery_voltage_mv(remaining: float) -> int:
 
 def gps_raw_int(v: SimVehicle) -> None:
     f = v.flight
-    _, lat, lon, alt = _noisy_position(v)
+    _, lat, lon, alt = reported_position(v)
     vel = v.fleet.vel[v.row]
     speed = math.hypot(vel[0], vel[1])
     cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100)) if speed > 0.1 else UINT16_MAX
@@ -89,7 +89,7 @@ def gps_raw_int(v: SimVehicle) -> None:
 
 def global_position_int(v: SimVehicle) -> None:
     f = v.flight
-    _, lat, lon, alt = _noisy_position(v)
+    _, lat, lon, alt = reported_position(v)
     vel = v.fleet.vel[v.row]
     home_alt = f.home[2] if f.home else alt
     v.mav.global_position_int_send(
@@ -102,7 +102,7 @@ def local_position_ned(v: SimVehicle) -> None:
     f = v.flight
     if f.ekf_origin is None:
         return  # no origin yet: real autopilots send nothing before the first fix
-    pos, _, _, _ = _noisy_position(v)
+    pos, _, _, _ = reported_position(v)
     rel = pos - f.ekf_origin_ned
     vel = v.fleet.vel[v.row]
     v.mav.local_position_ned_send(_time_boot_ms(v), float(rel[0]), float(rel[1]), float(rel[2]),

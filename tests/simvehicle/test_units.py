@@ -152,3 +152,41 @@ def test_param_store_roles_units_and_refusals():
     assert store.set("DISARM_DELAY", 1000) is not None and store.get("DISARM_DELAY") == 127
     assert store.si("takeoff_alt_m", 2.0) == 2.0  # ArduCopter has no such parameter
     assert ParamStore(PX4.params).si("setpoint_timeout_s") == 1.0
+
+
+def _bare_vehicle(seed: int):
+    from simvehicle.cli import build_parser, configs_from_args
+    from simvehicle.fleet import Fleet
+    from simvehicle.vehicle import SimVehicle
+    cfg = configs_from_args(build_parser().parse_args([]))[0]
+    return SimVehicle(cfg, Fleet(cfg.home, 1, seed=seed), lambda buf, addr: None)
+
+
+def test_gps_noise_parameter_scatters_reports_reproducibly_by_seed():
+    from simvehicle.telemetry import reported_position
+
+    def reports(seed):
+        v = _bare_vehicle(seed)
+        v.params.set("SIM_GPS_NOISE", 2.0)
+        return np.array([reported_position(v)[0] for _ in range(2000)])
+
+    a, b, c = reports(1), reports(1), reports(2)
+    assert np.std(a[:, 0]) == pytest.approx(2.0, rel=0.1)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    quiet = _bare_vehicle(1)
+    assert np.allclose([reported_position(quiet)[0] for _ in range(10)], quiet.fleet.pos[0])
+
+
+def test_wind_parameters_blow_a_hovering_vehicle_downwind():
+    v = _bare_vehicle(0)
+    v.params.set("SIM_WIND_SPD", 8.0)
+    v.params.set("SIM_WIND_DIR", 270.0)  # from the west: pushes east
+    v.flight.params_changed()
+    f = v.fleet
+    f.pos[0, 2] = f.ground[0] - 20.0
+    f.target[0] = f.pos[0]
+    f.powered[0] = True
+    f.track_xy[0] = False  # velocity control to zero, no position hold
+    for _ in range(250):
+        f.step(0.04)
+    assert f.vel[0, 1] > 0.3 and abs(f.vel[0, 0]) < 1e-6
