@@ -43,7 +43,7 @@ def test_record_writes_a_tlog_per_vehicle_and_the_swarm_log(tmp_path):
         with SimVehicles(2, "ardupilot", sysid=1) as apm, SimVehicles(1, "px4", sysid=3) as px4:
             out = tmp_path / "rec"
             started = time.time()
-            done = subprocess.run(record_argv(out, apm.urls + px4.urls, "--duration", "3", "--zenoh",
+            done = subprocess.run(record_argv(out, apm.urls + px4.urls, "--duration", "5", "--zenoh",
                                               router.endpoint, "--swarm", SWARM),
                                   capture_output=True, text=True, timeout=120)
             stopped = time.time()
