@@ -62,6 +62,8 @@ class Fleet:
         if n == 0:
             return
         sl = slice(0, n)
+        if not self.powered[sl].any() and not self.vel[sl].any() and np.all(self.pos[sl, 2] >= self.ground[sl]):
+            return  # every vehicle stands still on the ground with motors off: nothing moves
         if np.any(self.wind_sigma[sl] > 0.0):
             self.gust[sl] = dynamics.gust_step(self.gust[sl], self.wind_sigma[sl], dt_s,
                                                self.rng.standard_normal((n, 3)))

@@ -22,6 +22,7 @@ def test_auto_mission_speed_change_reached_items_and_rtl_home():
              (REL, M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 8.0),
              (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.0, 0.0, 0.0),
              (REL, M.MAV_CMD_NAV_WAYPOINT, 0.0, float(north[0]), float(north[1]), 8.0),
+             (REL, M.MAV_CMD_NAV_LOITER_TIME, 4.0, float(north[0]), float(north[1]), 8.0),
              (REL, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0, 0.0, 0.0, 0.0)]
     with running_server(speedup=8) as server, MavClient(port_of(server)) as c:
         c.hello()
@@ -41,19 +42,27 @@ def test_auto_mission_speed_change_reached_items_and_rtl_home():
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
         assert c.command(M.MAV_CMD_MISSION_START).result == 0
         assert c.wait("HEARTBEAT").custom_mode == AUTO
-        reached, top_speed, far = [], 0.0, 0.0
+        reached, top_speed, far, now_ms, loiter_ms = [], 0.0, 0.0, 0, []
         while True:
-            m = c.wait({"MISSION_ITEM_REACHED", "VFR_HUD", "GLOBAL_POSITION_INT", "HEARTBEAT"}, timeout_s=30)
+            m = c.wait({"MISSION_ITEM_REACHED", "MISSION_CURRENT", "VFR_HUD", "GLOBAL_POSITION_INT",
+                        "HEARTBEAT"}, timeout_s=30)
             kind = m.get_type()
             if kind == "MISSION_ITEM_REACHED":
                 reached.append(m.seq)
+                if m.seq == 4:
+                    loiter_ms.append(now_ms)
+            elif kind == "MISSION_CURRENT":
+                if m.seq == 5 and len(loiter_ms) == 1:
+                    loiter_ms.append(now_ms)
             elif kind == "VFR_HUD":
                 top_speed = max(top_speed, m.groundspeed)
             elif kind == "GLOBAL_POSITION_INT":
+                now_ms = m.time_boot_ms
                 far = max(far, float(global_to_ned(m.lat * 1e-7, m.lon * 1e-7, HOME[2], HOME)[0]))
             elif not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
                 break
-        assert reached == [1, 3, 4], "takeoff, the waypoint, then RTL (landed) are reached in order"
+        assert reached == [1, 3, 4, 5], "takeoff, waypoint, loiter, then RTL (landed), in order"
+        assert 3800 <= loiter_ms[1] - loiter_ms[0] <= 4800, "NAV_LOITER_TIME holds for param1 seconds"
         assert 2.7 < top_speed < 3.3, f"DO_CHANGE_SPEED 3 m/s not honoured: {top_speed}"
         assert far > 58.0
         end = c.wait("GLOBAL_POSITION_INT")
