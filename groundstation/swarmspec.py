@@ -6,6 +6,12 @@ find each other: natively every server binds 127.0.0.1 on its own port, in compo
 server binds 0.0.0.0 on its default port inside its own container and is reached by service
 name. ``render_compose`` turns the same list into docker/compose.yaml, and a test checks the
 committed file is exactly what it renders, so the two cannot drift apart.
+
+Given the ``secrets`` of `groundstation keys init` (a SecretsLayout, with the paths the
+processes see), the same services run on the secured bus: the router from its config, each
+agent with its own Zenoh config and signing key, each vehicle signing with its key, the ground
+station with its own credentials. docker/compose.secure.yaml is that variant, each container
+mounting read-only only the secrets it needs (``Service.secrets``).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import numpy as np
 
 from agent.maths import geodesy
 from groundstation.errors import GroundStationError
+from groundstation.keys import GROUNDSTATION_USER, SecretsLayout, agent_user
 from groundstation.launcher import ProcessSpec
 
 VEHICLE_BASE_PORT = 14560
@@ -32,6 +39,9 @@ HOME_BEHIND_M = 10.0
 DEFAULT_SWARM = "default"
 COMPOSE_IMAGE = "swarm-stack:latest"
 COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for every service
+# docker/compose.secure.yaml: the secrets made in docker/secrets, seen at /secrets
+COMPOSE_SECRETS_ROOT = Path("/secrets")
+COMPOSE_SECRETS_HOST_DIR = "./secrets"
 
 # ready lines each program prints once it serves (see docs/architecture.md)
 ROUTER_READY = r"^router ready on "
@@ -49,6 +59,7 @@ class Service:
     ready_pattern: str | None = None
     depends_on: tuple[str, ...] = ()
     healthcheck: tuple[str, ...] | None = None  # argv run inside the service's container
+    secrets: tuple[Path, ...] = ()  # files and folders of the secrets it reads
 
     def process(self) -> ProcessSpec:
         """The native process: the console script found next to this Python."""
@@ -142,18 +153,27 @@ def _probe(*args: str) -> tuple[str, ...]:
     return ("python", "-m", "groundstation.probe", *args)
 
 
+def _signing(secrets: SecretsLayout | None, uav_id: int) -> tuple[str, ...]:
+    return () if secrets is None else ("--signing-key", str(secrets.signing_key(uav_id)))
+
+
 def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, float, float]],
-                   swarm: str = DEFAULT_SWARM, speedup: str = "1",
-                   seed: int = 1) -> list[Service]:
+                   swarm: str = DEFAULT_SWARM, speedup: str = "1", seed: int = 1,
+                   secrets: SecretsLayout | None = None) -> list[Service]:
     """Router, vehicles 1..n (vehicle i at ``homes[i-1]``) and agents 1..n, each with its
-    command line."""
+    command line; with ``secrets``, on the secured bus and signed MAVLink links."""
     if not 1 <= n <= len(net.vehicle_ports):
         raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
-    services = [Service(
-        "router", "router",
-        ("groundstation", "router", "--listen", net.router_listen),
-        ROUTER_READY,
-        healthcheck=_probe("tcp", f"127.0.0.1:{net.zenoh_port}"))]
+    if secrets is None:
+        router = Service("router", "router",
+                         ("groundstation", "router", "--listen", net.router_listen), ROUTER_READY,
+                         healthcheck=_probe("tcp", f"127.0.0.1:{net.zenoh_port}"))
+    else:
+        router = Service("router", "router",
+                         ("groundstation", "router", "--config", str(secrets.router_config)),
+                         ROUTER_READY, healthcheck=_probe("tcp", f"127.0.0.1:{net.zenoh_port}"),
+                         secrets=(secrets.router_dir, secrets.ca_cert))
+    services = [router]
     if len(homes) != n:
         raise GroundStationError(f"{n} vehicles, but {len(homes)} home positions")
     for uav_id, home in zip(range(1, n + 1), homes):
@@ -162,61 +182,89 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
             ("simvehicle", "--instance", str(uav_id - 1), "--sysid", str(uav_id),
              "--listen", net.vehicle_listen_url(uav_id),
              "--home", ",".join(repr(c) for c in home), "--speedup", speedup,
-             "--seed", str(seed + uav_id)),
+             "--seed", str(seed + uav_id), *_signing(secrets, uav_id)),
             VEHICLE_READY,
-            healthcheck=_probe("mavlink", f"udpout://127.0.0.1:{net.vehicle_ports[uav_id - 1]}")))
+            # the probe's heartbeat is unsigned, and a signed vehicle rightly ignores it
+            healthcheck=None if secrets else _probe(
+                "mavlink", f"udpout://127.0.0.1:{net.vehicle_ports[uav_id - 1]}"),
+            secrets=() if secrets is None else (secrets.signing_key(uav_id),)))
     for uav_id in range(1, n + 1):
+        zenoh = net.zenoh_endpoint if secrets is None else str(secrets.agent_config(uav_id))
         services.append(Service(
             f"agent-{uav_id}", "agent",
             ("swarm-agent", "--id", str(uav_id), "--vehicle", net.vehicle_url(uav_id),
-             "--zenoh", net.zenoh_endpoint, "--swarm", swarm, "--speedup", speedup),
+             "--zenoh", zenoh, "--swarm", swarm, "--speedup", speedup,
+             *_signing(secrets, uav_id)),
             AGENT_READY,
             depends_on=("router", f"vehicle-{uav_id}"),
-            healthcheck=_probe("presence", "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
-                               "--id", str(uav_id))))
+            healthcheck=_probe("presence", "--zenoh", zenoh, "--swarm", swarm,
+                               "--id", str(uav_id)),
+            secrets=() if secrets is None else (
+                secrets.client_dir(agent_user(uav_id)), secrets.ca_cert,
+                secrets.signing_key(uav_id))))
     return services
+
+
+def groundstation_secrets(secrets: SecretsLayout) -> tuple[Path, ...]:
+    """What the ground station's processes read: its credentials and every signing key."""
+    return (secrets.client_dir(GROUNDSTATION_USER), secrets.ca_cert,
+            secrets.signing_key(1).parent, secrets.manifest)
 
 
 RECORDER_READY = r"^recording \d+ vehicle"
 
 
 def recorder_service(n: int, net: Addressing, *, out_dir: str, swarm: str,
-                     origin: tuple[float, float, float]) -> Service:
+                     origin: tuple[float, float, float],
+                     secrets: SecretsLayout | None = None) -> Service:
     """The ground station's recorder: a .tlog per vehicle and the swarm log of the bus."""
+    secure = () if secrets is None else ("--signing-key", str(secrets.root))
     return Service(
         "recorder", "recorder",
         ("groundstation", "record", "--out", out_dir,
          "--vehicles", ",".join(net.vehicle_url(i) for i in range(1, n + 1)),
-         "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
-         "--origin", ",".join(repr(c) for c in origin)),
+         "--zenoh", net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
+         "--swarm", swarm, "--origin", ",".join(repr(c) for c in origin), *secure),
         RECORDER_READY)
 
 
 def groundstation_service(n: int, net: Addressing, *, scenario: str, swarm: str,
-                          speedup: str) -> Service:
+                          speedup: str, secrets: SecretsLayout | None = None) -> Service:
     """The ground station's container: ``up --attach`` flies the scenario against the
     services compose started, and prints the JSON summary."""
+    secure = () if secrets is None else ("--secrets", str(secrets.root))
     return Service(
         "groundstation", "groundstation",
         ("groundstation", "up", "--attach", "--vehicles", str(n), "--scenario", scenario,
-         "--json", "--swarm", swarm, "--speedup", speedup, "--runs-dir", "/runs"),
-        depends_on=tuple(f"agent-{i}" for i in range(1, n + 1)))
+         "--json", "--swarm", swarm, "--speedup", speedup, "--runs-dir", "/runs", *secure),
+        depends_on=tuple(f"agent-{i}" for i in range(1, n + 1)),
+        secrets=() if secrets is None else groundstation_secrets(secrets))
 
 
 # --- docker/compose.yaml ----------------------------------------------------------------
 
 COMPOSE_HEADER = """\
-# GENERATED by `python -m groundstation.swarmspec > docker/compose.yaml` from
+# GENERATED by `python -m groundstation.swarmspec{flag} > docker/{file}` from
 # groundstation/swarmspec.py, the description the native launcher uses too; a test checks
 # this file is up to date. Do not edit by hand.
 #
-#   docker/make-wheelhouse.sh && docker compose up      (from docker/)
-#
+{usage}#
 # builds the one image all services run (the first time), then flies the demo scenario with {n} UAVs and prints the ground station's JSON summary; figures
 # and the recording land in ./runs; the ground station then exits and the swarm keeps running
 # until Ctrl-C or `docker compose down`. SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
 # Offline (no registry, no package index): docker/make-base-image.sh, then
-# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose up.
+# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose{compose_file} up.
+"""
+PLAIN_USAGE = "#   docker/make-wheelhouse.sh && docker compose up      (from docker/)\n"
+SECURE_USAGE = """\
+# The swarm on the secured bus (TLS with client certificates, user/password, router access
+# control) and signed MAVLink links. Make the secrets first, once (from docker/):
+#
+#   groundstation keys init secrets --vehicles {n} --config-root /secrets \\
+#       --listen 0.0.0.0:7447 --connect router:7447
+#   docker/make-wheelhouse.sh && docker compose -f compose.secure.yaml up
+#
+# Each container mounts read-only only the secrets it needs; ca.key stays on the host.
 """
 
 
@@ -229,19 +277,33 @@ def _flow(items: tuple[str, ...]) -> str:
     return "[" + ", ".join(_q(a) for a in items) + "]"
 
 
-def compose_services(n: int, scenario, *, swarm: str = DEFAULT_SWARM) -> list[Service]:
-    """The swarm's services and the ground station flying ``scenario`` (a Scenario)."""
+def compose_services(n: int, scenario, *, swarm: str = DEFAULT_SWARM,
+                     secure: bool = False) -> list[Service]:
+    """The swarm's services and the ground station flying ``scenario`` (a Scenario); with
+    ``secure``, on the secrets mounted at COMPOSE_SECRETS_ROOT."""
     net = Addressing.compose(n)
+    secrets = SecretsLayout(COMPOSE_SECRETS_ROOT) if secure else None
     return [*swarm_services(n, net, homes=scenario_homes(scenario, n), swarm=swarm,
-                            speedup=COMPOSE_SPEEDUP),
+                            speedup=COMPOSE_SPEEDUP, secrets=secrets),
             groundstation_service(n, net, scenario=scenario.name, swarm=swarm,
-                                  speedup=COMPOSE_SPEEDUP)]
+                                  speedup=COMPOSE_SPEEDUP, secrets=secrets)]
 
 
-def render_compose(services: list[Service], n: int) -> str:
-    """docker/compose.yaml for these services: one image, one internal network."""
+def _mount(path: Path) -> str:
+    """A read-only bind mount of one of the secrets: docker/secrets/X at /secrets/X."""
+    relative = path.relative_to(COMPOSE_SECRETS_ROOT).as_posix()
+    return f"{COMPOSE_SECRETS_HOST_DIR}/{relative}:{path.as_posix()}:ro"
+
+
+def render_compose(services: list[Service], n: int, *, secure: bool = False) -> str:
+    """docker/compose.yaml (or, ``secure``, compose.secure.yaml) for these services: one
+    image, one internal network."""
     healthy = {s.name for s in services if s.healthcheck}
-    lines = [COMPOSE_HEADER.format(n=n), 'version: "2.4"', "",
+    header = COMPOSE_HEADER.format(
+        n=n, flag=" --secure" if secure else "", file=compose_file_name(secure),
+        usage=SECURE_USAGE.format(n=n) if secure else PLAIN_USAGE,
+        compose_file=f" -f {compose_file_name(secure)}" if secure else "")
+    lines = [header, 'version: "2.4"', "",
              "x-image: &image",
              "  image: " + _q(COMPOSE_IMAGE),
              "  build:",
@@ -253,10 +315,14 @@ def render_compose(services: list[Service], n: int) -> str:
     for s in services:
         lines += [f"  {s.name}:", "    <<: *image", "    command: " + _flow(s.argv),
                   "    networks: [swarm]"]
+        volumes = [_mount(p) for p in s.secrets]
         if s.role == "groundstation":
-            lines += ['    restart: "no"', "    volumes: [\"./runs:/runs\"]"]
+            volumes.insert(0, "./runs:/runs")
+            lines.append('    restart: "no"')
         else:
             lines.append("    restart: unless-stopped")
+        if volumes:
+            lines.append("    volumes: " + _flow(tuple(volumes)))
         if s.healthcheck:
             lines += ["    healthcheck:",
                       "      test: " + _flow(("CMD", *s.healthcheck)),
@@ -272,12 +338,18 @@ def render_compose(services: list[Service], n: int) -> str:
     return "\n".join(lines)
 
 
-def demo_compose(n: int = 11) -> str:
-    """The committed docker/compose.yaml: the demo scenario's swarm."""
+def compose_file_name(secure: bool) -> str:
+    return "compose.secure.yaml" if secure else "compose.yaml"
+
+
+def demo_compose(n: int = 11, *, secure: bool = False) -> str:
+    """The committed docker/compose.yaml (docker/compose.secure.yaml): the demo scenario's
+    swarm."""
     from groundstation.scenario import load_scenario
 
-    return render_compose(compose_services(n, load_scenario("demo")), n)
+    return render_compose(compose_services(n, load_scenario("demo"), secure=secure), n,
+                          secure=secure)
 
 
 if __name__ == "__main__":
-    sys.stdout.write(demo_compose())
+    sys.stdout.write(demo_compose(secure=sys.argv[1:] == ["--secure"]))

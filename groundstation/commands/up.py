@@ -8,11 +8,18 @@ that dies unexpectedly is restarted (like compose's restart policy) and counted.
 
 ``--attach`` is the ground station of docker/compose.yaml: the swarm's services are other
 containers, reached by service name; only the ground station's own part runs here.
+
+``--secure`` runs the swarm on the secured bus (TLS with client certificates, user/password,
+router access control) with signed MAVLink links, from the secrets of ``--secrets DIR`` or,
+without it, from new ones made in the run folder. Either way `up` keeps the swarm's settings
+for late joiners (groundstation.settings_keeper): on the secure bus only the ground station
+may answer a restarted agent's settings query.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
@@ -57,6 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
                         help=f"how long each process may take to be ready (default "
                              f"{READY_TIMEOUT_S:.0f} s)")
+    parser.add_argument("--secure", action="store_true",
+                        help="the secured bus (TLS, client certificates, passwords, access "
+                             "control) and signed MAVLink links; the secrets are made in the "
+                             "run folder unless --secrets is given")
+    parser.add_argument("--secrets", metavar="DIR",
+                        help="use these secrets of `groundstation keys init` (implies --secure; "
+                             "the Zenoh port is the one they were made for)")
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -72,6 +86,9 @@ def _check_args(args: argparse.Namespace) -> None:
         raise GroundStationError(f"--duration must be > 0, got {args.duration}")
     if args.json and not args.scenario:
         raise GroundStationError("--json prints a scenario's summary: give --scenario too")
+    if args.attach and args.secure and not args.secrets:
+        raise GroundStationError("--attach --secure: give --secrets DIR, the swarm's secrets "
+                                 "(compose mounts them at /secrets)")
 
 
 def free_ports(count: int, kind: int) -> list[int]:
@@ -98,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
     from groundstation import swarmspec
     from groundstation.launcher import Supervisor, make_run_dir
     from groundstation.scenario import load_scenario
+    from groundstation.settings_keeper import SettingsKeeper
 
     started_s = time.monotonic()
     _check_args(args)
@@ -113,9 +131,17 @@ def run(args: argparse.Namespace) -> int:
     else:
         net = swarmspec.Addressing.native(swarmspec.default_vehicle_ports(n),
                                           swarmspec.ZENOH_PORT)
+    secrets = None
+    if args.secrets:
+        secrets, net = _given_secrets(Path(args.secrets), args, net)
     run_dir = make_run_dir(Path(args.runs_dir), scenario.name if args.scenario else "swarm")
     log = sys.stderr
     print(f"run folder {run_dir}", file=log, flush=True)
+    if args.secure and secrets is None:
+        secrets = _new_secrets(run_dir / "secrets", args, net)
+    if secrets is not None:
+        print(f"secure bus: give ground-station commands --zenoh {secrets.groundstation_config}"
+              f" (and --signing-key {secrets.root} for vehicle links)", file=log, flush=True)
 
     previous = signal.signal(signal.SIGTERM, _sigterm)
     try:
@@ -125,24 +151,71 @@ def run(args: argparse.Namespace) -> int:
             if not args.attach:
                 services = swarmspec.swarm_services(
                     n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
-                    speedup=speedup)
+                    speedup=speedup, secrets=secrets)
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)
                     print(f"{role} processes ready", file=log, flush=True)
             recorder = sup.start(swarmspec.recorder_service(
                 n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
-                origin=origin).process())
+                origin=origin, secrets=secrets).process())
             sup.wait_ready([recorder], args.ready_timeout)
             print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
                   f"logs in {sup.log_dir}", file=log, flush=True)
-            bus = stack.enter_context(SwarmBus(net.zenoh_endpoint, args.swarm))
+            bus = stack.enter_context(SwarmBus(
+                net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
+                args.swarm))
+            SettingsKeeper(bus).start()  # before the first setting is published
             watchdog = _Watchdog(sup, log, {c.name for c in sup.children} - {recorder.name})
             if args.scenario:
                 return _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s)
             return _status(args, scenario, bus, n, watchdog)
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def _new_secrets(out_dir: Path, args: argparse.Namespace, net):
+    """Secrets for this run's swarm, its router listening where ``net`` says."""
+    from groundstation.keys import Endpoint, SwarmSecretsSpec, init_secrets
+
+    layout = init_secrets(out_dir, SwarmSecretsSpec(
+        vehicles=args.vehicles, swarm=args.swarm,
+        listen=Endpoint(net.listen_host, net.zenoh_port)))
+    print(f"secrets made in {layout.root}", file=sys.stderr, flush=True)
+    return layout
+
+
+def _given_secrets(root: Path, args: argparse.Namespace, net):
+    """The secrets of ``--secrets DIR`` and the addressing they fix (the router's port),
+    after checking they were made for this swarm and for paths seen here."""
+    from groundstation.errors import GroundStationError
+    from groundstation.keys import Endpoint, KeysError, SecretsLayout
+
+    layout = SecretsLayout(root.resolve())
+    try:
+        manifest = json.loads(layout.manifest.read_text())
+        gs_config = json.loads("".join(
+            line for line in layout.groundstation_config.read_text().splitlines(keepends=True)
+            if not line.lstrip().startswith("//")))
+        ca_seen = Path(gs_config["transport"]["link"]["tls"]["root_ca_certificate"])
+        swarm, uav_ids = manifest["swarm"], set(manifest["uav_ids"])
+        listen = Endpoint.parse(manifest["router_listen"].split("/", 1)[1])
+    except (OSError, ValueError, KeyError, TypeError, IndexError, KeysError) as exc:
+        raise GroundStationError(
+            f"--secrets {root}: not the secrets of `groundstation keys init` ({exc})") from None
+    if swarm != args.swarm:
+        raise GroundStationError(f"--secrets {root} are for swarm {swarm!r}, not "
+                                 f"{args.swarm!r} (give --swarm {swarm})")
+    if not set(range(1, args.vehicles + 1)) <= uav_ids:
+        raise GroundStationError(f"--secrets {root} hold keys for UAVs {sorted(uav_ids)}, not "
+                                 f"for 1..{args.vehicles}")
+    if not ca_seen.is_file():
+        raise GroundStationError(
+            f"--secrets {root}: its configs name {ca_seen}, which is not here (made with "
+            "another --config-root, e.g. for containers?)")
+    if args.attach:
+        return layout, net
+    return layout, dataclasses.replace(net, zenoh_port=listen.port)
 
 
 class _Watchdog:
@@ -218,7 +291,6 @@ def _figures(run_dir: Path) -> list[str]:
 
 def _status(args, scenario, bus, n, watchdog) -> int:
     """Show the status table until Ctrl-C, SIGTERM or --duration."""
-    import dataclasses
     import threading
 
     from agent.bus import payloads as pl
