@@ -38,6 +38,7 @@ SWARM_LOG = "swarm.jsonl"
 METRICS_PERIOD_S = 1.0
 STATE_FRESH_S = 2.0
 MAX_PENDING_FRAMES = 1000
+STREAMING_WAIT_S = 2.0  # how long to look for positions before asking a vehicle to stream
 
 
 class RecordingError(GroundStationError):
@@ -205,6 +206,7 @@ async def record(
         if manifest["origin"] is None and "origin" in current:
             o = current["origin"]
             manifest["origin"] = [o.lat_deg, o.lon_deg, o.alt_m]
+
         def log_it(payload, recv_s: float) -> None:
             swarm_log.on_payload(payload, recv_s, bus.swarm)
 
@@ -233,8 +235,11 @@ async def record(
                 if tap.link.sysid is None:
                     return
             link = tap.link
-            if link.is_ardupilot and stream_rate_hz > 0:
-                # ArduPilot streams next to nothing until asked
+            if link.is_ardupilot and stream_rate_hz > 0 and await link.recv(
+                    lambda m: m.get_type() == "GLOBAL_POSITION_INT", STREAMING_WAIT_S) is None:
+                # ArduPilot streams next to nothing until asked; but a vehicle that streams
+                # already (its agent asked) is left alone, as a group request would reset the
+                # rates the agent chose on the link they share
                 link.send(mavlink2.MAVLink_request_data_stream_message(
                     link.sysid, link.compid, mavlink2.MAV_DATA_STREAM_ALL, int(round(stream_rate_hz)), 1))
             manifest["vehicles"].append({"url": str(link.url), "sysid": link.sysid, "tlog": tlog_name(link.sysid)})

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_vehicle_options(parser, required=True, timeout_s=10.0)
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C or SIGTERM)")
     parser.add_argument("--stream-rate", type=float, default=10.0, metavar="HZ",
-                        help="ask ArduPilot vehicles to stream at HZ (0: ask nothing; default 10)")
+                        help="ask ArduPilot vehicles that stream no positions to stream at HZ (0: never ask; default 10)")
     parser.add_argument("--origin", metavar="LAT,LON,ALT", help="swarm origin for the plots (default: the bus's, else the first position)")
     parser.add_argument("--speedup", type=float, default=1.0, metavar="F",
                         help="the run's simulated seconds per wall second, noted for the plots (default 1)")
