@@ -98,7 +98,6 @@ class FlightController:
         self._phase = ""                       # sub-state of RTL / LAND / mission items
         self._braking = False
         self._speed_override_mps: float | None = None
-        self.mission_seq = 0
         self.mission_state = MISSION_STATE_NO_MISSION
         self._item_started = False
         self._item_wait_until_s: float | None = None
@@ -107,8 +106,7 @@ class FlightController:
         self.battery_consumed_mah = 0.0
         self._apply_limits()
         self._hold_here()
-        if flavour.mission_home_at_zero:
-            self.mission_seq = 1
+        self.mission_seq = self._first_item
 
     # ------------------------------------------------------------------ state helpers
     @property

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from simvehicle.autopilots.base import FLAG_SAFETY_ARMED, Behaviour
+from simvehicle.autopilots.base import FLAG_SAFETY_ARMED
 from simvehicle.flight import MISSION_STATE_NO_MISSION
 
 if TYPE_CHECKING:
@@ -189,11 +189,10 @@ def position_target_local_ned(v: SimVehicle) -> None:
         mask |= 0b111000
     if not acc.any():
         mask |= 0b111000000
-    yaw = f.yaw_rad if f.mode.behaviour is not Behaviour.MANUAL else 0.0
     v.mav.position_target_local_ned_send(_time_boot_ms(v), M.MAV_FRAME_LOCAL_NED, mask,
                                          float(target[0]), float(target[1]), float(target[2]),
                                          float(vel[0]), float(vel[1]), float(vel[2]),
-                                         float(acc[0]), float(acc[1]), float(acc[2]), yaw, 0.0)
+                                         float(acc[0]), float(acc[1]), float(acc[2]), f.yaw_rad, 0.0)
 
 
 def mission_current(v: SimVehicle) -> None:
