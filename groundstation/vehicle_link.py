@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -22,8 +21,6 @@ from agent.vehicle.errors import CommandError, CommandRejected, LinkUrlError
 from agent.vehicle.link import MavlinkLink
 from agent.vehicle.urls import parse_url
 from groundstation.errors import GroundStationError
-
-log = logging.getLogger(__name__)
 
 GCS_SYSID = 255  # the conventional ground-station sysid
 GCS_COMPID = mavlink2.MAV_COMP_ID_MISSIONPLANNER
@@ -61,7 +58,9 @@ def vehicle_urls(vehicles: str | None, count: int | None, host: str = "127.0.0.1
     if count is not None:
         if count < 1:
             raise BadVehicleUrl("--count must be at least 1")
-        return [f"udpout://{host}:{14560 + 10 * i}" for i in range(count)]
+        from groundstation.swarmspec import default_vehicle_ports
+
+        return [f"udpout://{host}:{port}" for port in default_vehicle_ports(count)]
     raise BadVehicleUrl("say which vehicles: --vehicles URL,... or --count N")
 
 
