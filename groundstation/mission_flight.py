@@ -14,9 +14,9 @@ from typing import Awaitable, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from agent.vehicle.autopilots import autopilot_for
 from groundstation.errors import GroundStationError
 from groundstation.mission_protocol import clear, download, flown_items
-from agent.vehicle.autopilots import autopilot_for
 from groundstation.vehicle_link import CommandRefused, VehicleLink, VehicleLinkError
 
 READY_WAIT_S = 15.0
