@@ -19,8 +19,10 @@ formation flight, and then measures over a window:
 
 11 UAVs are measured first (the full figures); then the sizes in ``--sizes``, in order, stopping
 after the first size that fails or misses over 5 % of its deadlines (a larger swarm on the same
-machine cannot do better) unless ``--keep-going``. The 1-minute load average is printed next to every figure: on this
-shared 2-core machine the figures say as much about the other processes as about the stack.
+machine cannot do better) unless ``--keep-going``. The 1-minute load average is printed next to
+every figure: on this shared 2-core machine the figures say as much about the other processes as
+about the stack. The deadline counts span the agents' 1 Hz stats stamps nearest the CPU window's
+ends, so their span is the window give or take a second.
 Prints figures and one JSON line; asserts nothing. Loopback only; every process it starts (each
 `up`, and the short `groundstation` commands) is stopped by its own handle.
 """
