@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from typing import Awaitable, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -40,6 +41,10 @@ async def _until_ready(link: VehicleLink, command: int, *params: float) -> None:
 
 async def start(link: VehicleLink) -> str:
     await _until_ready(link, mavlink2.MAV_CMD_MISSION_START, 0, 0)
+    if link.is_ardupilot:
+        # a mission paused in AUTO stays paused through MISSION_START: continue it
+        with contextlib.suppress(VehicleLinkError):
+            await link.command(mavlink2.MAV_CMD_DO_PAUSE_CONTINUE, 1)
     return "mission started"
 
 
