@@ -33,6 +33,7 @@ import argparse
 import json
 import os
 import re
+import signal
 import statistics
 import subprocess
 import sys
@@ -464,6 +465,8 @@ def main() -> int:
     parser.add_argument("--keep-going", action="store_true",
                         help="try every size even after one missed deadlines")
     args = parser.parse_args()
+    # SIGTERM (e.g. from `timeout`) unwinds like Ctrl-C, so the running `up` is still stopped
+    signal.signal(signal.SIGTERM, lambda _sig, _frame: sys.exit(143))
     sizes = [int(v) for v in args.sizes.split(",") if v]
     runs_dir = Path(tempfile.mkdtemp(prefix="bench-stack-"))
     print(f"bench_stack: runs in {runs_dir}; load average {load1():.1f} on {os.cpu_count()} "
