@@ -54,7 +54,8 @@ RECONNECT_WAIT_S = 1.0  # wall seconds between vehicle connection attempts
 CONNECT_TIMEOUT_S = 5.0
 HOLD_ON_EXIT_TIMEOUT_S = 3.0
 BRAKE_S = 0.2  # vehicle seconds of zero-velocity setpoints before a hold
-FLIGHT_COMMAND_TIMEOUT_S = 60.0  # wall seconds; a takeoff at real time fits easily
+FLIGHT_COMMAND_TIMEOUT_S = 60.0
+POSITION_STALE_MIN_S = 1.0  # vehicle seconds: never call a position stale sooner  # wall seconds; a takeoff at real time fits easily
 FLYING_MODES = ("formation", "avoid")
 #: Setpoints re-sent this often (vehicle time) between control steps: the 10 Hz both
 #: autopilots are happy with, and no more (an agent's CPU goes mostly into MAVLink).
@@ -195,11 +196,19 @@ class Agent:
             self._flight_wake.set()
 
     def _vehicle_ok(self):
-        """The vehicle's state if the link is up and a position is known, else None."""
+        """The vehicle's state if the link is up and its position fresh, else None.
+
+        Fresh: newer than the neighbours' staleness bound. A vehicle whose telemetry stalls is
+        flown blind by its last setpoint, so the loop treats it as unhealthy (and brakes).
+        """
         if self.vehicle is None:
             return None
         state = self.vehicle.state
         if not state.link_alive or not state.has_position:
+            return None
+        bound_s = max(self.options.stale_after_periods * self.control.period_s(self.settings.config),
+                      POSITION_STALE_MIN_S / self.options.speedup)  # slow position streams
+        if time.time() - state.position_stamp_s > bound_s:
             return None
         return state
 
@@ -300,6 +309,13 @@ class Agent:
         state = self._vehicle_ok()
         if state is None:
             self.control.counters.vehicle_unhealthy_steps += 1
+            if self.mode in FLYING_MODES and self.vehicle is not None and self.vehicle.velocity_control:
+                # blind: stop rather than fly on the last command (resumes with fresh state)
+                alt = self._hold_alt_m
+                if cfg.origin is not None and cfg.formation_alt_m is not None:
+                    alt = cfg.origin[2] + cfg.formation_alt_m
+                self.vehicle.set_velocity_ned((0.0, 0.0, 0.0), alt_m=alt)
+                self.control.reset()
             if self.vehicle is not None and self.vehicle.state.has_position and cfg.origin is not None:
                 self._publish_state(self.vehicle.state, cfg, now_s, healthy=False, neighbours=())
             return
