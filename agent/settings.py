@@ -22,7 +22,6 @@ A rejection is logged with its reason and counted; the agent keeps flying on wha
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -46,7 +45,7 @@ from agent.maths.formation import formation_input
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile
 from agent.maths.stability import analyse, laplacian_spectrum, spectral_radius
-from agent.maths.topology import make_topology
+from agent.maths.topology import is_connected, make_topology
 from agent.route import Route, RouteError
 
 log = logging.getLogger(__name__)
@@ -137,7 +136,7 @@ def _topology(cfg: ControllerConfig, s: TopologySetting) -> ControllerConfig:
     w = np.zeros((s.n, s.n))
     for a, b in s.edges:
         w[a - 1, b - 1] = w[b - 1, a - 1] = 1.0
-    if s.n > 1 and not analyse(w, 1.0, 0.5, 0.5).connected:
+    if not is_connected(w):
         raise SettingRejected(f"topology {s.name!r} over {s.n} UAVs is not connected: "
                               "the formation could never agree")
     w.setflags(write=False)

@@ -6,7 +6,7 @@ import pytest
 from agent.bus.payloads import (AvoidanceSetting, FlightSetting, FormationSetting, GainsSetting,
                                 LinksSetting, OriginSetting, RouteSetting, TopologySetting, UavState)
 from agent.loop import ControlStep, Obstacle
-from agent.maths.algorithm1 import Obstacles, control_step
+from agent.maths.algorithm1 import control_step
 from agent.maths.links import links_up
 from agent.maths.shapes import paper_v
 from agent.neighbours import NeighbourTable
