@@ -45,7 +45,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agent.bus.payloads import UavState, UavStats  # noqa: E402
+from agent.bus.payloads import FlightSetting, UavStats  # noqa: E402
 from agent.bus.session import SwarmBus  # noqa: E402
 from groundstation.swarmspec import program_path  # noqa: E402
 
@@ -53,7 +53,7 @@ SIGMA_S = 0.1
 ALT_M = 10.0
 TICK_S = os.sysconf("SC_CLK_TCK")
 UP_GRACE_S = 60.0  # `up` stops its children within a few seconds; 100 of them take longer
-COMMAND_TIMEOUT_S = 120.0
+COMMAND_TIMEOUT_S = 180.0  # a Python CLI start-up alone takes tens of seconds at load 50+
 # A size that misses more deadlines than this (or fails) ends the escalation: a larger swarm on
 # the same machine misses more. Below it, misses may be the other engineers' load spikes.
 OVERWHELMED_FRACTION = 0.05
@@ -241,8 +241,11 @@ class Latest:
 def fly(endpoint: str, n: int, takeoff_timeout_s: float, start_timeout_s: float) -> dict:
     """Take off and start formation flight; how many UAVs got there, and how long it took.
 
-    States come at every control period from every agent: a bus of their own, closed before
-    the measuring window so that this process's load stays out of it.
+    The flight settings go out on this process's own bus (a `groundstation takeoff` process
+    would spend most of a loaded machine's minute importing): what the CLI sends, without its
+    wait for acks; the UAVs' states say when they got there. States come at every control
+    period from every agent, so their bus is closed before the measuring window. A swarm that
+    is not all up in time is measured anyway, with how many of its UAVs fly.
     """
     ids = range(1, n + 1)
     states = Latest()
@@ -250,17 +253,19 @@ def fly(endpoint: str, n: int, takeoff_timeout_s: float, start_timeout_s: float)
     with SwarmBus(endpoint) as bus:
         bus.on_states(states)
         t0 = time.monotonic()
-        groundstation("takeoff", "--alt", f"{ALT_M:g}", "--zenoh", endpoint, "--timeout", "60")
-        states.wait(lambda s: all(i in s and s[i].armed and s[i].mode == "hold" for i in ids),
-                    takeoff_timeout_s)
-        out["takeoff_s"] = round(time.monotonic() - t0, 1)
+        bus.publish(FlightSetting(action="takeoff", alt_m=ALT_M))
+        took_off = states.wait(
+            lambda s: all(i in s and s[i].armed and s[i].mode == "hold" for i in ids),
+            takeoff_timeout_s)
+        out["takeoff_s"] = round(time.monotonic() - t0, 1) if took_off else None
         t0 = time.monotonic()
-        groundstation("start", "--zenoh", endpoint, "--timeout", "60")
-        states.wait(lambda s: all(i in s and s[i].mode in ("formation", "avoid") for i in ids),
-                    start_timeout_s)
-        out["start_s"] = round(time.monotonic() - t0, 1)
+        bus.publish(FlightSetting(action="start"))
+        started = states.wait(
+            lambda s: all(i in s and s[i].mode in ("formation", "avoid") for i in ids),
+            start_timeout_s)
+        out["start_s"] = round(time.monotonic() - t0, 1) if started else None
         out["flying"] = sum(1 for s in states.snapshot().values()
-                            if isinstance(s, UavState) and s.mode in ("formation", "avoid"))
+                            if s.mode in ("formation", "avoid"))
     return out
 
 
@@ -304,7 +309,8 @@ def measure(n: int, window_s: float, runs_dir: Path) -> Result:
             bus.on_stats(stats)
             groundstation("gains", "set", f"{k1!r},{k2!r}", "--sigma", f"{SIGMA_S:g}",
                           "--zenoh", endpoint, "--timeout", "60")
-            f.update(fly(endpoint, n, takeoff_timeout_s=60.0 + n, start_timeout_s=30.0 + n / 2))
+            f["takeoff_bound_s"], f["start_bound_s"] = 60.0 + n, 30.0 + n / 2
+            f.update(fly(endpoint, n, f["takeoff_bound_s"], f["start_bound_s"]))
 
             ids = range(1, n + 1)
             at_rate = lambda s: all(i in s and abs(s[i].period_s - SIGMA_S) < 1e-9 for i in ids)
@@ -417,8 +423,11 @@ def print_full(r: Result) -> None:
               f"{f['bus_open_to_reporting_s']:.1f} s after the bus opened), load average "
               f"{f['load_at_up_start']} at start, {f['load_at_reporting']} when all reported")
     if "takeoff_s" in f:
-        print(f"   Flight takeoff to {ALT_M:g} m {f['takeoff_s']} s, formation start "
-              f"{f['start_s']} s; gains k1={f['gains']['k1']} k2={f['gains']['k2']} "
+        def took(value, bound: str) -> str:
+            return f"{value} s" if value is not None else f"not all within {bound:g} s"
+
+        print(f"   Flight takeoff to {ALT_M:g} m {took(f['takeoff_s'], f['takeoff_bound_s'])}, "
+              f"formation start {took(f['start_s'], f['start_bound_s'])}; gains k1={f['gains']['k1']} k2={f['gains']['k2']} "
               f"(spectral radius {f['gains']['spectral_radius']})")
 
 
