@@ -57,10 +57,9 @@ def add_bus_options(p: argparse.ArgumentParser, settings: bool = False) -> None:
     p.add_argument("--zenoh", metavar="FILE|ENDPOINT", help="the swarm's Zenoh router (or a config file)")
     p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus (default: default)")
     if settings:
-        from groundstation.swarm_control import ACK_TIMEOUT_S
-
-        p.add_argument("--ack-timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
-                       help=f"seconds to wait for every agent to apply what is sent (default {ACK_TIMEOUT_S:g})")
+        # swarm_control.ACK_TIMEOUT_S, written out: importing it would pull zenoh into --help
+        p.add_argument("--ack-timeout", type=float, default=15.0, metavar="S",
+                       help="seconds to wait for every agent to apply what is sent (default 15)")
         p.add_argument("--force", action="store_true", help="send it even though the agents would refuse it")
 
 

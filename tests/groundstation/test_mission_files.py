@@ -178,3 +178,11 @@ def test_route_in_the_swarm_frame():
     assert route[:, 2].tolist() == [-15.0, -20.0, pytest.approx(488.0 - 510.5)]
     setting = route_setting(m, ORIGIN, 6.0)
     assert setting.speed_mps == 6.0 and np.allclose(setting.waypoints_ned_m, route)
+
+
+def test_the_cli_waits_for_agents_as_long_as_swarm_control_does():
+    from groundstation.cli import build_parser
+    from groundstation.swarm_control import ACK_TIMEOUT_S
+
+    args = build_parser().parse_args(["mission", "upload", "f.plan"])
+    assert args.ack_timeout == ACK_TIMEOUT_S
