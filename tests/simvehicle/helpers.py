@@ -32,7 +32,12 @@ class MavClient:
     """A GCS-like pymavlink client talking to one vehicle at ``port``."""
 
     def __init__(self, port: int, src_system: int = 255, src_component: int = 190,
-                 signing_key: bytes | None = None, host: str = "127.0.0.1") -> None:
+                 signing_key: bytes | None = None, host: str = "127.0.0.1",
+                 heartbeat_s: float | None = 1.0) -> None:
+        # Like a GCS, send a heartbeat every ``heartbeat_s`` while waiting, so that the
+        # vehicle does not forget us (None: stay silent unless told, for failsafe tests).
+        self.heartbeat_s = heartbeat_s
+        self._last_heartbeat = 0.0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.1)
@@ -62,6 +67,9 @@ class MavClient:
 
     def _read(self) -> None:
         """Move whatever has arrived into the pending queue (one short wait at most)."""
+        if self.heartbeat_s is not None and time.monotonic() - self._last_heartbeat >= self.heartbeat_s:
+            self._last_heartbeat = time.monotonic()
+            self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         try:
             while True:
                 data = self.sock.recv(65535)

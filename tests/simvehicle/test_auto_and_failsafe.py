@@ -72,7 +72,7 @@ def test_auto_mission_speed_change_reached_items_and_rtl_home():
 
 
 def test_gcs_failsafe_returns_when_the_gcs_goes_quiet():
-    with running_server(speedup=4) as server, MavClient(port_of(server)) as c:
+    with running_server(speedup=4) as server, MavClient(port_of(server), heartbeat_s=None) as c:
         c.hello()
         c.stream_all(10)
         c.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3)

@@ -90,7 +90,7 @@ def test_port_in_use_is_reported():
 
 
 def test_gcs_target_receives_the_stream_without_asking(tmp_path):
-    with MavClient(1) as gcs:  # only its socket is used, to listen for the vehicle
+    with MavClient(1, heartbeat_s=None) as gcs:  # only its socket is used, to listen
         gcs_port = gcs.sock.getsockname()[1]
         with SimProcess("--gcs", f"udpout://127.0.0.1:{gcs_port}", "--autopilot", "px4"):
             hb = gcs.wait("HEARTBEAT", timeout_s=20)

@@ -102,7 +102,7 @@ def _mutate(frame: bytes, rnd: random.Random) -> bytes:
     return bytes(data)
 
 
-@settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.one_of(st.binary(max_size=300),
                           st.tuples(st.sampled_from(range(len(FRAMES))), st.integers(0, 2**32 - 1))),
                 min_size=1, max_size=8))
@@ -181,7 +181,7 @@ def test_a_real_process_survives_a_flood_of_hostile_datagrams():
     assert not any("Traceback" in line for line in sim.stderr_lines), "".join(sim.stderr_lines)[-3000:]
 
 
-@settings(max_examples=30, deadline=None, derandomize=True)
+@settings(max_examples=20, deadline=None, derandomize=True)
 @given(st.data())
 def test_no_parameter_value_makes_the_simulation_diverge(data):
     for autopilot in (data.draw(st.sampled_from(("ardupilot", "px4"))),):

@@ -139,6 +139,6 @@ def test_mission_upload_download_and_flown_in_auto_to_its_end(autopilot):
         finally:
             await sdk.destroy() if asyncio.iscoroutinefunction(sdk.destroy) else sdk.destroy()
 
-    with SimProcess("--autopilot", autopilot, "--home", ",".join(map(str, HOME)), "--speedup", "5") as sim:
+    with SimProcess("--autopilot", autopilot, "--home", ",".join(map(str, HOME)), "--speedup", "10") as sim:
         asyncio.run(asyncio.wait_for(fly(sim.port), 170))
         assert sim.alive()

@@ -114,6 +114,9 @@ def test_nan_takeoff_altitude_landing_disarms_and_mode_returns_after_disarm():
 def test_disarm_returns_to_offboard_where_arming_then_fails():
     with running_server("--autopilot", "px4", speedup=5) as server, MavClient(port_of(server)) as c:
         c.hello()
+        # This test is about the mode after a disarm: give a loaded machine slack on the stream.
+        c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 5.0, M.MAV_PARAM_TYPE_REAL32)
+        c.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T")
         c.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health & PREARM)
         for _ in range(5):
             _setpoint(c, vd=-2.0)
