@@ -106,11 +106,15 @@ def test_one_uav_cut_off_from_all_its_neighbours_then_restored(swarm):
     assert_healthy(swarm)
 
 
-@pytest.mark.xfail(strict=True, reason=(
+class Dragged(AssertionError):
+    """The V moved toward a UAV that stands on the ground."""
+
+
+@pytest.mark.xfail(strict=True, raises=Dragged, reason=(
     "a rebooted vehicle drags the whole swarm: after the reboot the vehicle is disarmed on the "
     "ground, but agent.vehicle.vehicle.Vehicle._recover restores velocity control (GUIDED) and "
-    "agent.app.Agent._tick keeps self.mode == 'formation', so the agent goes on publishing "
-    "UavStates with mode 'formation' (armed false) from the ground; agent.loop.ControlStep.step "
+    "agent.app.Agent._tick keeps self.mode in FLYING_MODES, so the agent goes on publishing "
+    "UavStates with mode 'formation'/'avoid' (armed false) from the ground; agent.loop.ControlStep.step "
     "takes any fresh neighbour state into consensus (12) whatever its mode or armed flag, so the "
     "other agents fly at the speed limit toward the grounded UAV's slot, and after it rejoins the "
     "V keeps the common velocity it gained (measured: 8 m/s toward it, then 4 m/s drift for ever)"))
@@ -138,7 +142,8 @@ def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
         moved = float(np.linalg.norm(swarm.positions(others).mean(axis=0) - centre0))
         print(f"vehicle {victim} rebooted: the others' centre moved {moved:.1f} m while it stood on the ground "
               f"(agent {victim} in mode {swarm.latest[victim].mode!r})")
-        assert moved < SLOT_M, f"the V moved {moved:.1f} m toward a UAV standing on the ground"
+        if moved >= SLOT_M:
+            raise Dragged(f"the V moved {moved:.1f} m toward a UAV standing on the ground")
         # The operator flies it back into the V.
         r = gs(swarm, "takeoff", "--ids", str(victim), "--alt", str(ALT_M))
         assert r.returncode == 0, r.stderr
