@@ -33,10 +33,11 @@ import zenoh
 from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting
 from agent.bus.session import BusError, SwarmBus
 from agent.maths import shapes
+from groundstation.keys import Endpoint, SwarmSecretsSpec, init_secrets
 from groundstation.settings_keeper import SettingsKeeper
 from tests.launcher.proctools import wait_until
 from tests.launcher.test_up_e2e import Up
-from tests.security.conftest import SWARM
+from tests.security.conftest import SWARM, free_port
 from tests.security.test_secure_flight import SwarmView
 
 N = 3  # SwarmView expects UAVs 1..3
@@ -163,3 +164,54 @@ def test_keeper_answers_late_joiners_with_the_newest_of_each_kind(layout, router
         with SwarmBus(str(layout.agent_config(1)), swarm=SWARM) as joiner:
             got = joiner.fetch_settings(own_id=1)
         assert got == {"formation": newer, "gains": gains}
+
+
+def _up(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "groundstation.cli", "up", "--free-ports",
+                           "--runs-dir", str(tmp_path / "runs"), *args],
+                          capture_output=True, text=True, timeout=180)
+
+
+@pytest.fixture(scope="module")
+def given_secrets(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("given") / "secrets"
+    init_secrets(root, SwarmSecretsSpec(vehicles=2, swarm="given",
+                                        listen=Endpoint("127.0.0.1", free_port())))
+    return root
+
+
+@pytest.mark.e2e
+def test_up_runs_on_given_secrets_at_the_port_they_were_made_for(tmp_path, given_secrets):
+    done = _up(tmp_path, "--secrets", str(given_secrets), "--swarm", "given", "--vehicles", "2",
+               "--duration", "2")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "swarm up: all 2 UAVs reporting" in done.stderr
+    assert f"--zenoh {given_secrets.resolve()}/groundstation/zenoh.json5" in done.stderr
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert not (run_dir / "secrets").exists()  # none made: the given ones were used
+    argv = {p["name"]: p["argv"] for p in json.loads((run_dir / "processes.json").read_text())}
+    assert argv["router"][-2:] == ["--config", str(given_secrets.resolve() / "router" / "router.json5")]
+
+
+@pytest.mark.parametrize("args, says", [
+    (("--swarm", "other", "--vehicles", "2"), "are for swarm 'given'"),
+    (("--swarm", "given", "--vehicles", "3"), "not for 1..3"),
+])
+def test_up_refuses_secrets_not_made_for_its_swarm(tmp_path, given_secrets, args, says):
+    done = _up(tmp_path, "--secrets", str(given_secrets), *args)
+    assert done.returncode != 0 and says in done.stderr, done.stderr[-2000:]
+    assert not (tmp_path / "runs").exists()  # refused before anything started
+
+
+def test_up_refuses_secrets_made_for_containers(tmp_path):
+    root = tmp_path / "for-compose"
+    init_secrets(root, SwarmSecretsSpec(vehicles=1, swarm="default", config_root=Path("/secrets"),
+                                        listen=Endpoint("0.0.0.0", 7447),
+                                        connect=Endpoint("router", 7447)))
+    done = _up(tmp_path, "--secrets", str(root), "--vehicles", "1")
+    assert done.returncode != 0 and "/secrets/ca.pem, which is not here" in done.stderr, done.stderr
+
+
+def test_up_attach_secure_needs_the_secrets(tmp_path):
+    done = _up(tmp_path, "--attach", "--secure", "--vehicles", "1")
+    assert done.returncode != 0 and "give --secrets DIR" in done.stderr, done.stderr
