@@ -406,7 +406,8 @@ def print_full(r: Result) -> None:
               f"{f['cpu_pct_per_uav']:.2f} % per UAV")
         for kind, pct in f["cpu_pct_by_kind"].items():
             count = f["rss_mb_by_kind"].get(kind, {}).get("count", "?")
-            print(f"        {kind:<10} {pct:6.1f} %  ({count} processes)")
+            each = f", {pct / count:.2f} % each" if isinstance(count, int) and count > 1 else ""
+            print(f"        {kind:<10} {pct:6.1f} %  ({count} processes{each})")
         print(f"   Memory RSS {f['rss_mb_total']:.0f} MB summed (PSS {f['pss_mb_total']:.0f} MB: "
               f"shared pages counted once)")
         for kind, m in f["rss_mb_by_kind"].items():
@@ -450,6 +451,16 @@ def print_sizes(results: list[Result], skipped: list[int]) -> None:
               f"{OVERWHELMED_FRACTION:.0%} of its deadlines (--keep-going runs it)")
     ok = [r.n for r in results if r.real_time]
     print(f"largest swarm flown in real time: {max(ok) if ok else 'none'} of the sizes tried")
+    measured = [r for r in results if "cpu_pct_per_uav" in r.figures]
+    if measured:
+        # an estimate, labelled as one: the stack's own CPU per UAV is (nearly) load-independent
+        big = max(measured, key=lambda r: r.n)
+        per_uav = big.figures["cpu_pct_per_uav"]
+        capacity = 100.0 * (os.cpu_count() or 1)
+        print(f"CPU bound (estimate): at {per_uav:.2f} % of one core per UAV (measured at "
+              f"{big.n} UAVs) the stack alone fills all {os.cpu_count()} cores "
+              f"({capacity:.0f} %) at about {capacity / per_uav:.0f} UAVs; no larger swarm can "
+              "meet its deadlines here, however quiet the machine")
 
 
 QUIET_MACHINE = """\
