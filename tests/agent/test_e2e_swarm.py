@@ -38,6 +38,7 @@ from agent.bus.payloads import (FlightSetting, FormationSetting, GainsSetting, I
 from agent.maths import metrics
 from agent.maths.algorithm1 import Gains
 from agent.maths.avoidance import AvoidanceParams
+from agent.maths.geodesy import global_to_ned
 from agent.maths.shapes import paper_v
 from agent.settings import DEFAULT_LIMITS
 from groundstation.sim import Intruder, SimConfig, run_lockstep
@@ -222,7 +223,7 @@ def test_thirty_percent_link_loss_still_converges(swarm):
             dropped += link.dropped - (old.dropped if old else 0)
     print(f"links under loss: {dropped} dropped of {used + dropped}")
     assert used + dropped > 1000
-    assert 0.25 < dropped / (used + dropped) < 0.35  # the configured 30 %, seeded
+    assert 0.2 < dropped / (used + dropped) < 0.4  # the configured 30 % (both ends count a link)
     clear = LinksSetting(loss_p=0.0)
     swarm.publish(clear)
     wait_running(swarm, clear)
@@ -238,27 +239,30 @@ def test_killed_agent_leaves_its_vehicle_holding_and_its_restart_rejoins(swarm):
     async def watch_vehicle():
         vehicle = await Vehicle.connect(swarm.urls[victim], target_sysid=victim, speedup=SPEEDUP)
         try:
-            # ArduCopter holds 3 s after the last setpoint; give it that, then watch it stay
-            await asyncio.sleep(wall_s(4.0))
+            # ArduCopter holds 3 s after the last setpoint; give it that and time to brake from
+            # the swarm's common velocity, then watch it stay
+            await asyncio.sleep(wall_s(8.0))
             first = vehicle.state
             await asyncio.sleep(wall_s(6.0))
             return first, vehicle.state
         finally:
             await vehicle.close()
 
-    first, last = asyncio.run(watch_vehicle())
-    moved = np.linalg.norm(np.subtract(
-        (last.lat_deg, last.lon_deg), (first.lat_deg, first.lon_deg)) * [111_320.0, 90_800.0])
-    assert last.armed and last.relative_alt_m > ALT_M - 1.0
-    assert moved < 0.5, f"UAV {victim} drifted {moved:.2f} m without its agent"
-    # the others fly on in formation, their links to the dead agent now counted stale
+    try:
+        first, last = asyncio.run(watch_vehicle())
+        moved = np.linalg.norm(global_to_ned(last.lat_deg, last.lon_deg, last.alt_m,
+                                             (first.lat_deg, first.lon_deg, first.alt_m))[:2])
+        assert last.armed and last.relative_alt_m > ALT_M - 1.0
+        assert moved < 0.5, f"UAV {victim} drifted {moved:.2f} m without its agent"
+        # the others fly on in formation, their links to the dead agent now counted stale
+        t = time.time()
+        swarm.wait_for(lambda st, _: all(st[i].stamp_s > t and st[i].mode in ("formation", "avoid")
+                                         and victim not in st[i].neighbours for i in others), 10,
+                       "the others flying on without UAV 6")
+        assert formation_error(swarm, WIDE_V, others) < FORMED_M
+    finally:
+        swarm.start_agent(victim)  # the later tests need it back even if this one failed
     t = time.time()
-    swarm.wait_for(lambda st, _: all(st[i].stamp_s > t and st[i].mode in ("formation", "avoid")
-                                     and victim not in st[i].neighbours for i in others), 10,
-                   "the others flying on without UAV 6")
-    assert formation_error(swarm, WIDE_V, others) < FORMED_M
-
-    swarm.start_agent(victim)
     swarm.wait_for(lambda st, _: st[victim].stamp_s > t and st[victim].mode == "formation"
                    and victim in st[1].neighbours, 30, "UAV 6 rejoining")
     wait_formed(swarm, WIDE_V, what="the wide V with UAV 6 back")
