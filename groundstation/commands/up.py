@@ -28,6 +28,11 @@ import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from groundstation.keys import SecretsLayout
+    from groundstation.swarmspec import Addressing
 
 HELP = "start a local swarm (vehicles, agents, Zenoh router) with a live status; or fly a scenario"
 
@@ -174,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _new_secrets(out_dir: Path, args: argparse.Namespace, net):
+def _new_secrets(out_dir: Path, args: argparse.Namespace, net: Addressing) -> SecretsLayout:
     """Secrets for this run's swarm, its router listening where ``net`` says."""
     from groundstation.keys import Endpoint, SwarmSecretsSpec, init_secrets
 
@@ -185,7 +190,8 @@ def _new_secrets(out_dir: Path, args: argparse.Namespace, net):
     return layout
 
 
-def _given_secrets(root: Path, args: argparse.Namespace, net):
+def _given_secrets(root: Path, args: argparse.Namespace,
+                   net: Addressing) -> tuple[SecretsLayout, Addressing]:
     """The secrets of ``--secrets DIR`` and the addressing they fix (the router's port),
     after checking they were made for this swarm and for paths seen here."""
     from groundstation.errors import GroundStationError
