@@ -1,7 +1,8 @@
 """A real local swarm for end-to-end tests: a router, simvehicles and swarm-agents as processes.
 
 Everything on loopback with ports the OS picked free; every process is stopped by its own
-handle. The test talks to the swarm through a real ``SwarmBus`` client and waits on
+handle. Each process logs to a file in the directory the caller gives (the e2e tests use
+/tmp/agent-e2e-*/, kept after the run for a failure's diagnosis). The test talks to the swarm through a real ``SwarmBus`` client and waits on
 conditions over the states it receives (a threading.Condition notified by the bus callback).
 """
 
