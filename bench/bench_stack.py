@@ -435,31 +435,37 @@ def print_full(r: Result) -> None:
 def print_sizes(results: list[Result], skipped: list[int]) -> None:
     print("== Largest swarm in real time (no missed control deadline in the window)")
     print(f"{'UAVs':>5} {'up->rep s':>9} {'flying':>7} {'CPU %':>7} {'%/UAV':>6} {'PSS MB':>7} "
-          f"{'steps':>7} {'missed':>7} {'rate Hz':>8} {'load':>11}  verdict")
+          f"{'steps':>7} {'missed':>7} {'missed%':>7} {'rate Hz':>8} {'load':>11}  verdict")
     for r in results:
         f = r.figures
         load = f"{f.get('load_window_start', '-')}->{f.get('load_window_end', '-')}"
+        fraction = f.get("missed_fraction")
+        missed_pct = "-" if fraction is None else f"{100 * fraction:.2f}"
         verdict = "real time" if r.real_time else ("FAILED: " + r.error.splitlines()[0]
                                                    if r.error else "misses deadlines")
         print(f"{r.n:>5} {f.get('up_to_reporting_s', '-'):>9} {f.get('flying', '-'):>7} "
               f"{f.get('cpu_pct_total', '-'):>7} {f.get('cpu_pct_per_uav', '-'):>6} "
               f"{f.get('pss_mb_total', '-'):>7} {f.get('steps', '-'):>7} "
-              f"{f.get('missed_deadlines', '-'):>7} {f.get('step_rate_hz_median', '-'):>8} "
+              f"{f.get('missed_deadlines', '-'):>7} {missed_pct:>7} "
+              f"{f.get('step_rate_hz_median', '-'):>8} "
               f"{load:>11}  {verdict}")
     for n in skipped:
         print(f"{n:>5} skipped: a smaller swarm failed or missed over "
               f"{OVERWHELMED_FRACTION:.0%} of its deadlines (--keep-going runs it)")
     ok = [r.n for r in results if r.real_time]
     print(f"largest swarm flown in real time: {max(ok) if ok else 'none'} of the sizes tried")
-    measured = [r for r in results if "cpu_pct_per_uav" in r.figures]
+    measured = [r for r in results if r.figures.get("step_rate_hz_median")]
     if measured:
-        # an estimate, labelled as one: the stack's own CPU per UAV is (nearly) load-independent
-        big = max(measured, key=lambda r: r.n)
-        per_uav = big.figures["cpu_pct_per_uav"]
+        # An estimate, labelled as one. A starved agent steps less often and so spends less
+        # CPU: scale each UAV's CPU to the full control rate, from the least starved size.
+        best = max(measured, key=lambda r: (r.figures["step_rate_hz_median"], r.n))
+        f = best.figures
+        per_uav = f["cpu_pct_per_uav"] * (1.0 / SIGMA_S) / f["step_rate_hz_median"]
         capacity = 100.0 * (os.cpu_count() or 1)
-        print(f"CPU bound (estimate): at {per_uav:.2f} % of one core per UAV (measured at "
-              f"{big.n} UAVs) the stack alone fills all {os.cpu_count()} cores "
-              f"({capacity:.0f} %) at about {capacity / per_uav:.0f} UAVs; no larger swarm can "
+        print(f"CPU bound (estimate): {per_uav:.2f} % of one core per UAV at the full "
+              f"{1 / SIGMA_S:g} Hz (measured at {best.n} UAVs, {f['step_rate_hz_median']} Hz "
+              f"median step rate); the stack alone fills all {os.cpu_count()} cores "
+              f"({capacity:.0f} %) at about {capacity / per_uav:.0f} UAVs: no larger swarm can "
               "meet its deadlines here, however quiet the machine")
 
 
@@ -469,8 +475,10 @@ QUIET_MACHINE = """\
   waits for a core, which the other engineers' load causes; quiet, they can only improve.
 - start-up time (up -> all reporting): dominated by starting 2N+3 Python interpreters and
   importing numpy/zenoh/pymavlink; quiet, it shrinks roughly with the load.
-- CPU per UAV: the CPU seconds the stack itself spends; roughly load-independent (a loaded
-  machine adds cache misses and context switches, so quiet it is the same or a little lower).
+- CPU per UAV: while every agent keeps its 10 Hz it is the stack's own cost, nearly
+  load-independent; a starved swarm (step rate under 10 Hz) does less work and reads lower,
+  so quiet, a starved size's figure would rise towards the full-rate one (the CPU bound line
+  scales for this).
 - memory (RSS, PSS): independent of the load."""
 
 
