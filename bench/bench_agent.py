@@ -83,7 +83,7 @@ def run_rate(n: int, rate_hz: float, seconds: float) -> dict:
             "neighbour_age_p99_periods": max(stats[i].neighbour_age_p99_s for i in ids) / sigma_s,
             "missed_deadlines": sum(stats[i].missed_deadlines for i in ids),
             "steps": sum(stats[i].steps for i in ids),
-            "simvehicle_cpu_s_total": vehicle_cpu,
+            "simvehicle_cpu_s_since_start": vehicle_cpu,
         }
     finally:
         swarm.stop()
