@@ -113,12 +113,14 @@ class FaultSwarm(Swarm):
         port = self.urls[self.solo_id].rsplit(":", 1)[1]
         self._start_solo(f"udpin://127.0.0.1:{port}")
 
-    def restart_router(self) -> None:
+    def restart_router(self) -> int:
         """Stop the router (SIGTERM, as an operator would) and start a new one on the same
-        endpoint."""
-        _stop(self.router)
+        endpoint; returns the old router's exit code."""
+        old = self.router
+        _stop(old)
         self.router = self._spawn([_bin("groundstation"), "router", "--listen", self.endpoint], "router.log")
         _read_ready(self.router, r"^router ready on ", 1, READY_TIMEOUT_S, "restarted router")
+        return old.returncode
 
     def processes(self) -> dict[str, subprocess.Popen]:
         """Every process the swarm runs now, by name."""

@@ -8,8 +8,6 @@ Times given as simulated seconds are turned into wall seconds with ``wall_s``.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,6 +17,7 @@ from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting, To
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.shapes import paper_v
 from tests.faults.fault_swarm import FaultSwarm
+from tests.groundstation.test_swarm_commands import gs  # noqa: F401 (the faults tests' too)
 
 N = 6
 IDS = list(range(1, N + 1))
@@ -125,13 +124,6 @@ def min_separation_since(swarm: FaultSwarm, t0_s: float, what: str) -> float:
         raise AssertionError(f"{what}: UAVs {a} and {b} came within {d:.2f} m (c0 = {C0_M} m); "
                              "their states on the bus around then:\n" + "\n".join(around))
     return d
-
-
-def gs(swarm: FaultSwarm, *argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    """Run a real `groundstation` command against the swarm."""
-    exe = str(Path(sys.executable).with_name("groundstation"))
-    return subprocess.run([exe, *argv, "--zenoh", swarm.endpoint, "--swarm", swarm.name],
-                          capture_output=True, text=True, timeout=timeout_s)
 
 
 def start_flying_swarm(tmp_path: Path) -> FaultSwarm:

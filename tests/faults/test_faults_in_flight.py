@@ -43,7 +43,7 @@ def test_each_agent_killed_and_restarted_in_turn(swarm):
 
 def test_the_router_restarted_on_the_same_endpoint(swarm):
     t0 = time.time()
-    swarm.restart_router()
+    assert swarm.restart_router() == 0  # the old one closed cleanly ("router closed")
     restarted = time.time()
     # States flow again (the test's own bus reconnected too) and every agent hears every other.
     swarm.wait_for(lambda st, _: all(i in st and st[i].stamp_s > restarted
@@ -51,7 +51,8 @@ def test_the_router_restarted_on_the_same_endpoint(swarm):
                    60, "every agent hearing every other through the new router")
     back_s = time.time() - restarted
     took = wait_formed(swarm, "the V after the router restart", since_s=restarted)
-    print(f"router restarted: states flowing between all agents {back_s:.1f} wall s after it was ready, "
+    print(f"router restarted: down for {restarted - t0:.1f} wall s; states flowing between all agents "
+          f"{back_s:.1f} wall s after it was ready, "
           f"V formed {took * SPEEDUP:.1f} simulated s later")
     min_separation_since(swarm, t0, "router restarted")
     assert_healthy(swarm)
@@ -63,14 +64,20 @@ def test_half_the_links_lost_for_ten_seconds_while_the_v_changes(swarm):
     assert r.returncode == 0, r.stderr
     lossy = time.time()
     dropped0 = {i: sum(link.dropped for link in swarm.stats[i].links) for i in IDS}
+    used0 = sum(link.used for i in IDS for link in swarm.stats[i].links)
     swarm.publish(FormationSetting(offsets_ned_m=WIDER_V, shape="v", spacing_m=2.0, alt_m=ALT_M))
     # Ten wall seconds under loss, watched: the agents keep flying and count the drops.
     swarm.wait_for(lambda st, s: time.time() > lossy + LOSS_WALL_S and flying(st)
                    and all(sum(link.dropped for link in s[i].links) > dropped0[i] + 10 for i in IDS),
                    LOSS_WALL_S + 30, "ten seconds of 50 % loss")
+    stats = dict(swarm.stats)
+    dropped = sum(sum(link.dropped for link in stats[i].links) - dropped0[i] for i in IDS)
+    used = sum(link.used for i in IDS for link in stats[i].links) - used0
     r = gs(swarm, "links", "clear")
     assert r.returncode == 0, r.stderr
     cleared = time.time()
+    print(f"50 % loss: {dropped} of {used + dropped} neighbour states dropped by the link model")
+    assert 0.4 < dropped / (used + dropped) < 0.6
     took = wait_formed(swarm, "the wider V after the loss", since_s=cleared, offsets=WIDER_V)
     print(f"50 % loss for {cleared - lossy:.0f} wall s: wider V formed {took * SPEEDUP:.1f} simulated s "
           "after the loss was cleared")
@@ -83,6 +90,7 @@ def test_half_the_links_lost_for_ten_seconds_while_the_v_changes(swarm):
 def test_one_uav_cut_off_from_all_its_neighbours_then_restored(swarm):
     victim, others = CUT_ID, [i for i in IDS if i != CUT_ID]
     t0 = time.time()
+    stale0 = sum(link.stale for link in swarm.stats[victim].links)
     swarm.cutter.cut()
     cut = time.time()
     swarm.wait_for(lambda st, _: all(st[i].stamp_s > cut and victim not in st[i].neighbours for i in others), 30, f"every neighbour losing UAV {victim}")
@@ -99,6 +107,11 @@ def test_one_uav_cut_off_from_all_its_neighbours_then_restored(swarm):
                                      and set(st[i].neighbours) == set(IDS) - {i} for i in IDS),
                    60, f"UAV {victim} linked to every neighbour again")
     took = wait_formed(swarm, "the V after the cut", since_s=restored)
+    # The cut UAV's own agent saw every neighbour go stale, step after step.
+    stats = swarm.wait_for(lambda _, s: s[victim].stamp_s > restored and s, 10, f"stats of UAV {victim}")
+    stale = sum(link.stale for link in stats[victim].links) - stale0
+    print(f"UAV {victim} counted {stale} stale neighbour states during the cut")
+    assert stale > 0.5 * (CUT_SIM_S / SIGMA_S) * (len(IDS) - 1)
     print(f"UAV {victim} cut off for {restored - cut:.1f} wall s ({(restored - cut) * SPEEDUP / SIGMA_S:.0f} slots): "
           f"relinked and V formed {took * SPEEDUP:.1f} simulated s after the restore "
           f"({swarm.cutter.refused} reconnects refused during the cut)")
@@ -112,12 +125,13 @@ class Dragged(AssertionError):
 
 @pytest.mark.xfail(strict=True, raises=Dragged, reason=(
     "a rebooted vehicle drags the whole swarm: after the reboot the vehicle is disarmed on the "
-    "ground, but agent.vehicle.vehicle.Vehicle._recover restores velocity control (GUIDED) and "
-    "agent.app.Agent._tick keeps self.mode in FLYING_MODES, so the agent goes on publishing "
-    "UavStates with mode 'formation'/'avoid' (armed false) from the ground; agent.loop.ControlStep.step "
-    "takes any fresh neighbour state into consensus (12) whatever its mode or armed flag, so the "
-    "other agents fly at the speed limit toward the grounded UAV's slot, and after it rejoins the "
-    "V keeps the common velocity it gained (measured: 8 m/s toward it, then 4 m/s drift for ever)"))
+    "ground and its agent goes on publishing UavStates from there (armed false; mode 'formation' "
+    "or 'avoid' when agent.vehicle.vehicle.Vehicle._recover restored GUIDED first, since "
+    "agent.app.Agent._tick only leaves FLYING_MODES when velocity control ends, else 'hold'), and "
+    "agent.loop.ControlStep.step takes every fresh neighbour state into consensus (12) whatever "
+    "its mode or armed flag, so the other agents fly toward the grounded UAV's slot (measured: "
+    "19-71 m in 10 simulated s, at up to the 8 m/s limit), and after it rejoins the V keeps the "
+    "common velocity it gained (4 m/s drift for ever)"))
 def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
     victim = swarm.solo_id
     others = [i for i in IDS if i != victim]
