@@ -34,7 +34,7 @@ services:
       start_period: 30s
   vehicle-1:
     <<: *image
-    command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.545594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2"]
+    command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.545594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -45,7 +45,7 @@ services:
       start_period: 30s
   vehicle-2:
     <<: *image
-    command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5456604,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3"]
+    command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5456604,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -56,7 +56,7 @@ services:
       start_period: 30s
   vehicle-3:
     <<: *image
-    command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5455276,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4"]
+    command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5455276,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -67,7 +67,7 @@ services:
       start_period: 30s
   vehicle-4:
     <<: *image
-    command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5457267,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5"]
+    command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457267,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -78,7 +78,7 @@ services:
       start_period: 30s
   vehicle-5:
     <<: *image
-    command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5454613,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6"]
+    command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5454613,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -89,7 +89,7 @@ services:
       start_period: 30s
   vehicle-6:
     <<: *image
-    command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5457931,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7"]
+    command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457931,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -100,7 +100,7 @@ services:
       start_period: 30s
   vehicle-7:
     <<: *image
-    command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5453949,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8"]
+    command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453949,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -111,7 +111,7 @@ services:
       start_period: 30s
   vehicle-8:
     <<: *image
-    command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5458594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9"]
+    command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5458594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -122,7 +122,7 @@ services:
       start_period: 30s
   vehicle-9:
     <<: *image
-    command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5453286,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10"]
+    command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453286,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -133,7 +133,7 @@ services:
       start_period: 30s
   vehicle-10:
     <<: *image
-    command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5459258,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11"]
+    command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5459258,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:
@@ -144,7 +144,7 @@ services:
       start_period: 30s
   vehicle-11:
     <<: *image
-    command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5452622,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12"]
+    command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5452622,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12"]
     networks: [swarm]
     restart: unless-stopped
     healthcheck:

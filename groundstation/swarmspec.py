@@ -181,7 +181,7 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
             f"vehicle-{uav_id}", "vehicle",
             ("simvehicle", "--instance", str(uav_id - 1), "--sysid", str(uav_id),
              "--listen", net.vehicle_listen_url(uav_id),
-             "--home", ",".join(repr(c) for c in home), "--speedup", speedup,
+             "--home=" + ",".join(repr(c) for c in home), "--speedup", speedup,
              "--seed", str(seed + uav_id), *_signing(secrets, uav_id)),
             VEHICLE_READY,
             # the probe's heartbeat is unsigned, and a signed vehicle rightly ignores it

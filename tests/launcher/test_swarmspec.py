@@ -83,3 +83,16 @@ def test_homes_line_up_in_the_order_of_the_formation_slots():
     assert np.all(ned[:, 0] < 0)  # south of the origin, clear of the V that forms about it
     # west to east in the same order as the slots: no two paths to the V cross
     assert list(np.argsort(ned[:, 1])) == list(np.argsort(lateral))
+
+
+def test_vehicle_command_lines_parse_in_the_southern_hemisphere():
+    # "--home -35.3,..." would be read as an option: the value must ride on "--home=".
+    from simvehicle.cli import build_parser
+
+    homes = [(-35.363261, 149.165230 + 1e-4 * i, 584.0) for i in range(2)]
+    services = swarm_services(2, Addressing.native((14560, 14570), 7447), homes=homes)
+    vehicles = [s for s in services if s.role == "vehicle"]
+    assert len(vehicles) == 2
+    for service, home in zip(vehicles, homes):
+        args = build_parser().parse_args(list(service.argv[1:]))
+        assert args.home is not None and str(home[0]) in str(args.home)
