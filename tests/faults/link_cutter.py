@@ -28,14 +28,9 @@ class LinkCutter:
         self._closed = threading.Event()
         self._lock = threading.Lock()
         self._conns: set[socket.socket] = set()
-        self.accepted = 0
         self.refused = 0
         self._thread = threading.Thread(target=self._accept_loop, name="link-cutter", daemon=True)
         self._thread.start()
-
-    @property
-    def is_up(self) -> bool:
-        return self._up.is_set()
 
     def cut(self) -> None:
         """Shut every relayed connection; refuse new ones until :meth:`restore`."""
@@ -73,7 +68,6 @@ class LinkCutter:
                 continue
             upstream.settimeout(None)
             client.settimeout(None)
-            self.accepted += 1
             with self._lock:
                 self._conns.update((client, upstream))
             for src, dst in ((client, upstream), (upstream, client)):

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from agent.bus.payloads import FormationSetting
-from tests.faults.flight import (ALT_M, CUT_ID, IDS, SIGMA_S, SLOT_M, SPEEDUP, V, assert_healthy, flying,
-                                 gs, min_separation_since, recover, wait_formed, wall_s)
+from tests.faults.flight import (ALT_M, C0_M, CUT_ID, IDS, SIGMA_S, SLOT_M, SPEEDUP, V, assert_healthy,
+                                 flying, gs, min_separation_since, recover, settle, wait_formed, wall_s)
 
 pytestmark = pytest.mark.e2e
 
@@ -33,10 +33,10 @@ def test_each_agent_killed_and_restarted_in_turn(swarm):
         assert swarm.kill_agent(victim, signal.SIGKILL) == -signal.SIGKILL
         killed = time.time()
         swarm.start_agent(victim)
-        took = wait_formed(swarm, f"the V with agent {victim} restarted", since_s=killed)
-        reform_sim_s.append(took * SPEEDUP)
-    print("re-formed after each agent's restart in", ", ".join(f"{s:.1f}" for s in reform_sim_s),
-          "simulated s")
+        wait_formed(swarm, f"the V with agent {victim} restarted", since_s=killed)
+        reform_sim_s.append((time.time() - killed) * SPEEDUP)
+    print("V flying again with every UAV", ", ".join(f"{s:.1f}" for s in reform_sim_s),
+          "simulated s after each agent's SIGKILL (restart included)")
     min_separation_since(swarm, t0, "agents killed in turn")
     assert_healthy(swarm)
 
@@ -117,6 +117,38 @@ def test_one_uav_cut_off_from_all_its_neighbours_then_restored(swarm):
           f"({swarm.cutter.refused} reconnects refused during the cut)")
     min_separation_since(swarm, t0, "one UAV cut off")
     assert_healthy(swarm)
+
+
+class Collided(AssertionError):
+    """Two vehicles came within c0 of each other."""
+
+
+@pytest.mark.xfail(strict=True, raises=Collided, reason=(
+    "a UAV whose agent died is forgotten while its vehicle still flies: agent.app.Agent._on_leave "
+    "calls NeighbourTable.forget when the dead agent's liveliness token goes (about 2 ms after a "
+    "SIGKILL), so no other agent senses that vehicle any more (agent.loop.ControlStep.step only "
+    "senses UAVs in the table) and a formation change flies a UAV straight through the place "
+    "where it hovers (measured: about 1 m apart, c0 = 2.5 m)"))
+def test_a_uav_whose_agent_died_is_still_kept_clear_of(swarm):
+    victim, mover = 5, 3  # the new formation puts UAV 3 where UAV 5 hovers without its agent
+    alive = [i for i in IDS if i != victim]
+    moved = V.copy()
+    moved[mover - 1] = V[victim - 1]  # back to V later, UAV 3 crosses no one's path
+    assert swarm.kill_agent(victim, signal.SIGKILL) == -signal.SIGKILL
+    killed = time.time()
+    try:
+        swarm.publish(FormationSetting(offsets_ned_m=moved, shape="custom", alt_m=ALT_M))
+        wait_formed(swarm, f"the others flying the new formation without agent {victim}", since_s=killed,
+                    ids=alive, offsets=moved)
+        d, a, b, _t, samples = swarm.watch.min_separation_since(killed)
+        print(f"agent {victim} dead, formation changed: min separation {d:.2f} m (UAVs {a}, {b}; "
+              f"{samples} vehicle samples)")
+        if d <= C0_M:
+            raise Collided(f"UAVs {a} and {b} came within {d:.2f} m (c0 = {C0_M} m)")
+    finally:
+        swarm.start_agent(victim)
+        swarm.publish(FormationSetting(offsets_ned_m=V, shape="v", spacing_m=1.5, alt_m=ALT_M))
+        settle(swarm)
 
 
 class Dragged(AssertionError):

@@ -128,10 +128,6 @@ class VehicleWatch:
         t, d, a, b = min(window, key=lambda s: s[1])
         return d, a, b, t, len(window)
 
-    def positions_ned(self, ids) -> np.ndarray:
-        with self._lock:
-            return np.array([self.pos[i][1] for i in ids])
-
     def last_heard_s(self, sysid: int) -> float:
         with self._lock:
             return self.heard_s.get(sysid, 0.0)
