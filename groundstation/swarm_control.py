@@ -26,7 +26,7 @@ from agent.settings import SettingsApplier
 from groundstation.errors import GroundStationError
 
 ACK_TIMEOUT_S = 15.0
-JOIN_WAIT_S = 3.0
+JOIN_WAIT_S = 10.0  # only an empty swarm waits this long; a loaded machine needed over 3 s
 
 
 class SettingRefused(GroundStationError, ValueError):
