@@ -128,7 +128,7 @@ class Collided(AssertionError):
     "calls NeighbourTable.forget when the dead agent's liveliness token goes (about 2 ms after a "
     "SIGKILL), so no other agent senses that vehicle any more (agent.loop.ControlStep.step only "
     "senses UAVs in the table) and a formation change flies a UAV straight through the place "
-    "where it hovers (measured: about 1 m apart, c0 = 2.5 m)"))
+    "where it hovers (measured: 1.4-2.0 m apart, c0 = 2.5 m)"))
 def test_a_uav_whose_agent_died_is_still_kept_clear_of(swarm):
     victim, mover = 5, 3  # the new formation puts UAV 3 where UAV 5 hovers without its agent
     alive = [i for i in IDS if i != victim]
