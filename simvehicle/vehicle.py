@@ -30,6 +30,7 @@ from simvehicle.flight import FORCE_MAGIC, FlightController
 from simvehicle.mission_protocol import MissionProtocol
 from simvehicle.params import ParamStore, decode_value, encode_value
 from simvehicle.setpoints import decode_global_setpoint, decode_local_setpoint
+from agent.vehicle.link import ClockedMAVLink, signing_timestamp
 from simvehicle.signing import VerifyingParser
 from simvehicle.streams import ADSB_DEFAULT_HZ, STREAMABLE, StreamSchedule
 
@@ -37,13 +38,8 @@ M = mavlink2
 log = logging.getLogger(__name__)
 COMPONENT = 1             # MAV_COMP_ID_AUTOPILOT1
 MAV_TYPE_GCS = 6
-SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us from 2015-01-01
 INT32_MAX = 2**31 - 1
 HEARTBEAT_PERIOD_S = 1.0
-
-
-def _signing_timestamp() -> int:
-    return int((time.time() - SIGNING_EPOCH_S) * 1e5)
 
 
 @dataclass
@@ -83,16 +79,16 @@ class SimVehicle:
         self._wall = wall_clock
         sysid_name = next(s.name for s in self.flavour.params if s.role == "sysid")
         self.params = ParamStore(self.flavour.params, {sysid_name: config.sysid})
-        self.mav = M.MAVLink(_Fanout(self), srcSystem=config.sysid, srcComponent=COMPONENT)
+        self.mav = ClockedMAVLink(_Fanout(self), srcSystem=config.sysid, srcComponent=COMPONENT)
         self._parser_signing = None
         if config.signing_key is not None:
             self.mav.signing.secret_key = config.signing_key
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = _signing_timestamp()
+            self.mav.signing.timestamp = signing_timestamp()
             self._parser_signing = M.MAVLinkSigning()
             self._parser_signing.secret_key = config.signing_key
             # Streams that begin more than a minute before now are refused as replays.
-            self._parser_signing.timestamp = _signing_timestamp()
+            self._parser_signing.timestamp = signing_timestamp()
         self.clients = ClientTable()
         if config.gcs is not None:
             self.clients.add(Client(config.gcs, self._new_parser(), self._wall(), permanent=True))

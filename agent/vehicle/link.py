@@ -172,7 +172,26 @@ class MavlinkLink:
         return LinkStats(**self._counts, reconnects=self._transport.reconnects)
 
 
-class _MAVLink(mavlink2.MAVLink):
+def signing_timestamp() -> int:
+    """Now as a MAVLink signing timestamp."""
+    return int(max(0.0, time.time() - SIGNING_EPOCH_S) * 100_000)
+
+
+class ClockedMAVLink(mavlink2.MAVLink):
+    """pymavlink's encoder with its signing timestamp kept at least at real time.
+
+    pymavlink only adds one per signed frame, so a long-running sender falls behind the
+    clock, and a peer that starts later refuses its stream as a replay ("bad new stream":
+    more than a minute older than the peer's own clock). ArduPilot keeps it at real time too.
+    """
+
+    def send(self, mavmsg, force_mavlink1=False):
+        if self.signing.sign_outgoing:
+            self.signing.timestamp = max(self.signing.timestamp, signing_timestamp())
+        super().send(mavmsg, force_mavlink1=force_mavlink1)
+
+
+class _MAVLink(ClockedMAVLink):
     """pymavlink's parser, with signatures verified before stream timestamps move.
 
     pymavlink 2.4's ``check_signature`` records a new timestamp before it checks the hash,
@@ -206,7 +225,7 @@ def _setup_signing(mav, key: bytes, link_id: int) -> None:
     mav.signing.sign_outgoing = True
     mav.signing.allow_unsigned_callback = None  # unsigned frames are refused, none excepted
     mav.signing.link_id = link_id
-    mav.signing.timestamp = int(max(0.0, time.time() - SIGNING_EPOCH_S) * 100_000)
+    mav.signing.timestamp = signing_timestamp()
 
 
 def load_signing_key(path: str | Path) -> bytes:
