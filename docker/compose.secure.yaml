@@ -42,67 +42,67 @@ services:
       start_period: 30s
   vehicle-1:
     <<: *image
-    command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.545594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2", "--signing-key", "/secrets/mavlink/uav-1.key"]
+    command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.545594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2", "--signing-key", "/secrets/mavlink/uav-1.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-1.key:/secrets/mavlink/uav-1.key:ro"]
   vehicle-2:
     <<: *image
-    command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5456604,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3", "--signing-key", "/secrets/mavlink/uav-2.key"]
+    command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5456604,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3", "--signing-key", "/secrets/mavlink/uav-2.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-2.key:/secrets/mavlink/uav-2.key:ro"]
   vehicle-3:
     <<: *image
-    command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5455276,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4", "--signing-key", "/secrets/mavlink/uav-3.key"]
+    command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5455276,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4", "--signing-key", "/secrets/mavlink/uav-3.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-3.key:/secrets/mavlink/uav-3.key:ro"]
   vehicle-4:
     <<: *image
-    command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5457267,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5", "--signing-key", "/secrets/mavlink/uav-4.key"]
+    command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457267,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5", "--signing-key", "/secrets/mavlink/uav-4.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-4.key:/secrets/mavlink/uav-4.key:ro"]
   vehicle-5:
     <<: *image
-    command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5454613,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6", "--signing-key", "/secrets/mavlink/uav-5.key"]
+    command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5454613,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6", "--signing-key", "/secrets/mavlink/uav-5.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-5.key:/secrets/mavlink/uav-5.key:ro"]
   vehicle-6:
     <<: *image
-    command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5457931,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7", "--signing-key", "/secrets/mavlink/uav-6.key"]
+    command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457931,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7", "--signing-key", "/secrets/mavlink/uav-6.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-6.key:/secrets/mavlink/uav-6.key:ro"]
   vehicle-7:
     <<: *image
-    command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5453949,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8", "--signing-key", "/secrets/mavlink/uav-7.key"]
+    command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453949,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8", "--signing-key", "/secrets/mavlink/uav-7.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-7.key:/secrets/mavlink/uav-7.key:ro"]
   vehicle-8:
     <<: *image
-    command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5458594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9", "--signing-key", "/secrets/mavlink/uav-8.key"]
+    command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5458594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9", "--signing-key", "/secrets/mavlink/uav-8.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-8.key:/secrets/mavlink/uav-8.key:ro"]
   vehicle-9:
     <<: *image
-    command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5453286,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10", "--signing-key", "/secrets/mavlink/uav-9.key"]
+    command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453286,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10", "--signing-key", "/secrets/mavlink/uav-9.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-9.key:/secrets/mavlink/uav-9.key:ro"]
   vehicle-10:
     <<: *image
-    command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5459258,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11", "--signing-key", "/secrets/mavlink/uav-10.key"]
+    command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5459258,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11", "--signing-key", "/secrets/mavlink/uav-10.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-10.key:/secrets/mavlink/uav-10.key:ro"]
   vehicle-11:
     <<: *image
-    command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home", "47.3976522,8.5452622,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12", "--signing-key", "/secrets/mavlink/uav-11.key"]
+    command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5452622,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12", "--signing-key", "/secrets/mavlink/uav-11.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-11.key:/secrets/mavlink/uav-11.key:ro"]
