@@ -31,16 +31,22 @@ Decisions where the paper leaves room (see DESIGN.md):
   control period, (|v_i| a2_hat - v_i) / sigma, expressed in units of accel_mps2 and capped at
   length 1 like the other two terms.
 - a_i3: the unit vector of the sum of unit vectors away from every UAV that is, or within
-  ``lookahead_s`` at the current velocities will be, closer than c0 (directions taken at the
-  closest approach). Read literally ("d < c0" now), the push comes too late at sample times:
+  ``lookahead_s`` at the current velocities will be, closer than c0 (each direction the sum of
+  the one away from the closest approach, which steps aside, and the one away from where the
+  other UAV is now, which brakes). Read literally ("d < c0" now), the push comes too late at sample times:
   two UAVs closing at 5 m/s cross a 1.5 m safety zone within one 0.5 s control period.
-  ``lookahead_s = 0`` is the literal reading.
+  ``lookahead_s = 0`` is the literal reading. A pair closing faster than a fixed look-ahead can
+  stop gets the look-ahead it needs to (:func:`threat_horizon`); only UAVs within the sensing
+  radius count (a_i3 can only push away from what it senses), so the demo senses 30 m.
+  At a (near) exact hit a_i3 brakes and steps aside (:func:`repulsion_direction`).
 - Priorities: a_i3 first (the UAVs closest to a collision are each other's), then a_i1, then
   a_i2: a lower term loses any component against a higher one (the escape never pushes a UAV
   into a neighbour, aligning never undoes an escape). Measured over 64 seeded runs of the
-  intruder scenario (seeds 0-63, 400 steps): no UAV touched the intruder and one or two runs
-  (which ones moves with rounding: the runs are chaotic) had a UAV pair closer than 1 m; a
-  plain sum had 3 such runs in 32. The controller is a heuristic, not a proof of safety.
+  intruder scenario (seeds 0-63, 400 steps), with the braking a_i3 and the closing-speed
+  look-ahead: no run had a UAV pair closer than 1 m (before them one or two did), one run
+  (seed 43) had a UAV touch the intruder, and three (5, 17, 60) had not re-formed by step 400;
+  which ones moves with rounding (the runs are chaotic). A plain sum had 3 close-pair runs in
+  32. The controller is a heuristic, not a proof of safety.
 - The sum s of the three terms (each of length at most 1) is a direction, not an acceleration
   a vehicle can fly: u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration
   limit.
@@ -214,9 +220,9 @@ def _sensed_pairs(x: np.ndarray, rows: np.ndarray, params: AvoidanceParams):
     return focal[keep], other[keep], dist[keep]
 
 
-def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s: float):
-    """Relative position (P, dim) at the closest approach within [0, horizon_s] of pairs moving
-    at constant relative velocity, and its length."""
+def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s):
+    """Relative position (P, dim) at the closest approach within [0, horizon_s] (a number or one
+    per pair) of pairs moving at constant relative velocity, and its length."""
     speed2 = np.sum(rel_vel * rel_vel, axis=1)
     t = np.divide(-np.sum(rel_pos * rel_vel, axis=1), speed2, out=np.zeros(len(speed2)),
                   where=speed2 > 1e-12)
@@ -225,23 +231,37 @@ def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s: float)
     return closest, np.linalg.norm(closest, axis=1)
 
 
+def threat_horizon(rel_pos: np.ndarray, rel_vel: np.ndarray, params: AvoidanceParams) -> np.ndarray:
+    """Look-ahead (P,) in seconds per pair: ``lookahead_s``, or, for a pair closing faster,
+    the time the two UAVs need to cancel their closing speed braking at half of
+    ``accel_mps2`` each (the other half is the margin for the vehicles' lag: a neighbour seen a
+    control period late, then a first-order velocity loop). Zero stays the literal reading.
+    A fixed 2 s look-ahead sees a pair closing at 12 m/s (two UAVs re-forming at 6 m/s each,
+    which the formation controller reaches) 24 m out, but stopping takes 18 m of that and the
+    lags metres more: in the demo such pairs met at 0.2 m. Pairs closing slowly (formation
+    neighbours settling into their slots) keep the fixed look-ahead, so the trigger does not
+    fire more often there."""
+    if params.lookahead_s <= 0:
+        return np.zeros(len(rel_pos))
+    dist = np.linalg.norm(rel_pos, axis=1)
+    closing = np.maximum(-np.sum(rel_pos * rel_vel, axis=1) / np.maximum(dist, 1e-9), 0.0)
+    return np.maximum(params.lookahead_s, closing / params.accel_mps2)
+
+
 def crowded(x, v, params: AvoidanceParams) -> np.ndarray:
-    """(N,) bool: UAVs with another UAV inside c0 now or within ``lookahead_s`` (as a_i3 sees it)."""
+    """(N,) bool: UAVs with a sensed UAV inside c0 now or within the look-ahead (as a_i3 sees it)."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     n = len(x)
     out = np.zeros(n, dtype=bool)
     if n < 2:
         return out
-    reach = params.c0_m + 2.0 * params.lookahead_s * float(np.max(np.linalg.norm(v, axis=1)))
-    pairs = cKDTree(x).query_pairs(reach, output_type="ndarray")
-    if len(pairs) == 0:
-        return out
-    i, j = pairs[:, 0], pairs[:, 1]
-    _, dist = closest_approach(x[i] - x[j], v[i] - v[j], params.lookahead_s)
-    close = dist < params.c0_m
-    out[i[close]] = True
-    out[j[close]] = True
+    # the UAVs a_i3 can push away from: the sensed ones (a threat beyond the sensing radius
+    # would switch a UAV to (17) with nothing in it to act on)
+    i, j, _ = _sensed_pairs(x, np.arange(n), params)
+    rel_pos, rel_vel = x[i] - x[j], v[i] - v[j]
+    _, dist = closest_approach(rel_pos, rel_vel, threat_horizon(rel_pos, rel_vel, params))
+    out[i[dist < params.c0_m]] = True
     return out
 
 
@@ -361,15 +381,24 @@ def _without_component_against(vec: np.ndarray, safe: np.ndarray) -> np.ndarray:
 def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarray:
     """a_i3 (N, dim): per focal UAV, the unit vector of the sum of the unit vectors away from
     each of its ``other`` UAVs (pairs focal[k], other[k]) that comes inside c0 within the
-    look-ahead, taken at the closest approach; zero if none."""
+    look-ahead (:func:`threat_horizon`), each half sidestep, half brake; zero if none."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
-    rel_closest, dist_closest = closest_approach(x[focal] - x[other], v[focal] - v[other],
-                                                 params.lookahead_s)
+    rel_pos, rel_vel = x[focal] - x[other], v[focal] - v[other]
+    rel_closest, dist_closest = closest_approach(rel_pos, rel_vel,
+                                                 threat_horizon(rel_pos, rel_vel, params))
     close = dist_closest < params.c0_m
-    # at a (near) exact hit the closest-approach direction vanishes: push away from where it is now
-    away = np.where(dist_closest[close, None] > 1e-6, rel_closest[close],
-                    x[focal[close]] - x[other[close]])
+    # Each threat: step aside (away from the closest approach) and brake (away from where the
+    # other is now). Sideways alone leaves the closing speed, and the formation input's
+    # component along it, to the vehicles' lags: in the demo, pairs closing at 5 m/s met.
+    # At a (near) exact hit the closest-approach direction vanishes (or is the noise of a
+    # period-old view): the sidestep is a quarter turn from the braking direction, the same
+    # way for both UAVs of a head-on pair (each to its left while flying at the other), so
+    # they part; braking alone stops them and the formation input, which cannot choose a
+    # side either, flies them back at each other (measured: 0.03 m after three such cycles).
+    now = unit(rel_pos[close])
+    away = np.where(dist_closest[close, None] > 0.01 * params.c0_m, unit(rel_closest[close]),
+                    _side_vector(now)) + now
     push = np.zeros_like(x)
     np.add.at(push, focal[close], unit(away))
     return unit(push)
