@@ -83,8 +83,8 @@ def killed_recording(layout, router, tmp_path):
 
                 _wait(vehicle_recorded, 60, "the recorder to find the signed vehicle")
                 tlog = out / tlog_name(1)
-                _wait(lambda: tlog.exists() and len(_tlog_record_ends(tlog)) > 100, 60,
-                      "vehicle frames in the tlog")
+                _wait(lambda: tlog.exists() and len(_tlog_record_ends(tlog)) > 100
+                      and _positions_recorded(out) > 10, 60, "vehicle frames, positions among them, in the tlog")
                 _wait(lambda: len(_lines(out / SWARM_LOG)) > 200, 60, "states in the swarm log")
                 recorder.kill()  # while both files are being written
                 recorder.wait(15)
@@ -98,6 +98,11 @@ def killed_recording(layout, router, tmp_path):
             recorder.wait()
         recorder.stderr.close()
         vehicle.stop()
+
+
+def _positions_recorded(out: Path) -> int:
+    tracks = load_recording(out).tracks
+    return len(tracks[1].t_s) if 1 in tracks else 0
 
 
 def test_a_killed_recording_reads_back_to_its_last_complete_record(killed_recording, tmp_path):

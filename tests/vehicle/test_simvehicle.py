@@ -440,17 +440,16 @@ def test_signed_vehicle_refuses_an_agent_without_the_key(sim, key_file):
 
     async def run():
         await (await Vehicle.connect(_url(proc), signing_key=KEY, timeout_s=20)).close()  # it is up
-        # a wrong key: the agent refuses every frame of the vehicle, and says so
-        with pytest.raises(ConnectTimeout, match="signature"):
+        # a wrong key: the vehicle takes none of the agent's frames, so it never makes the
+        # agent a client (only validly signed MAVLink does) and the agent hears nothing
+        with pytest.raises(ConnectTimeout, match="no HEARTBEAT"):
             await Vehicle.connect(_url(proc), signing_key=bytes(32), speedup=SPEEDUP, timeout_s=2)
-        # no key: the vehicle's signed heartbeats are readable, but it ignores our commands
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            with pytest.raises(CommandTimeout):
-                await vehicle.arm()
-            assert not vehicle.state.armed
-        finally:
-            await vehicle.close()
+        # no key: the same, an unsigned sender is nobody's client
+        with pytest.raises(ConnectTimeout, match="no HEARTBEAT"):
+            await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=2)
+        # and the keyed agent still flies it
+        vehicle = await Vehicle.connect(_url(proc), signing_key=KEY, speedup=SPEEDUP, timeout_s=20)
+        await vehicle.close()
 
     asyncio.run(run())
 
