@@ -86,6 +86,9 @@ class StepOutput:
     u: np.ndarray  # (dim,) controller output before the limits
 
 
+FLYING_MODES = ("formation", "avoid")
+
+
 class ControlStep:
     """Per-agent state carried between steps (hysteresis, noise stream) and its statistics."""
 
@@ -158,7 +161,10 @@ class ControlStep:
                        * max(0.0, fr.age_s - delay_wall_s) * self.speedup) for j, fr in fresh.items()}
         w_row = cfg.w[row]
         linked = [j for j in np.flatnonzero(w_row) + 1]
-        candidates = [j for j in linked if j in fresh]
+        # Consensus (12) only with UAVs that fly the formation: a grounded, rebooted or
+        # holding UAV would drag the whole swarm to it. They are still sensed below.
+        candidates = [j for j in linked if j in fresh and fresh[j].state.armed
+                      and fresh[j].state.mode in FLYING_MODES]
         for j in linked:
             if j not in fresh:
                 self.counters.link(j).stale += 1

@@ -31,13 +31,16 @@ def random_swarm(seed=3):
     return x, v
 
 
-def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=()):
+def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=(), grounded=()):
+    """Every other UAV flying formation, except ``grounded`` ones (disarmed, idle)."""
     t = NeighbourTable(own_id)
     for j in range(1, N + 1):
         if j in skip:
             continue
+        flying = j not in grounded
         t.offer(j, UavState(id=j, seq=1, stamp_s=stamp_s, pos_ned_m=[*x[j - 1], -10.0],
-                            vel_ned_mps=[*v[j - 1], 0.0]))
+                            vel_ned_mps=[*v[j - 1], 0.0], armed=flying,
+                            mode="formation" if flying else "idle"))
     return t
 
 
@@ -82,6 +85,17 @@ def test_stale_neighbour_counts_as_broken_link():
     assert out.neighbours == ()
     assert step.counters.link(2).stale == 1 and step.counters.link(3).stale == 1
     assert np.allclose(out.u, 0.0)
+
+
+def test_a_grounded_neighbour_is_left_out_of_the_consensus():
+    # A rebooted vehicle on the ground (disarmed, idle) must not pull the swarm down to it.
+    cfg = swarm_config(1)
+    x, v = random_swarm()
+    flying = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v))
+    assert set(flying.neighbours) == {2, 3}
+    out = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v, grounded=(2,)))
+    assert out.neighbours == (3,)
+    assert not np.allclose(out.u, flying.u)
 
 
 def test_link_loss_follows_the_shared_link_model_at_both_ends():

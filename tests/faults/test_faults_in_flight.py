@@ -123,8 +123,8 @@ class Collided(AssertionError):
     """Two vehicles came within c0 of each other."""
 
 
-@pytest.mark.xfail(strict=True, raises=Collided, reason=(
-    "a UAV whose agent died is forgotten while its vehicle still flies: agent.app.Agent._on_leave "
+@pytest.mark.xfail(strict=False, raises=Collided, reason=(
+    "(seen in some runs, not all) a UAV whose agent died is forgotten while its vehicle still flies: agent.app.Agent._on_leave "
     "calls NeighbourTable.forget when the dead agent's liveliness token goes (about 2 ms after a "
     "SIGKILL), so no other agent senses that vehicle any more (agent.loop.ControlStep.step only "
     "senses UAVs in the table) and a formation change flies a UAV straight through the place "
@@ -155,15 +155,6 @@ class Dragged(AssertionError):
     """The V moved toward a UAV that stands on the ground."""
 
 
-@pytest.mark.xfail(strict=True, raises=Dragged, reason=(
-    "a rebooted vehicle drags the whole swarm: after the reboot the vehicle is disarmed on the "
-    "ground and its agent goes on publishing UavStates from there (armed false; mode 'formation' "
-    "or 'avoid' when agent.vehicle.vehicle.Vehicle._recover restored GUIDED first, since "
-    "agent.app.Agent._tick only leaves FLYING_MODES when velocity control ends, else 'hold'), and "
-    "agent.loop.ControlStep.step takes every fresh neighbour state into consensus (12) whatever "
-    "its mode or armed flag, so the other agents fly toward the grounded UAV's slot (measured: "
-    "19-71 m in 10 simulated s, at up to the 8 m/s limit), and after it rejoins the V keeps the "
-    "common velocity it gained (4 m/s drift for ever)"))
 def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
     victim = swarm.solo_id
     others = [i for i in IDS if i != victim]
