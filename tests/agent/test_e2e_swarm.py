@@ -259,7 +259,8 @@ def test_killed_agent_leaves_its_vehicle_holding_and_its_restart_rejoins(swarm):
         swarm.wait_for(lambda st, _: all(st[i].stamp_s > t and st[i].mode in ("formation", "avoid")
                                          and victim not in st[i].neighbours for i in others), 10,
                        "the others flying on without UAV 6")
-        assert formation_error(swarm, WIDE_V, others) < FORMED_M
+        # ... and hold the V among themselves (settling from the dead UAV's last seconds)
+        wait_formed(swarm, WIDE_V, timeout_sim_s=30.0, ids=others, what="the V without UAV 6")
     finally:
         swarm.start_agent(victim)  # the later tests need it back even if this one failed
     t = time.time()
