@@ -87,15 +87,19 @@ class SetpointStreamer:
             self._wake.set()
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+                await task
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
-        while True:
+        # Python 3.11's wait_for swallows a cancel that lands as the wake event fires (a kick
+        # from the control loop at the moment a mode change stops the stream): the task then
+        # streamed the last velocity forever and stop() never returned, a fly-away. A stopped
+        # run is no longer the streamer's task, so it ends at the next turn whatever the cancel did.
+        while self._task is asyncio.current_task():
             try:
                 self._send()
                 self.sent += 1

@@ -95,3 +95,31 @@ def test_streamer_resends_periodically_and_at_once_on_kick():
     assert gaps.max() < 0.05 * 3
     assert stamps[-1] - kicked_at < 0.04  # the kick sent before its period was over
     assert len(stamps) == count  # nothing after stop()
+
+
+@pytest.mark.parametrize("yields", [0, 1, 2, 3])
+def test_a_kick_as_the_stream_stops_does_not_keep_it_running(yields):
+    """A kick (the control loop's new setpoint) landing as a mode change stops the stream:
+    Python 3.11's wait_for can swallow that cancel; the stream must end all the same, or the
+    vehicle flies its last velocity while the mode change waits forever."""
+    async def run():
+        sent = []
+        streamer = SetpointStreamer(lambda: sent.append(1), period_s=10.0)
+        hung = 0
+        for _ in range(20):
+            streamer.start()
+            while not sent:
+                await asyncio.sleep(0)
+            for _ in range(yields):
+                await asyncio.sleep(0)
+            streamer.kick()
+            for _ in range(yields):
+                await asyncio.sleep(0)
+            async with asyncio.timeout(5.0) as deadline:  # a hung stop() ends here, counted
+                await streamer.stop()
+            hung += deadline.expired()
+            assert not streamer.running
+            sent.clear()
+        return hung
+
+    assert asyncio.run(run()) == 0
