@@ -16,7 +16,7 @@ obstacles, the time) into a velocity setpoint, following docs/architecture.md:
 3. obstacles: intruder tracks (extrapolated from their stamp) and ADS-B traffic within the
    sensing range.
 4. Algorithm 1 (formation (12) or avoidance (17), with hysteresis), plus the virtual route
-   leader's pull in formation mode; v_cmd = v + sigma u clamped to the vehicle's limits.
+   leader's pull in formation mode (with no route, a leader at rest: velocity only); v_cmd = v + sigma u clamped to the vehicle's limits.
 
 No clock, no I/O: the app passes ``now_s`` (``time.time()``) and does the sending, so the
 step is tested with an injected clock.
@@ -187,7 +187,10 @@ class ControlStep:
                     c.dropped += 1
 
         sense_r = cfg.avoidance.sense_radius_m
-        sensed = [j for j in fresh if j not in up_ids and np.linalg.norm(pos_now[j] - x0) <= sense_r]
+        # A disarmed UAV stands on the ground: in a 2-D formation it would look like one in
+        # the way, right under the V, and push its neighbours about.
+        sensed = [j for j in fresh if j not in up_ids and fresh[j].state.armed
+                  and np.linalg.norm(pos_now[j] - x0) <= sense_r]
         ids = [self.own_id, *up_ids, *sorted(sensed)]
         x = np.vstack([x0] + [pos_now[j] for j in ids[1:]])
         v = np.vstack([v0] + [np.asarray(fresh[j].state.vel_ned_mps)[:dim] for j in ids[1:]])
@@ -202,8 +205,11 @@ class ControlStep:
                            cfg.gains, cfg.avoidance, None, cfg.sigma_s, self.rng)
         self.avoiding = bool(res.avoid[0])
         u = res.u[0].copy()
-        leader = self.leader(cfg, now_s)
-        if leader is not None and not self.avoiding:
+        if not self.avoiding:
+            # Without a route the leader is at rest wherever this UAV's slot is: a pull on the
+            # velocity only. (12) alone keeps the swarm's mean velocity, and any push that is
+            # not shared by all (an avoidance, a UAV that left) sets the whole V drifting off.
+            leader = self.leader(cfg, now_s) or (x0 - cfg.offsets_m[row], np.zeros(dim))
             u += leader_input(cfg, x0, v0, *leader)
         v_cmd = clamp_velocity(v0[None], (v0 + cfg.sigma_s * u)[None], cfg.sigma_s, cfg.limits,
                                x0[None])[0]

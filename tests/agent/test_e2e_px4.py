@@ -47,10 +47,12 @@ def test_px4_formation_in_offboard_then_hold():
         swarm.publish(FlightSetting(action="start"))
 
         def formed(st, _):
-            return (all(st[i].mode == "formation" and st[i].flight_mode == "OFFBOARD" for i in IDS)
+            # and come to rest: UAVs braking from a common drift each stop a little differently
+            return (all(st[i].mode == "formation" and st[i].flight_mode == "OFFBOARD"
+                        and np.linalg.norm(st[i].vel_ned_mps[:2]) < 0.3 for i in IDS)
                     and metrics.formation_error(swarm.positions(IDS), OFFSETS) < 0.3)
 
-        swarm.wait_for(formed, 120 / SPEEDUP, "the formation flown in OFFBOARD")
+        swarm.wait_for(formed, 180 / SPEEDUP, "the formation flown in OFFBOARD, at rest")
         assert all(abs(swarm.latest[i].pos_ned_m[2] + ALT_M) < 1.0 for i in IDS)  # altitude held
         swarm.publish(FlightSetting(action="hold"))
         swarm.wait_for(lambda st, _: all(st[i].mode == "hold" and st[i].flight_mode == "AUTO.LOITER"

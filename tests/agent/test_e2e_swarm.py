@@ -213,16 +213,20 @@ def test_thirty_percent_link_loss_still_converges(swarm):
     links0 = {i: {l.peer_id: l for l in swarm.stats[i].links} for i in IDS}
     swarm.publish(FormationSetting(offsets_ned_m=WIDE_V, shape="v", spacing_m=1.5, alt_m=ALT_M))
     wait_formed(swarm, WIDE_V, what="the wide V formed under 30 % link loss")
-    t = time.time()
-    stats = swarm.wait_for(lambda _, st: all(st[i].stamp_s > t for i in IDS) and st, 10, "fresh stats")
-    used = dropped = 0
-    for i in IDS:
-        for link in stats[i].links:
-            old = links0[i].get(link.peer_id)
-            used += link.used - (old.used if old else 0)
-            dropped += link.dropped - (old.dropped if old else 0)
+
+    def counted(stats) -> tuple[int, int]:
+        used = dropped = 0
+        for i in IDS:
+            for link in stats[i].links:
+                old = links0[i].get(link.peer_id)
+                used += link.used - (old.used if old else 0)
+                dropped += link.dropped - (old.dropped if old else 0)
+        return used, dropped
+
+    # enough link decisions for the measured rate to mean something (the V may form quickly)
+    used, dropped = swarm.wait_for(lambda _, st: sum(counted(st)) > 1000 and counted(st), 120,
+                                   "over 1000 link decisions counted under loss")
     print(f"links under loss: {dropped} dropped of {used + dropped}")
-    assert used + dropped > 1000
     assert 0.2 < dropped / (used + dropped) < 0.4  # the configured 30 % (both ends count a link)
     clear = LinksSetting(loss_p=0.0)
     swarm.publish(clear)

@@ -10,7 +10,7 @@ from agent.maths.algorithm1 import control_step
 from agent.maths.links import links_up
 from agent.maths.shapes import paper_v
 from agent.neighbours import NeighbourTable
-from agent.settings import SettingsApplier
+from agent.settings import LEADER_WEIGHT, SettingsApplier
 
 N = 11
 NOW = 1_000.0
@@ -29,6 +29,11 @@ def random_swarm(seed=3):
     x = paper_v() * 1.5 + rng.normal(0, 3, (N, 2))
     v = rng.normal(0, 1, (N, 2))
     return x, v
+
+
+def at_rest(cfg, v_i):
+    """With no route the leader is at rest: a pull on this UAV's velocity only."""
+    return -cfg.gains.k2 * LEADER_WEIGHT * np.asarray(v_i)
 
 
 def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=(), grounded=()):
@@ -53,7 +58,7 @@ def test_local_step_equals_row_of_full_swarm_step(own_id):
     step = ControlStep(own_id)
     out = step.step(cfg, NOW, [*x[own_id - 1], -10.0], [*v[own_id - 1], 0.0],
                     table_for(own_id, x, v, stamp_s=NOW))
-    assert np.allclose(out.u, full.u[own_id - 1])
+    assert np.allclose(out.u, full.u[own_id - 1] + at_rest(cfg, v[own_id - 1]))
     assert not out.avoid
     assert set(out.neighbours) == set(np.flatnonzero(cfg.w[own_id - 1]) + 1)
     assert out.alt_m == pytest.approx(410.0) and out.vel_ned_mps[2] == 0.0
@@ -72,7 +77,7 @@ def test_neighbour_states_are_dead_reckoned_over_their_age():
                         cfg.sigma_s, np.random.default_rng(0))
     out = ControlStep(4, speedup=speedup).step(cfg, NOW, [*x[3], -10.0], [*v[3], 0.0],
                                                table_for(4, x, v, stamp_s=NOW - age_s))
-    assert np.allclose(out.u, full.u[3])
+    assert np.allclose(out.u, full.u[3] + at_rest(cfg, v[3]))
 
 
 def test_stale_neighbour_counts_as_broken_link():
@@ -84,7 +89,7 @@ def test_stale_neighbour_counts_as_broken_link():
     out = step.step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table)
     assert out.neighbours == ()
     assert step.counters.link(2).stale == 1 and step.counters.link(3).stale == 1
-    assert np.allclose(out.u, 0.0)
+    assert np.allclose(out.u, at_rest(cfg, v[0]))  # no neighbour: only the leader at rest
 
 
 def test_a_grounded_neighbour_is_left_out_of_the_consensus():
@@ -96,6 +101,28 @@ def test_a_grounded_neighbour_is_left_out_of_the_consensus():
     out = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v, grounded=(2,)))
     assert out.neighbours == (3,)
     assert not np.allclose(out.u, flying.u)
+
+
+def test_a_disarmed_uav_on_the_ground_is_not_sensed():
+    # Right under a 2-D V it would look like a UAV in the way (inside c0) and push its neighbours.
+    cfg = swarm_config(1)
+    x, v = random_swarm()
+    v[:] = 0.0
+    x[4] = x[0] + [0.5, 0.0]  # UAV 5, no link to UAV 1, under it on the ground
+    crowded = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v))
+    assert crowded.avoid
+    grounded = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0],
+                                   table_for(1, x, v, grounded=(5,)))
+    assert not grounded.avoid
+
+
+def test_without_a_route_the_swarm_does_not_drift():
+    # (12) alone keeps a common velocity for ever; the leader at rest brakes it.
+    cfg = swarm_config(1)
+    x = cfg.offsets_m + [20.0, -5.0]
+    v = np.tile([1.0, 0.5], (N, 1))  # formed, all drifting together
+    out = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v, stamp_s=NOW))
+    assert np.dot(out.u, v[0]) < 0 and np.allclose(out.u, at_rest(cfg, v[0]))
 
 
 def test_link_loss_follows_the_shared_link_model_at_both_ends():
