@@ -95,10 +95,11 @@ def test_declared_publishers_keep_delivering_to_a_recorder_of_the_whole_swarm(bu
     gs, agent = buses["groundstation"], buses["uav-2"]
     recorder = Witness(gs)
     published = [state(2, seq=n) for n in range(5)] + [stats(2, steps=n) for n in range(5)]
-    recorder.repeat_until(lambda: agent.publish(published[0]), lambda got: len(got) > 0)
-    for obj in published[1:]:
-        agent.publish(obj)
-    assert recorder.wait_for(lambda got: all(recorder.saw(obj, SWARM) for obj in published))
+    # One at a time, each re-sent until seen: states and stats are sent best-effort (congestion
+    # DROP), so on a loaded machine a burst may lose one; a publisher that stopped delivering
+    # after its first put would never get the next one through.
+    for obj in published:
+        recorder.repeat_until(lambda: agent.publish(obj), lambda got: recorder.saw(obj, SWARM))
     gs.publish(setting := formation("v", revision=5))
     assert recorder.wait_saw(setting, SWARM)
 
