@@ -33,7 +33,9 @@ Decisions where the paper leaves room (see DESIGN.md):
 - a_i3: the unit vector of the sum of unit vectors away from every UAV that is, or within
   ``lookahead_s`` at the current velocities will be, closer than c0 (each direction the sum of
   the one away from the closest approach, which steps aside, and the one away from where the
-  other UAV is now, which brakes). Read literally ("d < c0" now), the push comes too late at sample times:
+  other UAV is now, which brakes), each weighted by the inverse of the time to its closest
+  approach (at most 1 / URGENT_S), so the most imminent threat leads, as in time-to-collision
+  models of pedestrian crowds (Karamouzas et al., PRL 2014). Read literally ("d < c0" now), the push comes too late at sample times:
   two UAVs closing at 5 m/s cross a 1.5 m safety zone within one 0.5 s control period.
   ``lookahead_s = 0`` is the literal reading. A pair closing faster than a fixed look-ahead can
   stop gets the look-ahead it needs to (:func:`threat_horizon`); only UAVs within the sensing
@@ -69,6 +71,8 @@ from agent.maths.formation import as_adjacency
 from agent.maths.vectors import cap_length, unit
 
 TWO_PI = 2.0 * math.pi
+#: a_i3 weighs each threat by 1 / (time to its closest approach), at most 1 / URGENT_S
+URGENT_S = 0.5
 _GROUP_SPAN = 5.0 * TWO_PI  # room for three copies of [0, 2pi) plus an interval width
 
 
@@ -84,7 +88,9 @@ class AvoidanceParams:
     a UAV's radius (the size of the shadow it casts); lookahead_s: how far ahead the internal
     safe distance is checked at the current velocities; max_sensed: at most this many of the
     nearest UAVs within the sensing radius count (farther ones cast small shadows, mostly
-    behind nearer ones, and in 3-D the exact projection costs the square of the count).
+    behind nearer ones, and in 3-D the exact projection costs the square of the count);
+    escape_speed_mps: the speed at which a UAV opens its distance from an obstacle within c
+    that a_i1 builds up and then holds (it pushes no further once the UAV moves away that fast).
     """
 
     c_m: float = 12.0
@@ -98,6 +104,7 @@ class AvoidanceParams:
     body_radius_m: float = 0.5
     lookahead_s: float = 2.0
     max_sensed: int = 24
+    escape_speed_mps: float = 3.0
 
     def __post_init__(self) -> None:
         if isinstance(self.max_sensed, bool) or not isinstance(self.max_sensed, int) or self.max_sensed < 1:
@@ -106,7 +113,7 @@ class AvoidanceParams:
         for name, value in values.items():
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ParameterError(f"avoidance {name} must be a finite number, got {value!r}")
-        for name in ("c_m", "c0_m", "accel_mps2", "sense_radius_m", "body_radius_m"):
+        for name in ("c_m", "c0_m", "accel_mps2", "sense_radius_m", "body_radius_m", "escape_speed_mps"):
             if values[name] <= 0:
                 raise ParameterError(f"avoidance {name} must be positive, got {values[name]!r}")
         for name in ("hysteresis_m", "lookahead_s"):
@@ -140,16 +147,12 @@ def obstacle_distance(x, obstacle_pos, obstacle_radius_m) -> np.ndarray:
     return dist.min(axis=1)
 
 
-def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float,
-                     v=None) -> np.ndarray:
-    """The unit vector a_i1 (N, dim): the sum over obstacles within c of the away-and-sideways
-    direction described in the module docstring, normalised; zero for UAVs with none within c.
-    With the UAVs' velocities ``v`` the obstacle's motion is taken relative to each UAV."""
+def _escape_terms(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float, v):
+    """Per UAV and obstacle (N, M, ...): the unit away-and-sideways direction, the obstacle's
+    velocity relative to the UAV, and whether the obstacle's surface is within c."""
     x = np.asarray(x, dtype=float)
     dim = x.shape[1]
     pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
-    if len(pos) == 0:
-        return np.zeros_like(x)
     vel = np.asarray(obstacle_vel, dtype=float).reshape(-1, dim)
     radius = np.broadcast_to(np.asarray(obstacle_radius_m, dtype=float), (len(pos),))
     rel = x[:, None, :] - pos[None, :, :]  # (N, M, dim) obstacle -> UAV
@@ -162,10 +165,41 @@ def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: floa
     lateral = rel - along * heading
     lat_norm = np.linalg.norm(lateral, axis=2, keepdims=True)
     lateral = np.where(lat_norm > 1e-6, lateral / np.maximum(lat_norm, 1e-300), side)
-    ahead = along > 0
-    direction = np.where(ahead, lateral, away)
+    direction = unit(np.where(along > 0, lateral, away))
     within = (dist - radius[None, :]) < c_m
-    return unit(np.sum(np.where(within[..., None], unit(direction), 0.0), axis=1))
+    return direction, np.broadcast_to(rel_vel, rel.shape), within
+
+
+def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float,
+                     v=None) -> np.ndarray:
+    """The unit vector a_i1 (N, dim): the sum over obstacles within c of the away-and-sideways
+    direction described in the module docstring, normalised; zero for UAVs with none within c.
+    With the UAVs' velocities ``v`` the obstacle's motion is taken relative to each UAV."""
+    x = np.asarray(x, dtype=float)
+    if np.size(obstacle_pos) == 0:
+        return np.zeros_like(x)
+    direction, _, within = _escape_terms(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m, v)
+    return unit(np.sum(np.where(within[..., None], direction, 0.0), axis=1))
+
+
+def escape_input(x, v, obstacle_pos, obstacle_vel, obstacle_radius_m, params: "AvoidanceParams",
+                 sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """a_i1 as an acceleration in units of ``accel_mps2`` (N, dim), length at most 1, and the
+    unit escape direction of :func:`escape_direction` (N, dim) it lies along. The push: along
+    each direction of :func:`escape_direction`, what brings the UAV's opening speed from that
+    obstacle up to ``escape_speed_mps`` within one control period, and nothing once it opens
+    faster. A unit push for as long as an obstacle is within c (the literal a_i1) accelerates
+    a fleeing UAV all the way to the speed limit, and a_i2 keeps that speed: in the demo, UAVs
+    avoiding a 2 m/s intruder scattered at 8 m/s and came within 1 m of each other."""
+    x = np.asarray(x, dtype=float)
+    if np.size(obstacle_pos) == 0:
+        return np.zeros_like(x), np.zeros_like(x)
+    direction, rel_vel, within = _escape_terms(x, obstacle_pos, obstacle_vel, obstacle_radius_m,
+                                               params.c_m, v)
+    opening = -np.sum(rel_vel * direction, axis=2)
+    deficit = np.where(within, np.maximum(params.escape_speed_mps - opening, 0.0), 0.0)
+    push = np.sum(direction * deficit[..., None], axis=1) / (sigma * params.accel_mps2)
+    return cap_length(push, 1.0), unit(np.sum(np.where(within[..., None], direction, 0.0), axis=1))
 
 
 def _circular_union(group: np.ndarray, lo: np.ndarray, width: np.ndarray, n_groups: int):
@@ -222,13 +256,13 @@ def _sensed_pairs(x: np.ndarray, rows: np.ndarray, params: AvoidanceParams):
 
 def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s):
     """Relative position (P, dim) at the closest approach within [0, horizon_s] (a number or one
-    per pair) of pairs moving at constant relative velocity, and its length."""
+    per pair) of pairs moving at constant relative velocity, its length, and its time (P,)."""
     speed2 = np.sum(rel_vel * rel_vel, axis=1)
     t = np.divide(-np.sum(rel_pos * rel_vel, axis=1), speed2, out=np.zeros(len(speed2)),
                   where=speed2 > 1e-12)
     t = np.clip(t, 0.0, horizon_s)
     closest = rel_pos + rel_vel * t[:, None]
-    return closest, np.linalg.norm(closest, axis=1)
+    return closest, np.linalg.norm(closest, axis=1), t
 
 
 def threat_horizon(rel_pos: np.ndarray, rel_vel: np.ndarray, params: AvoidanceParams) -> np.ndarray:
@@ -260,7 +294,7 @@ def crowded(x, v, params: AvoidanceParams) -> np.ndarray:
     # would switch a UAV to (17) with nothing in it to act on)
     i, j, _ = _sensed_pairs(x, np.arange(n), params)
     rel_pos, rel_vel = x[i] - x[j], v[i] - v[j]
-    _, dist = closest_approach(rel_pos, rel_vel, threat_horizon(rel_pos, rel_vel, params))
+    _, dist, _ = closest_approach(rel_pos, rel_vel, threat_horizon(rel_pos, rel_vel, params))
     out[i[dist < params.c0_m]] = True
     return out
 
@@ -385,8 +419,8 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     rel_pos, rel_vel = x[focal] - x[other], v[focal] - v[other]
-    rel_closest, dist_closest = closest_approach(rel_pos, rel_vel,
-                                                 threat_horizon(rel_pos, rel_vel, params))
+    rel_closest, dist_closest, t_closest = closest_approach(rel_pos, rel_vel,
+                                                            threat_horizon(rel_pos, rel_vel, params))
     close = dist_closest < params.c0_m
     # Each threat: step aside (away from the closest approach) and brake (away from where the
     # other is now). Sideways alone leaves the closing speed, and the formation input's
@@ -399,8 +433,12 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     now = unit(rel_pos[close])
     away = np.where(dist_closest[close, None] > 0.01 * params.c0_m, unit(rel_closest[close]),
                     _side_vector(now)) + now
+    # The sooner the closest approach, the more a threat counts: in a jam (a UAV between a
+    # slow one ahead and one behind) equal weights cancel braking against being pushed on,
+    # and the demo's forming had queues of UAVs closing on each other at 2.5 m/s.
+    urgency = 1.0 / np.maximum(t_closest[close], URGENT_S)
     push = np.zeros_like(x)
-    np.add.at(push, focal[close], unit(away))
+    np.add.at(push, focal[close], unit(away) * urgency[:, None])
     return unit(push)
 
 
@@ -432,7 +470,8 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     if len(rows) == 0:
         return u
 
-    a1 = escape_direction(x[rows], obstacle_pos, obstacle_vel, obstacle_radius_m, params.c_m, v[rows])
+    a1, escape = escape_input(x[rows], v[rows], obstacle_pos, obstacle_vel, obstacle_radius_m,
+                              params, sigma)
 
     w_rows = w[rows]
     n_nbrs = np.asarray((w_rows != 0).sum(axis=1)).reshape(-1)
@@ -455,7 +494,8 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
 
     a3 = repulsion_direction(x, v, params, focal, other)[rows]
 
-    a2 = _without_component_against(_without_component_against(a2, a1), a3)
+    # aligning never turns a UAV back towards an obstacle, even one it already leaves fast enough
+    a2 = _without_component_against(_without_component_against(a2, escape), a3)
     s = a3 + _without_component_against(a1, a3) + a2
     scale = params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0)
     u[rows] = s * scale
