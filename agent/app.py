@@ -101,9 +101,6 @@ class Agent:
     def _on_state(self, state: UavState, _recv_s: float) -> None:
         self.table.offer(state.id, state)
 
-    def _on_leave(self, uav_id: int) -> None:
-        self.table.forget(uav_id)
-
     def _on_setting(self, setting: Setting, _recv_s: float | None = None) -> None:
         if not self.settings.offer(setting):
             return
@@ -138,7 +135,6 @@ class Agent:
             bus.on_settings(self._on_setting)
             bus.on_states(self._on_state)
             bus.on_intruders(self._on_intruder, self._on_intruder_clear)
-            bus.watch_presence(on_leave=self._on_leave)
             bus.declare_presence(self.uav_id)
             current = await loop.run_in_executor(
                 None, lambda: bus.fetch_settings(own_id=self.uav_id))
@@ -326,6 +322,7 @@ class Agent:
         flying = (self.mode in FLYING_MODES and self.vehicle.velocity_control
                   and cfg.can_fly_formation)
         neighbours: tuple[int, ...] = ()
+        cmd_vel = None
         if flying:
             out = self.control.step(cfg, now_s, pos, vel, self.table, self._obstacles(cfg, pos),
                                     hold_alt_m=self._hold_alt_m)
@@ -334,9 +331,11 @@ class Agent:
             self.latency_s.add(time.perf_counter() - t0)
             self.mode = "avoid" if out.avoid else "formation"
             neighbours = out.neighbours
+            cmd_vel = tuple(float(c) for c in out.vel_ned_mps)
         elif self.mode in FLYING_MODES and not self.vehicle.velocity_control:
             self.mode = "hold"  # the vehicle left velocity control (a mode change from outside)
-        self._publish_state(state, cfg, now_s, healthy=True, neighbours=neighbours, pos=pos)
+        self._publish_state(state, cfg, now_s, healthy=True, neighbours=neighbours, pos=pos,
+                            cmd_vel=cmd_vel)
 
     def _obstacles(self, cfg, pos) -> list[Obstacle]:
         out = list(self._intruders.values())
@@ -344,14 +343,15 @@ class Agent:
             out.append(adsb_obstacle(track, cfg.origin, float(pos[2])))
         return out
 
-    def _publish_state(self, state, cfg, now_s, *, healthy, neighbours, pos=None) -> None:
+    def _publish_state(self, state, cfg, now_s, *, healthy, neighbours, pos=None, cmd_vel=None) -> None:
         if pos is None:
             pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
         vel = state.vel_ned_mps if all(math.isfinite(v) for v in state.vel_ned_mps) else (0.0, 0.0, 0.0)
         msg = UavState(id=self.uav_id, seq=self._seq, stamp_s=now_s, pos_ned_m=pos, vel_ned_mps=vel,
                        mode=self.mode, armed=state.armed, flight_mode=state.mode[:32],
                        autopilot=_autopilot_name(state.autopilot), healthy=healthy,
-                       neighbours=neighbours, revisions=self.settings.revisions())
+                       neighbours=neighbours, revisions=self.settings.revisions(),
+                       cmd_vel_ned_mps=cmd_vel)
         self._seq += 1
         self.bus.publish(msg)
 

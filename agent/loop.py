@@ -9,14 +9,16 @@ obstacles, the time) into a velocity setpoint, following docs/architecture.md:
    outcome is counted per link.
 2. rows for the maths (neighbours' positions moved on along their velocity by the age of
    their state, so a period-old state does not hide metres of motion): this UAV at row 0, the neighbours after with their W weights (a star
-   around row 0), plus every other fresh UAV within the sensing radius with weight 0 (the
+   around row 0), plus every other armed UAV within the sensing radius with weight 0 (the
    avoidance controller's projection and repulsion terms sense UAVs, they do not talk to
-   them). Row 0 of :func:`agent.maths.algorithm1.control_step` on these arrays is this UAV's
+   them): fresh ones, and silent ones at rest where they last were. Row 0 of :func:`agent.maths.algorithm1.control_step` on these arrays is this UAV's
    row of the full-swarm step.
 3. obstacles: intruder tracks (extrapolated from their stamp) and ADS-B traffic within the
    sensing range.
 4. Algorithm 1 (formation (12) or avoidance (17), with hysteresis), plus the virtual route
-   leader's pull in formation mode (with no route, a leader at rest: velocity only); v_cmd = v + sigma u clamped to the vehicle's limits.
+   leader's pull in formation mode (with no route, a leader at rest: velocity only); v_cmd =
+   v + sigma u (within CATCH_UP_MPS of the leader's velocity in formation mode) clamped to the
+   vehicle's limits.
 
 No clock, no I/O: the app passes ``now_s`` (``time.time()``) and does the sending, so the
 step is tested with an injected clock.
@@ -47,6 +49,12 @@ from agent.stats import AgentCounters, Rolling
 #: station that injects a track once lets the agents extrapolate it along its velocity).
 INTRUDER_EXPIRE_S = 60.0
 
+
+#: Fastest a UAV flies relative to the route leader in formation mode (m/s); avoiding (an
+#: obstacle, or a neighbour too close) it may go faster. (12) far from the shape
+#: saturates the acceleration for seconds: UAVs crossing the swarm to their slots at 5 m/s and
+#: more met the ones there faster than a control period's latency and their lag let them stop.
+CATCH_UP_MPS = 3.0
 
 #: How far the commanded velocity reference may run ahead of the measured one (m/s).
 VREF_MAX_LAG_MPS = 1.5
@@ -156,8 +164,14 @@ class ControlStep:
         fresh = {f.uav_id: f for f in table.fresh(now_s, self.stale_after_periods * period, delay_wall_s)
                  if 1 <= f.uav_id <= n}
         # Dead reckoning over the bus latency: a neighbour's state is up to a period old, and
-        # at avoidance speeds that is metres. An added link delay stays a delay.
-        pos_now = {j: (np.asarray(fr.state.pos_ned_m)[:dim] + np.asarray(fr.state.vel_ned_mps)[:dim]
+        # at avoidance speeds that is metres. An added link delay stays a delay. A neighbour
+        # that says where it is heading (its velocity setpoint) is taken to be flying that
+        # velocity by now, half way there on average since its state: one braking hard in
+        # front is seen braking a period and a vehicle lag sooner.
+        vel_now = {j: np.asarray(fr.state.vel_ned_mps if fr.state.cmd_vel_ned_mps is None
+                                 else fr.state.cmd_vel_ned_mps)[:dim] for j, fr in fresh.items()}
+        pos_now = {j: (np.asarray(fr.state.pos_ned_m)[:dim]
+                       + 0.5 * (np.asarray(fr.state.vel_ned_mps)[:dim] + vel_now[j])
                        * max(0.0, fr.age_s - delay_wall_s) * self.speedup) for j, fr in fresh.items()}
         w_row = cfg.w[row]
         linked = [j for j in np.flatnonzero(w_row) + 1]
@@ -187,13 +201,21 @@ class ControlStep:
                     c.dropped += 1
 
         sense_r = cfg.avoidance.sense_radius_m
+        # A UAV gone silent while flying (its agent died, froze or lost the bus) is still
+        # there: its autopilot brakes and holds when setpoints stop. It is sensed where it
+        # last said it was, at rest, until it speaks again.
+        for fr in table.silent(now_s, self.stale_after_periods * period):
+            if 1 <= fr.uav_id <= n and fr.uav_id not in fresh:
+                fresh[fr.uav_id] = fr
+                pos_now[fr.uav_id] = np.asarray(fr.state.pos_ned_m)[:dim]
+                vel_now[fr.uav_id] = np.zeros(dim)
         # A disarmed UAV stands on the ground: in a 2-D formation it would look like one in
         # the way, right under the V, and push its neighbours about.
         sensed = [j for j in fresh if j not in up_ids and fresh[j].state.armed
                   and np.linalg.norm(pos_now[j] - x0) <= sense_r]
         ids = [self.own_id, *up_ids, *sorted(sensed)]
         x = np.vstack([x0] + [pos_now[j] for j in ids[1:]])
-        v = np.vstack([v0] + [np.asarray(fresh[j].state.vel_ned_mps)[:dim] for j in ids[1:]])
+        v = np.vstack([v0] + [vel_now[j] for j in ids[1:]])
         f = cfg.offsets_m[np.array(ids) - 1]
         w = np.zeros((len(ids), len(ids)))
         for k, j in enumerate(up_ids, start=1):
@@ -205,14 +227,16 @@ class ControlStep:
                            cfg.gains, cfg.avoidance, None, cfg.sigma_s, self.rng)
         self.avoiding = bool(res.avoid[0])
         u = res.u[0].copy()
+        # Without a route the leader is at rest wherever this UAV's slot is: a pull on the
+        # velocity only. (12) alone keeps the swarm's mean velocity, and any push that is not
+        # shared by all (an avoidance, a UAV that left) sets the whole V drifting off.
+        leader = self.leader(cfg, now_s) or (x0 - cfg.offsets_m[row], np.zeros(dim))
         if not self.avoiding:
-            # Without a route the leader is at rest wherever this UAV's slot is: a pull on the
-            # velocity only. (12) alone keeps the swarm's mean velocity, and any push that is
-            # not shared by all (an avoidance, a UAV that left) sets the whole V drifting off.
-            leader = self.leader(cfg, now_s) or (x0 - cfg.offsets_m[row], np.zeros(dim))
             u += leader_input(cfg, x0, v0, *leader)
-        v_cmd = clamp_velocity(v0[None], (v0 + cfg.sigma_s * u)[None], cfg.sigma_s, cfg.limits,
-                               x0[None])[0]
+            v_next = leader[1] + _cap(v0 + cfg.sigma_s * u - leader[1], CATCH_UP_MPS)
+        else:
+            v_next = v0 + cfg.sigma_s * u
+        v_cmd = clamp_velocity(v0[None], v_next[None], cfg.sigma_s, cfg.limits, x0[None])[0]
         self.v_ref = v_cmd
 
         if dim == 3:

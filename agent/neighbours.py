@@ -69,10 +69,6 @@ class NeighbourTable(Generic[S]):
         hist.append(state)
         return True
 
-    def forget(self, uav_id: int) -> None:
-        """Drop everything about ``uav_id`` (its presence token went away)."""
-        self._history.pop(uav_id, None)
-
     def known_ids(self) -> list[int]:
         return sorted(self._history)
 
@@ -99,3 +95,10 @@ class NeighbourTable(Generic[S]):
             if seen_at - chosen.stamp_s <= max_age_s:
                 out.append(Fresh(uav_id, chosen, max(0.0, now_s - chosen.stamp_s)))
         return out
+
+    def silent(self, now_s: float, max_age_s: float) -> list[Fresh[S]]:
+        """The newest state of every UAV heard from before but not within ``max_age_s``
+        (its agent died, froze or was cut off), sorted by id."""
+        return [Fresh(uav_id, hist[-1], now_s - hist[-1].stamp_s)
+                for uav_id, hist in sorted(self._history.items())
+                if hist and now_s - hist[-1].stamp_s > max_age_s]

@@ -251,6 +251,8 @@ class UavState(_Checked):
     autopilot's own mode name (e.g. "GUIDED", "OFFBOARD"). ``neighbours`` are the UAV ids
     whose states went into the last control step; ``revisions`` maps each setting kind the
     agent runs to the revision it applied (so a ground station sees who runs what).
+    ``cmd_vel_ned_mps`` is the velocity setpoint the agent just sent its vehicle (None when
+    it flies none): where the UAV is heading, a vehicle lag ahead of ``vel_ned_mps``.
     """
 
     TYPE: ClassVar[str] = "state"
@@ -266,6 +268,7 @@ class UavState(_Checked):
     healthy: bool = True
     neighbours: tuple[int, ...] = spec((), item={"uav_id": True})
     revisions: dict[str, int] = spec(factory=dict, keys=keys.SETTING_KINDS, item={"lo": 0})
+    cmd_vel_ned_mps: tuple[float, ...] | None = spec(None, len=3)
 
     def _check(self) -> None:
         if self.id in self.neighbours:

@@ -202,3 +202,37 @@ def test_route_leader_pulls_the_formation_and_pause_freezes_it():
 def test_gains_and_period():
     cfg = swarm_config(1, GainsSetting(revision=9, k1=0.4, k2=0.39, sigma_s=0.25))
     assert ControlStep(1, speedup=2.5).period_s(cfg) == pytest.approx(0.1)
+
+
+def test_a_uav_gone_silent_is_kept_clear_of_where_it_was():
+    # Its agent died: its autopilot holds where it was, and the others must still see it there.
+    cfg = swarm_config(1)
+    x, v = random_swarm()
+    v[:] = 0.0
+    x[4] = x[0] + [1.0, 0.0]  # UAV 5, no link to UAV 1
+    table = table_for(1, x, v, stamp_s=NOW)
+    for j in range(1, N + 1):  # everyone else speaks again a moment later, UAV 5 does not
+        if j not in (1, 5):
+            table.offer(j, UavState(id=j, seq=2, stamp_s=NOW + 10.0, pos_ned_m=[*x[j - 1], -10.0],
+                                    vel_ned_mps=[0.0, 0.0, 0.0], armed=True, mode="formation"))
+    out = ControlStep(1).step(cfg, NOW + 10.0, [*x[0], -10.0], [0.0, 0.0, 0.0], table)
+    assert out.avoid and out.u[0] < 0.0  # pushed away from UAV 5, to its north
+
+
+def test_a_neighbours_velocity_setpoint_is_its_velocity_by_now():
+    # It said where it is heading: half way there on average since its state, there by now.
+    cfg = swarm_config(4)
+    x, v = random_swarm()
+    cmd = v * 0.25  # every neighbour braking
+    age_s = 0.2
+    seen_x = x + 0.5 * (v + cmd) * age_s
+    seen_x[3], cmd[3] = x[3], v[3]
+    full = control_step(seen_x, cmd, cfg.offsets_m, cfg.w, None, None, cfg.gains, cfg.avoidance, None,
+                        cfg.sigma_s, np.random.default_rng(0))
+    table = NeighbourTable(4)
+    for j in range(1, N + 1):
+        table.offer(j, UavState(id=j, seq=1, stamp_s=NOW - age_s, pos_ned_m=[*x[j - 1], -10.0],
+                                vel_ned_mps=[*v[j - 1], 0.0], cmd_vel_ned_mps=[*cmd[j - 1], 0.0],
+                                armed=True, mode="formation"))
+    out = ControlStep(4).step(cfg, NOW, [*x[3], -10.0], [*v[3], 0.0], table)
+    assert np.allclose(out.u, full.u[3] + at_rest(cfg, v[3]))

@@ -52,8 +52,12 @@ def test_added_delay_serves_the_state_sent_delay_ago():
     assert t.fresh(now_s=1.95, max_age_s=0.25, delay_s=5.0) == []
 
 
-def test_forget_removes_a_departed_uav():
+def test_a_uav_gone_silent_is_served_by_silent_until_it_speaks_again():
     t = NeighbourTable(own_id=1)
     t.offer(4, St(0, 1.0))
-    t.forget(4)
-    assert t.fresh(1.0, 1.0) == []
+    t.offer(5, St(0, 1.9))
+    assert [f.uav_id for f in t.fresh(2.0, 0.5)] == [5]
+    (gone,) = t.silent(2.0, 0.5)
+    assert gone.uav_id == 4 and gone.state.seq == 0 and abs(gone.age_s - 1.0) < 1e-9
+    t.offer(4, St(0, 2.0))  # restarted: seq 0 again, newer stamp
+    assert t.silent(2.0, 0.5) == []

@@ -123,12 +123,6 @@ class Collided(AssertionError):
     """Two vehicles came within c0 of each other."""
 
 
-@pytest.mark.xfail(strict=False, raises=Collided, reason=(
-    "(seen in some runs, not all) a UAV whose agent died is forgotten while its vehicle still flies: agent.app.Agent._on_leave "
-    "calls NeighbourTable.forget when the dead agent's liveliness token goes (about 2 ms after a "
-    "SIGKILL), so no other agent senses that vehicle any more (agent.loop.ControlStep.step only "
-    "senses UAVs in the table) and a formation change flies a UAV straight through the place "
-    "where it hovers (measured: 1.4-2.0 m apart, c0 = 2.5 m)"))
 def test_a_uav_whose_agent_died_is_still_kept_clear_of(swarm):
     victim, mover = 5, 3  # the new formation puts UAV 3 where UAV 5 hovers without its agent
     alive = [i for i in IDS if i != victim]
@@ -176,11 +170,15 @@ def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
         seq0 = back[victim].seq
         swarm.wait_for(lambda st, _: st[victim].seq > seq0 + GROUNDED_SIM_S / SIGMA_S, wall_s(GROUNDED_SIM_S) + 30,
                        f"{GROUNDED_SIM_S} simulated s of UAV {victim} on the ground")
-        moved = float(np.linalg.norm(swarm.positions(others).mean(axis=0) - centre0))
-        print(f"vehicle {victim} rebooted: the others' centre moved {moved:.1f} m while it stood on the ground "
+        # Toward it, that is: the V re-balancing without one of its UAVs moves it a little too.
+        shift = (swarm.positions(others).mean(axis=0) - centre0)[:2]
+        to_ground = np.asarray(swarm.latest[victim].pos_ned_m[:2]) - centre0[:2]
+        toward = float(np.dot(shift, to_ground) / np.linalg.norm(to_ground))
+        print(f"vehicle {victim} rebooted: the others' centre moved {np.linalg.norm(shift):.1f} m, "
+              f"{toward:.1f} m of it toward UAV {victim} while it stood on the ground "
               f"(agent {victim} in mode {swarm.latest[victim].mode!r})")
-        if moved >= SLOT_M:
-            raise Dragged(f"the V moved {moved:.1f} m toward a UAV standing on the ground")
+        if toward >= SLOT_M:
+            raise Dragged(f"the V moved {toward:.1f} m toward a UAV standing on the ground")
         # The operator flies it back into the V.
         r = gs(swarm, "takeoff", "--ids", str(victim), "--alt", str(ALT_M))
         assert r.returncode == 0, r.stderr
