@@ -25,6 +25,8 @@ import numpy as np
 
 from agent.bus import payloads as pl
 from agent.bus.session import SwarmBus
+from agent.route import Route, leader_at
+from agent.settings import DEFAULT_SIGMA_S
 from groundstation.scenario import IntruderPlan, Scenario
 from groundstation.status_table import swarm_figures
 
@@ -34,9 +36,6 @@ FORMED_HOLD_S = 2.0
 # At altitude: within this of the takeoff altitude; landed: below this altitude and disarmed.
 ALT_TOLERANCE_M = 1.0
 LANDED_ALT_M = 0.5
-# Separations are measured between states at most this far apart (wall seconds), the older
-# one moved on to the newer one's stamp; older states (a dead agent's) are left out.
-SNAPSHOT_WALL_S = 1.0
 # The watcher re-evaluates the phase (and moves intruders) at least this often, wall seconds.
 TICK_WALL_S = 0.05
 # Settings must be acknowledged (UavState.revisions) within this many wall seconds, and are
@@ -89,6 +88,12 @@ class FlightWatch:
     offsets: np.ndarray
     collision_distance_m: float
     clock: SimClock
+    # Separations are measured between states at most one control period apart (every agent
+    # publishes once a period), the older one moved on to the newer one's stamp along its
+    # velocity; older states (a dead agent's) are left out. Over a wider window that
+    # extrapolation is metres off whenever UAVs brake or turn (a wall second at speedup 2
+    # reported 0.5 m for a pair whose vehicles never came within 1.7 m).
+    period_s: float = DEFAULT_SIGMA_S
     states: dict[int, pl.UavState] = field(default_factory=dict)
     stats: dict[int, pl.UavStats] = field(default_factory=dict)
     min_separation_m: float = math.inf
@@ -98,6 +103,7 @@ class FlightWatch:
     avoided_by: set[int] = field(default_factory=set)
     last_avoid_s: float | None = None
     route_t0_s: float | None = None  # simulated time the route (and intruder clock) began
+    route: Route | None = None  # the route flown, on the same clock (aims the intruders)
     intruders: tuple[IntruderPlan, ...] = ()
     airborne: bool = False  # collisions count from takeoff on (homes are spaced anyway)
     present: set[int] = field(default_factory=set)  # UAV ids whose agents are on the bus
@@ -142,7 +148,7 @@ class FlightWatch:
         me = np.asarray(s.pos_ned_m)
         for other in self.states.values():
             dt_wall = s.stamp_s - other.stamp_s
-            if other.id == s.id or abs(dt_wall) > SNAPSHOT_WALL_S:
+            if other.id == s.id or abs(dt_wall) * self.clock.speedup > self.period_s:
                 continue
             # both positions at this state's stamp: states of a swarm arrive a period apart
             there = (np.asarray(other.pos_ned_m)
@@ -185,10 +191,23 @@ class FlightWatch:
         states = self.snapshot()
         centre = np.mean([st.pos_ned_m for st in states.values()], axis=0)
         vel = np.mean([st.vel_ned_mps for st in states.values()], axis=0)
-        placed = [p.placed(centre, vel) for p in due]
+        placed = [p.placed(centre, self._aim_velocity(p, now_s, vel)) for p in due]
         with self._cond:
             self.placed.update({p.name: p for p in placed})
         return placed
+
+    def _aim_velocity(self, plan: IntruderPlan, now_s: float, measured) -> np.ndarray:
+        """The formation's mean velocity until an aimed track is to cross it: the route
+        leader's over that time (a swarm still catching up with the leader would be aimed
+        at by its velocity of the moment, and missed, or hit from inside), else the
+        formation's of the moment."""
+        if self.route is None or plan.cross_after_s is None:
+            return np.asarray(measured, dtype=float)
+        here = leader_at(self.route, now_s)[0]
+        there = leader_at(self.route, now_s + plan.cross_after_s)[0]
+        vel = np.zeros(3)
+        vel[:len(here)] = (there - here) / plan.cross_after_s
+        return vel
 
     def live_intruders(self, now_s: float) -> list[tuple[IntruderPlan, np.ndarray]]:
         if self.route_t0_s is None:
@@ -259,7 +278,9 @@ class ScenarioRun:
         formation = next(s for s in self.settings if isinstance(s, pl.FormationSetting))
         self.watch = FlightWatch(n=n, offsets=np.array(formation.offsets_ned_m),
                                  collision_distance_m=scenario.collision_distance_m,
-                                 clock=self.clock, intruders=scenario.intruders)
+                                 clock=self.clock, intruders=scenario.intruders,
+                                 period_s=next((s.sigma_s for s in self.settings
+                                                if isinstance(s, pl.GainsSetting)), DEFAULT_SIGMA_S))
         self.phases: list[PhaseResult] = []
         self._published_intruders: set[str] = set()
 
@@ -377,6 +398,8 @@ class ScenarioRun:
         if ok:
             route = self._send(sc.route)
             watch.route_t0_s = self.clock.now_s()
+            watch.route = Route(np.array(route.waypoints_ned_m, dtype=float), route.speed_mps,
+                                start_s=watch.route_t0_s)
             route_len = float(np.sum(np.linalg.norm(np.diff(
                 np.array(route.waypoints_ned_m), axis=0), axis=1)))
             fly_s = route_len / route.speed_mps
