@@ -44,11 +44,14 @@ Decisions where the paper leaves room (see DESIGN.md):
 - Priorities: a_i3 first (the UAVs closest to a collision are each other's), then a_i1, then
   a_i2: a lower term loses any component against a higher one (the escape never pushes a UAV
   into a neighbour, aligning never undoes an escape). Measured over 64 seeded runs of the
-  intruder scenario (seeds 0-63, 400 steps), with the braking a_i3 and the closing-speed
-  look-ahead: no run had a UAV pair closer than 1 m (before them one or two did), one run
-  (seed 43) had a UAV touch the intruder, and three (5, 17, 60) had not re-formed by step 400;
-  which ones moves with rounding (the runs are chaotic). A plain sum had 3 close-pair runs in
-  32. The controller is a heuristic, not a proof of safety.
+  intruder scenario (seeds 0-63, 400 steps; ``bench/bench_intruder_seeds.py``), with the
+  braking, urgency-weighted a_i3, the closing-speed look-ahead and the escape speed of a_i1:
+  no run had a UAV touch the intruder, two (47, 59) had a UAV pair closer than 1 m (0.87 and
+  0.63 m), and two (8, 31) had not re-formed by step 400; which ones moves with rounding (the
+  runs are chaotic). Before the escape speed and the urgency weights: no close pair, one
+  touch, three not re-formed; a plain sum had 3 close-pair runs in 32. In the agents' flight
+  (latency, vehicle lag) the escape speed is what kept fleeing UAVs from scattering at the
+  speed limit. The controller is a heuristic, not a proof of safety.
 - The sum s of the three terms (each of length at most 1) is a direction, not an acceleration
   a vehicle can fly: u = accel_mps2 * s / max(|s|, 1), so |u| never exceeds the acceleration
   limit.
