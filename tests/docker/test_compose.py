@@ -15,8 +15,6 @@ from pathlib import Path
 
 import pytest
 
-KNOWN_COLLISIONS = pytest.mark.xfail(strict=False, raises=AssertionError, reason='known failure, issue 6 open: during the intruder pass and the re-form, UAVs in avoid mode at up to the 8 m/s speed limit come within 1 m of each other in some runs (0-5 collisions seen with c069236); the avoidance controller (17) keeps speed while it turns, and nothing damps it')
-
 pytestmark = [pytest.mark.docker, pytest.mark.e2e, pytest.mark.timeout(1500)]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -61,7 +59,6 @@ def image():
     return IMAGE
 
 
-@KNOWN_COLLISIONS
 def test_compose_flies_the_demo(image):
     project = f"swarmtest{uuid.uuid4().hex[:8]}"
     env = {"SWARM_SPEEDUP": SPEEDUP, "COMPOSE_PROJECT_NAME": project}

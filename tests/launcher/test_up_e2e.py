@@ -16,11 +16,9 @@ import pytest
 
 from tests.launcher.proctools import pid_gone, tcp_port_free, udp_port_free, wait_until
 
-KNOWN_COLLISIONS = pytest.mark.xfail(strict=False, raises=AssertionError, reason='known failure, issue 6 open: during the intruder pass and the re-form, UAVs in avoid mode at up to the 8 m/s speed limit come within 1 m of each other in some runs (0-5 collisions seen with c069236); the avoidance controller (17) keeps speed while it turns, and nothing damps it')
-
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
-SPEEDUP = "3"
+SPEEDUP = "2"  # as the compose test: at 3 a loaded 2-core machine stales the neighbours' states by a second of flight
 UP = (sys.executable, "-m", "groundstation.cli", "up")
 
 
@@ -108,7 +106,6 @@ def fly(tmp_path, *extra, during=None) -> tuple[dict, Up]:
         up.close()
 
 
-@KNOWN_COLLISIONS
 def test_demo_meets_its_claims(kept_on_failure):
     summary, up = fly(kept_on_failure)
     assert summary["vehicles"] == 11 and Path(summary["run_dir"]) == up.run_dir.resolve()
@@ -163,7 +160,6 @@ def test_sigterm_stops_everything(tmp_path):
         up.close()
 
 
-@KNOWN_COLLISIONS
 def test_link_loss_and_a_killed_agent(kept_on_failure):
     killed = {}
 
