@@ -71,7 +71,12 @@ def check_bounded(rss: dict[str, tuple[int, int, int]], what: str) -> None:
     "retained Python object: a 54-message flood cost as much as a 20 000-message one, one "
     "message nothing, and the router (which decodes nothing) grows like the agent; so inside "
     "eclipse-zenoh 1.10.2's transport/routing buffers (agent.bus.session.SwarmBus holds no "
-    "per-message state). The agent keeps flying and counting bad payloads meanwhile"))
+    "per-message state). Narrowed down with a plain router and a plain subscriber: it is the "
+    "flooder's new session per flood, with large messages in it (60 KB or 256 KB, every 64th "
+    "message): +16 MiB in the router and in the subscriber per such session (34 -> 82 -> 98 "
+    "-> 114 -> 131 MiB); the same four floods from one session: 34 -> 81 -> 81 -> 81 -> 81 "
+    "MiB; new sessions of small messages only: flat. The agent keeps flying and counting bad "
+    "payloads meanwhile"))
 def test_a_bus_flood_on_state_keys(swarm):
     target = 2
     bad0 = swarm.stats[target].bad_payloads
