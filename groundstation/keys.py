@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Protocol
 
 from agent.bus import keys as bus_keys
+from agent.bus.zconfig import base_config
 from groundstation.errors import GroundStationError
 
 GROUNDSTATION_USER = "groundstation"
@@ -260,14 +261,12 @@ def router_config(spec: SwarmSecretsSpec, layout: SecretsLayout) -> dict:
            "listen_certificate": str(layout.router_cert)}
     if spec.mtls:
         tls |= {"enable_mtls": True, "root_ca_certificate": str(layout.ca_cert)}
-    return {
-        "mode": "router",
-        "listen": {"endpoints": [spec.listen.zenoh_tls()]},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tls": tls},
-                      "auth": {"usrpwd": {"dictionary_file": str(layout.users_file)}}},
-        "access_control": access_control(spec),
-    }
+    conf = base_config("router")
+    conf["listen"] = {"endpoints": [spec.listen.zenoh_tls()]}
+    conf["transport"] |= {"link": {"tls": tls},
+                          "auth": {"usrpwd": {"dictionary_file": str(layout.users_file)}}}
+    conf["access_control"] = access_control(spec)
+    return conf
 
 
 def client_config(spec: SwarmSecretsSpec, layout: SecretsLayout, user: str, password: str) -> dict:
@@ -275,13 +274,11 @@ def client_config(spec: SwarmSecretsSpec, layout: SecretsLayout, user: str, pass
     if spec.mtls:
         tls |= {"enable_mtls": True, "connect_private_key": str(layout.client_key(user)),
                 "connect_certificate": str(layout.client_cert(user))}
-    return {
-        "mode": "client",
-        "connect": {"endpoints": [spec.dial.zenoh_tls()]},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tls": tls},
-                      "auth": {"usrpwd": {"user": user, "password": password}}},
-    }
+    conf = base_config("client")
+    conf["connect"] = {"endpoints": [spec.dial.zenoh_tls()]}
+    conf["transport"] |= {"link": {"tls": tls},
+                          "auth": {"usrpwd": {"user": user, "password": password}}}
+    return conf
 
 
 # --- certificates ------------------------------------------------------------------------------

@@ -4,7 +4,8 @@
 else is a path to a full Zenoh JSON5 config FILE, used as written (a secure config from
 ``groundstation keys init``, a peer mesh, ...). Multicast scouting is off unless the file
 itself sets ``scouting.multicast.enabled``: on this kind of machine scouting would otherwise
-go out on the real network interface.
+go out on the real network interface. Shared memory is off unless the file names
+``shared_memory`` (see :func:`base_config`).
 """
 
 from __future__ import annotations
@@ -54,8 +55,14 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
-def _base(mode: str) -> dict:
-    return {"mode": mode, "scouting": {"multicast": {"enabled": False}}}
+def base_config(mode: str) -> dict:
+    """What every config of this stack starts from: no multicast scouting (see above), and no
+    shared memory. Zenoh 1.10 lazily maps a 16 MiB shared-memory pool per session that sends a
+    message over 3 KB, and the router and every subscriber keep it mapped after that session
+    is gone: each new session of a bus flood with large payloads left 16 MiB in all of them
+    (measured, tests/faults/test_resource_bounds.py). Our payloads are small; TCP is enough."""
+    return {"mode": mode, "scouting": {"multicast": {"enabled": False}},
+            "transport": {"shared_memory": {"enabled": False}}}
 
 
 def _from_dict(conf: dict) -> zenoh.Config:
@@ -69,7 +76,7 @@ def client_config(spec: str) -> zenoh.Config:
                                f"{DEFAULT_ENDPOINT} or a Zenoh JSON5 config file")
     spec = spec.strip()
     if is_endpoint(spec):
-        conf = _base("client")
+        conf = base_config("client")
         conf["connect"] = {"endpoints": [check_endpoint(spec)]}
         return _from_dict(conf)
     if not os.path.isfile(spec):
@@ -91,6 +98,10 @@ def config_file(path: str) -> zenoh.Config:
     # in what the file left out.
     if json.loads(conf.get_json("scouting/multicast/enabled")) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    # shared memory reads back as true whether set or not: off unless the file names it
+    with open(path, encoding="utf-8", errors="replace") as f:
+        if "shared_memory" not in f.read():
+            conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
 
 
@@ -99,7 +110,7 @@ def router_config(listen_endpoints: Sequence[str] = (DEFAULT_ENDPOINT,)) -> zeno
     endpoints = [check_endpoint(e) for e in listen_endpoints]
     if not endpoints:
         raise ZenohConfigError("a router needs at least one --listen endpoint")
-    conf = _base("router")
+    conf = base_config("router")
     conf["listen"] = {"endpoints": endpoints}
     return _from_dict(conf)
 
@@ -126,7 +137,7 @@ def peer_config(listen_endpoints: Sequence[str], connect_endpoints: Sequence[str
     listen = [check_endpoint(e) for e in listen_endpoints]
     if not listen:
         raise ZenohConfigError("a peer needs an explicit listen endpoint")
-    conf = _base("peer")
+    conf = base_config("peer")
     conf["listen"] = {"endpoints": listen}
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect_endpoints]}
     return _from_dict(conf)

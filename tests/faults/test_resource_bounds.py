@@ -63,20 +63,6 @@ def check_bounded(rss: dict[str, tuple[int, int, int]], what: str) -> None:
             raise MemoryGrew(f"{name} grew {(after - middle) / 1024:.1f} MiB in the second flood")
 
 
-@pytest.mark.xfail(strict=True, raises=MemoryGrew, reason=(
-    "Zenoh-side memory growth: every flood of this kind adds about 19 MiB to the RSS of the "
-    "router (groundstation router) and of every agent, and it is never given back: measured "
-    "agent 107 -> 164 -> 187 -> 207 -> 225 -> 242 -> 259 MiB and router 36 -> 83 -> 103 -> 122 -> "
-    "142 -> 161 -> 181 MiB over successive floods, the same with MALLOC_ARENA_MAX=2. Not per "
-    "retained Python object: a 54-message flood cost as much as a 20 000-message one, one "
-    "message nothing, and the router (which decodes nothing) grows like the agent; so inside "
-    "eclipse-zenoh 1.10.2's transport/routing buffers (agent.bus.session.SwarmBus holds no "
-    "per-message state). Narrowed down with a plain router and a plain subscriber: it is the "
-    "flooder's new session per flood, with large messages in it (60 KB or 256 KB, every 64th "
-    "message): +16 MiB in the router and in the subscriber per such session (34 -> 82 -> 98 "
-    "-> 114 -> 131 MiB); the same four floods from one session: 34 -> 81 -> 81 -> 81 -> 81 "
-    "MiB; new sessions of small messages only: flat. The agent keeps flying and counting bad "
-    "payloads meanwhile"))
 def test_a_bus_flood_on_state_keys(swarm):
     target = 2
     bad0 = swarm.stats[target].bad_payloads
