@@ -414,10 +414,12 @@ class GainsSetting(_Setting):
 class AvoidanceSetting(_Setting):
     """Collision avoidance (17) and Algorithm 1's switching parameters.
 
-    The fields up to ``body_radius_m`` are those of ``agent.maths.avoidance.AvoidanceParams``
+    The fields but ``sensing_range_m`` are those of ``agent.maths.avoidance.AvoidanceParams``
     (``AvoidanceParams(**setting.body(exclude=("sensing_range_m",)))``); the maths checks
     them (phi's summing to 1, ...) when the setting is applied. ``sensing_range_m`` gates
     intruder tracks: farther ones are not sensed (None: every track counts).
+    ``escape_speed_mps`` may be left out (AvoidanceParams' default: settings made before it
+    existed still apply).
     """
 
     KIND: ClassVar[str] = "avoidance"
@@ -431,6 +433,7 @@ class AvoidanceSetting(_Setting):
     sense_radius_m: float = spec(gt=0.0)
     body_radius_m: float = spec(gt=0.0)
     sensing_range_m: float | None = spec(None, gt=0.0)
+    escape_speed_mps: float = spec(3.0, gt=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

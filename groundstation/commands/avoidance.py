@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "set the avoidance parameters (c, c0, a, phi's, hysteresis, sensing range)"
+HELP = "set the avoidance parameters (c, c0, a, phi's, hysteresis, sensing range, escape speed)"
 
 # option -> AvoidanceSetting field
 _FIELDS = {
     "c": "c_m", "c0": "c0_m", "accel": "accel_mps2", "hysteresis": "hysteresis_m",
     "sense_radius": "sense_radius_m", "body_radius": "body_radius_m", "sensing_range": "sensing_range_m",
+    "escape_speed": "escape_speed_mps",
 }
 
 
@@ -26,6 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--sense-radius", type=float, metavar="M", help="how far a UAV sees its neighbours")
     s.add_argument("--body-radius", type=float, metavar="M", help="a UAV's radius (its shadow)")
     s.add_argument("--sensing-range", type=float, metavar="M", help="how far intruders are sensed")
+    s.add_argument("--escape-speed", type=float, metavar="MPS",
+                   help="the speed a UAV opens its distance from an obstacle at (a_i1)")
     add_swarm_options(s)
 
 

@@ -99,3 +99,14 @@ def test_an_unsound_pending_setting_does_not_block_sound_ones():
     assert not a.offer(FlightSetting(revision=2, action="land", ids=[42]))
     assert a.offer(GainsSetting(revision=3, k1=0.3, k2=0.35, sigma_s=0.5))
     assert a.config.gains.k1 == 0.3 and a.config.flight is None and a.rejected == 1
+
+
+def test_the_escape_speed_may_be_left_out_or_set():
+    from agent.maths.avoidance import AvoidanceParams
+
+    body = dict(c_m=8.0, c0_m=1.5, accel_mps2=3.0, phi_a=0.6, phi_p=0.3, phi_n=0.1, hysteresis_m=2.0,
+                sense_radius_m=20.0, body_radius_m=0.5)
+    for rev, extra, expected in ((1, {}, AvoidanceParams().escape_speed_mps), (2, {"escape_speed_mps": 1.5}, 1.5)):
+        a = SettingsApplier(1)
+        assert a.offer(AvoidanceSetting(revision=rev, **body, **extra)), a.last_rejection
+        assert a.config.avoidance.escape_speed_mps == expected
