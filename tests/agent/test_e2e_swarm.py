@@ -16,9 +16,10 @@ and then every UAV's position must stay within LOCKSTEP_TOLERANCE_M of the simul
 every control step (and within LOCKSTEP_MEAN_TOLERANCE_M on average), both taken about the
 formation centre. The centre itself stays put in
 the model (no UAV saturates); the swarm's centre may creep with the common velocity left over
-from earlier manoeuvres (consensus (12) keeps any common velocity) and the odd step of the
-noisy (17) when two UAVs are predicted to come close, so it is only bounded (5 m in 30 s). What
-remains in the tolerance is the phase between agents and GPS noise.
+from earlier manoeuvres (consensus (12) keeps any common velocity; the agents' leader at rest,
+a pull of k2 x 0.2 on each UAV's velocity, only damps it over some 40 s here) and the odd step of
+the noisy (17) when two UAVs are predicted to come close, so it is only bounded (5 m in 30 s).
+What remains in the tolerance is that damping, the phase between agents and GPS noise.
 """
 
 from __future__ import annotations
