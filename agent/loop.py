@@ -179,6 +179,7 @@ class ControlStep:
         # holding UAV would drag the whole swarm to it. They are still sensed below.
         candidates = [j for j in linked if j in fresh and fresh[j].state.armed
                       and fresh[j].state.mode in FLYING_MODES]
+        cut_off = bool(linked) and not any(j in fresh for j in linked)
         for j in linked:
             if j not in fresh:
                 self.counters.link(j).stale += 1
@@ -234,6 +235,12 @@ class ControlStep:
         if not self.avoiding:
             u += leader_input(cfg, x0, v0, *leader)
             v_next = leader[1] + _cap(v0 + cfg.sigma_s * u - leader[1], CATCH_UP_MPS)
+            if cut_off and cfg.route is None:
+                # Nothing heard from any neighbour (not a link-model drop: their states are
+                # stale): stop and hold here, as on a lost link, rather than coast on for the
+                # leader at rest's slow pull (13 s at the paper's gains) into where the others
+                # were last seen.
+                v_next = np.zeros(dim)
         else:
             v_next = v0 + cfg.sigma_s * u
         v_cmd = clamp_velocity(v0[None], v_next[None], cfg.sigma_s, cfg.limits, x0[None])[0]

@@ -236,3 +236,15 @@ def test_a_neighbours_velocity_setpoint_is_its_velocity_by_now():
                                 armed=True, mode="formation"))
     out = ControlStep(4).step(cfg, NOW, [*x[3], -10.0], [*v[3], 0.0], table)
     assert np.allclose(out.u, full.u[3] + at_rest(cfg, v[3]))
+
+
+def test_a_uav_that_hears_none_of_its_neighbours_brakes_to_a_hold():
+    # A link cut (every neighbour's state stale), no route: it stops rather than coast on.
+    cfg = swarm_config(1)
+    x, v = random_swarm()
+    v[0] = [1.0, 0.0]
+    table = table_for(1, x, v, stamp_s=NOW - 10.0)
+    out = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table)
+    braked = v[0] - out.vel_ned_mps[:2]
+    assert np.allclose(out.vel_ned_mps[:2], [max(0.0, 1.0 - cfg.limits.max_accel_mps2 * cfg.sigma_s), 0.0])
+    assert braked[0] > 0
