@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from agent.bus.payloads import (FlightSetting, FormationSetting, GainsSetting, IntruderTrack,
                                 LinksSetting, TopologySetting)
@@ -172,12 +173,15 @@ def test_bad_payloads_and_invalid_settings_are_rejected_while_flying_on(swarm):
     rejected0 = {i: swarm.stats[i].rejected_settings for i in IDS}
     bad0 = {i: swarm.stats[i].bad_payloads for i in IDS}
     session, name = swarm.bus.session, swarm.name
-    session.put(f"swarm/{name}/uav/5/state", b"\x00garbage")
+    # sent once each and counted by every agent: not dropped under congestion (a put's default)
+    block = zenoh.CongestionControl.BLOCK
+    session.put(f"swarm/{name}/uav/5/state", b"\x00garbage", congestion_control=block)
     session.put(f"swarm/{name}/uav/5/state", json.dumps(  # sender and key disagree
         {"v": 1, "type": "state", "sender": "7", "id": 7, "seq": 1, "stamp_s": time.time(),
-         "pos_ned_m": [0, 0, 0], "vel_ned_mps": [0, 0, 0]}).encode())
+         "pos_ned_m": [0, 0, 0], "vel_ned_mps": [0, 0, 0]}).encode(), congestion_control=block)
     session.put(f"swarm/{name}/cmd/formation",  # NaN is not JSON; the reader refuses it
-                b'{"v":1,"type":"formation","sender":"gs","revision":1,"offsets_ned_m":[[NaN,0]]}')
+                b'{"v":1,"type":"formation","sender":"gs","revision":1,"offsets_ned_m":[[NaN,0]]}',
+                congestion_control=block)
     invalid = [
         TopologySetting(n=N, edges=[(1, 2), (3, 4)], name="broken"),  # disconnected
         GainsSetting(k1=0.9, k2=0.99, sigma_s=2.0),  # unstable on the complete graph
