@@ -182,6 +182,11 @@ def escape_direction(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: floa
     if np.size(obstacle_pos) == 0:
         return np.zeros_like(x)
     direction, _, within = _escape_terms(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m, v)
+    return _escape_sum(direction, within)
+
+
+def _escape_sum(direction: np.ndarray, within: np.ndarray) -> np.ndarray:
+    """The unit sum over the obstacles within c of each UAV's escape directions (N, dim)."""
     return unit(np.sum(np.where(within[..., None], direction, 0.0), axis=1))
 
 
@@ -202,7 +207,7 @@ def escape_input(x, v, obstacle_pos, obstacle_vel, obstacle_radius_m, params: "A
     opening = -np.sum(rel_vel * direction, axis=2)
     deficit = np.where(within, np.maximum(params.escape_speed_mps - opening, 0.0), 0.0)
     push = np.sum(direction * deficit[..., None], axis=1) / (sigma * params.accel_mps2)
-    return cap_length(push, 1.0), unit(np.sum(np.where(within[..., None], direction, 0.0), axis=1))
+    return cap_length(push, 1.0), _escape_sum(direction, within)
 
 
 def _circular_union(group: np.ndarray, lo: np.ndarray, width: np.ndarray, n_groups: int):
