@@ -41,7 +41,7 @@ from agent.bus.payloads import (
 from agent.bus.session import SwarmBus
 from agent.bus.settings import SettingsStore
 from agent.errors import AgentError
-from agent.loop import ControlStep, Obstacle, adsb_obstacle
+from agent.loop import FLYING_MODES, ControlStep, Obstacle, adsb_obstacle
 from agent.maths.geodesy import global_to_ned
 from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
 from agent.settings import SettingsApplier
@@ -54,9 +54,8 @@ RECONNECT_WAIT_S = 1.0  # wall seconds between vehicle connection attempts
 CONNECT_TIMEOUT_S = 5.0
 HOLD_ON_EXIT_TIMEOUT_S = 3.0
 BRAKE_S = 0.2  # vehicle seconds of zero-velocity setpoints before a hold
-FLIGHT_COMMAND_TIMEOUT_S = 60.0
-POSITION_STALE_MIN_S = 1.0  # vehicle seconds: never call a position stale sooner  # wall seconds; a takeoff at real time fits easily
-FLYING_MODES = ("formation", "avoid")
+FLIGHT_COMMAND_TIMEOUT_S = 60.0  # wall seconds; a takeoff at real time fits easily
+POSITION_STALE_MIN_S = 1.0  # vehicle seconds: never call a position stale sooner
 #: Setpoints re-sent this often (vehicle time) between control steps: the 10 Hz both
 #: autopilots are happy with, and no more (an agent's CPU goes mostly into MAVLink).
 SETPOINT_RATE_HZ = 10.0
@@ -370,6 +369,7 @@ class Agent:
             neighbour_age_p50_s=self.control.neighbour_age_s.median(),
             neighbour_age_p99_s=self.control.neighbour_age_s.p99(),
             bad_payloads=self.bus.counters.bad_payloads,
+            bus_shed=self.bus.counters.superseded + self.bus.counters.overflowed,
             applied_settings=self.settings.applied, rejected_settings=self.settings.rejected,
             last_rejection=self.settings.last_rejection[:256],
             setpoints_sent=c.setpoints_sent, vehicle_link_up=link_up,

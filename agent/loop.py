@@ -176,8 +176,10 @@ class ControlStep:
         w_row = cfg.w[row]
         linked = [j for j in np.flatnonzero(w_row) + 1]
         # Consensus (12) only with UAVs that fly the formation: a grounded, rebooted or
-        # holding UAV would drag the whole swarm to it. They are still sensed below.
-        candidates = [j for j in linked if j in fresh and fresh[j].state.armed
+        # holding UAV would drag the whole swarm to it, and so would one whose agent has lost
+        # its vehicle (unhealthy: the position it reports may be the last one before the link
+        # went, or the first of a rebooted vehicle on the ground). They are still sensed below.
+        candidates = [j for j in linked if j in fresh and fresh[j].state.armed and fresh[j].state.healthy
                       and fresh[j].state.mode in FLYING_MODES]
         cut_off = bool(linked) and not any(j in fresh for j in linked)
         for j in linked:

@@ -304,6 +304,7 @@ class UavStats(_Checked):
     neighbour_age_p50_s: float | None = spec(None, lo=0.0)
     neighbour_age_p99_s: float | None = spec(None, lo=0.0)
     bad_payloads: int = spec(0, lo=0)
+    bus_shed: int = spec(0, lo=0)  # samples the agent's loop never took: replaced by newer ones, or overflowed
     applied_settings: int = spec(0, lo=0)
     rejected_settings: int = spec(0, lo=0)
     last_rejection: str = spec("", max_len=MAX_TEXT_LEN)

@@ -9,11 +9,16 @@
         current = bus.fetch_settings()                   # newest of each kind in the swarm
         bus.publish(UavState(...))
 
-Callbacks run on a Zenoh thread, or, when the bus is given an asyncio ``loop``, on that loop
-(handed over with ``call_soon_threadsafe``). They receive the validated payload object and the
-receive time (``time.time()`` when the sample arrived). Payloads that fail validation are
-counted in ``bus.counters`` and dropped; a callback that raises is logged and counted, never
-fatal.
+Callbacks run on a Zenoh thread, or, when the bus is given an asyncio ``loop``, on that loop.
+They receive the validated payload object and the receive time (``time.time()`` when the sample
+arrived). Payloads that fail validation are counted in ``bus.counters`` and dropped; a callback
+that raises is logged and counted, never fatal.
+
+The hand-over to a loop is bounded: a loop that falls behind the bus (a flood, a loaded
+machine) would otherwise queue every sample in between. States, stats and intruder tracks are
+periodic and only the newest of a key matters, so a sample still waiting when a newer one
+arrives on its key is replaced (counted as ``superseded``); settings and presence events are
+kept in order. At most MAX_PENDING samples wait; more are dropped and counted (``overflowed``).
 
 The session is closed by ``close()`` / leaving the ``with`` block, at interpreter exit, and,
 inside a ``with`` block in the main thread, on SIGTERM (turned into ``SystemExit(143)`` so that
@@ -60,6 +65,9 @@ log = logging.getLogger(__name__)
 FETCH_TIMEOUT_S = 2.0
 #: The error reply of a member that holds no settings yet.
 NO_SETTINGS = b"no settings held"
+#: Samples that may wait for the asyncio loop: every state, stats and intruder key of a full
+#: swarm (254 UAVs) several times over.
+MAX_PENDING = 4096
 
 _SETTING_CLASSES = tuple(SETTING_TYPES.values())
 # Strong references: a bus dropped without close() must still be closed at exit.
@@ -89,6 +97,8 @@ class BusCounters:
     received: int = 0
     bad_payloads: int = 0
     callback_errors: int = 0
+    superseded: int = 0  # replaced by a newer sample on its key before the loop took it
+    overflowed: int = 0  # dropped: MAX_PENDING samples were already waiting
     last_bad: str = ""
 
 
@@ -108,6 +118,10 @@ class SwarmBus:
         self._session: zenoh.Session | None = None
         self._lock = threading.Lock()
         self.counters = BusCounters()
+        # Samples waiting for the loop, in arrival order: (callback, args) by key; a sample
+        # that must not be replaced gets a key of its own.
+        self._pending: dict[object, tuple[Callable[..., None], tuple[Any, ...]]] = {}
+        self._drain_scheduled = False
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._entities: list[Any] = []  # subscribers, queryables, tokens: kept referenced
         self._watchers: list[PresenceWatcher] = []
@@ -197,14 +211,35 @@ class SwarmBus:
 
     # --- subscriptions -----------------------------------------------------------------
 
-    def _deliver(self, callback: Callable[..., None], *args: Any) -> None:
+    def _deliver(self, callback: Callable[..., None], *args: Any, slot: object = None) -> None:
+        """Call ``callback(*args)`` (on the loop if there is one). A sample still waiting in
+        the same ``slot`` (a subscription's key) is replaced by this one."""
         if self._loop is None:
             self._call(callback, *args)
             return
+        with self._lock:
+            if slot is None:
+                slot = object()
+            if slot in self._pending:
+                self.counters.superseded += 1
+            elif len(self._pending) >= MAX_PENDING:
+                self.counters.overflowed += 1
+                return
+            self._pending[slot] = (callback, args)
+            if self._drain_scheduled:
+                return
+            self._drain_scheduled = True
         try:
-            self._loop.call_soon_threadsafe(self._call, callback, *args)
+            self._loop.call_soon_threadsafe(self._drain)
         except RuntimeError:  # the loop closed while the bus still runs: nobody to tell
             pass
+
+    def _drain(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, {}
+            self._drain_scheduled = False
+        for callback, args in pending.values():
+            self._call(callback, *args)
 
     def _call(self, callback: Callable[..., None], *args: Any) -> None:
         try:
@@ -226,13 +261,18 @@ class SwarmBus:
         kind: type | tuple[type, ...],
         callback: Callable[[Any, float], None],
         on_delete: Callable[[str, float], None] | None = None,
+        *,
+        newest_only: bool = True,
     ) -> None:
+        subscription = object()  # a put and a delete of one key share a slot: the newest wins
+
         def on_sample(sample: zenoh.Sample) -> None:
             recv_s = time.time()
             key = str(sample.key_expr)
+            slot = (subscription, key) if newest_only else None
             if sample.kind == zenoh.SampleKind.DELETE:
                 if on_delete is not None:
-                    self._deliver(on_delete, key, recv_s)
+                    self._deliver(on_delete, key, recv_s, slot=slot)
                 return
             try:
                 obj = decode(key, sample.payload)
@@ -244,7 +284,7 @@ class SwarmBus:
                 return
             with self._lock:
                 self.counters.received += 1
-            self._deliver(callback, obj, recv_s)
+            self._deliver(callback, obj, recv_s, slot=slot)
 
         self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
 
@@ -257,7 +297,8 @@ class SwarmBus:
 
     def on_settings(self, callback: Callable[[Setting, float], None]) -> None:
         """Every setting put on ``swarm/<s>/cmd/<kind>`` from now on (any kind)."""
-        self._subscribe(keys.all_cmds(self.swarm), _SETTING_CLASSES, callback)
+        # Each one, in order: two settings of a kind may come from two senders, newest revision wins.
+        self._subscribe(keys.all_cmds(self.swarm), _SETTING_CLASSES, callback, newest_only=False)
 
     def on_intruders(
         self,

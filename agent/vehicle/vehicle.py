@@ -380,6 +380,10 @@ class Vehicle:
         if boot_ms + 1000 < self._boot_ms and self._locked.done():
             log.warning("vehicle %d: boot time went back (%d -> %d ms): it rebooted",
                         self.sysid, self._boot_ms, boot_ms)
+            # A flight controller boots disarmed. Its position can come before its first
+            # HEARTBEAT: until then the last one's "armed" would put a flying UAV where the
+            # rebooted one stands on the ground.
+            self._armed = False
             self._start_recovery()
         self._boot_ms = boot_ms
         pos = position_from_global_position_int(msg)

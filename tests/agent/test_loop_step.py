@@ -36,8 +36,9 @@ def at_rest(cfg, v_i):
     return -cfg.gains.k2 * LEADER_WEIGHT * np.asarray(v_i)
 
 
-def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=(), grounded=()):
-    """Every other UAV flying formation, except ``grounded`` ones (disarmed, idle)."""
+def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=(), grounded=(), blind=()):
+    """Every other UAV flying formation, except ``grounded`` ones (disarmed, idle); the
+    agents of ``blind`` ones have lost their vehicle (unhealthy)."""
     t = NeighbourTable(own_id)
     for j in range(1, N + 1):
         if j in skip:
@@ -45,7 +46,7 @@ def table_for(own_id, x, v, stamp_s=NOW - 0.05, skip=(), grounded=()):
         flying = j not in grounded
         t.offer(j, UavState(id=j, seq=1, stamp_s=stamp_s, pos_ned_m=[*x[j - 1], -10.0],
                             vel_ned_mps=[*v[j - 1], 0.0], armed=flying,
-                            mode="formation" if flying else "idle"))
+                            mode="formation" if flying else "idle", healthy=j not in blind))
     return t
 
 
@@ -101,6 +102,16 @@ def test_a_grounded_neighbour_is_left_out_of_the_consensus():
     out = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v, grounded=(2,)))
     assert out.neighbours == (3,)
     assert not np.allclose(out.u, flying.u)
+
+
+def test_a_neighbour_whose_agent_lost_its_vehicle_is_left_out_of_the_consensus():
+    # Its position is the last one before the link went, or a rebooted vehicle's on the ground.
+    cfg = swarm_config(1)
+    x, v = random_swarm()
+    out = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v, blind=(2,)))
+    assert out.neighbours == (3,)
+    without = ControlStep(1).step(cfg, NOW, [*x[0], -10.0], [*v[0], 0.0], table_for(1, x, v, skip=(2,)))
+    assert np.allclose(out.u, without.u)
 
 
 def test_a_disarmed_uav_on_the_ground_is_not_sensed():

@@ -66,6 +66,7 @@ def stats(draw):
         neighbour_age_p50_s=draw(percentile),
         neighbour_age_p99_s=draw(percentile),
         bad_payloads=draw(count),
+        bus_shed=draw(count),
         rejected_settings=draw(count),
         last_rejection=draw(st.text(max_size=100)),
         vehicle_link_up=draw(st.booleans()),

@@ -4,6 +4,7 @@ bad payloads counted and dropped, asyncio handover, failing callbacks contained.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import queue
 import threading
 import time
@@ -13,6 +14,7 @@ import zenoh
 
 from agent.bus import keys
 from agent.bus import payloads as p
+from agent.bus import session
 from agent.bus.session import BusError, SwarmBus
 
 S = "unit"
@@ -201,3 +203,75 @@ def test_a_process_that_forgets_to_close_still_exits(router):
     )
     out = subprocess.run([sys.executable, "-c", code, router], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout == "leaving\n", out.stderr
+
+
+def test_a_loop_that_falls_behind_gets_the_newest_sample_of_each_key_and_every_setting(router, monkeypatch):
+    """While the loop is busy, samples wait bounded: a newer state, stats or intruder sample
+    replaces the waiting one of its key (counted), settings all wait, in order, up to
+    MAX_PENDING samples (more are dropped, counted)."""
+    async def main():
+        loop = asyncio.get_running_loop()
+        states, settings, intruders = [], [], []
+        with SwarmBus(router, S) as sender, SwarmBus(router, S, loop=loop) as bus:
+            bus.on_states(lambda obj, r: states.append((obj.id, obj.seq)))
+            bus.on_settings(lambda obj, r: settings.append(obj.k2))
+            bus.on_intruders(lambda obj, r: intruders.append(("track", obj.pos_ned_m[0])),
+                             lambda name, r: intruders.append(("clear", name)))
+            track = p.IntruderTrack(name="hawk", pos_ned_m=[50, 0, -10], vel_ned_mps=[-5, 0, 0],
+                                    radius_m=1.0, stamp_s=time.time())
+            seq = 0
+            deadline = loop.time() + TIMEOUT_S
+            while not (states and settings and intruders):  # fresh subscriptions take a moment
+                sender.publish(_state(3, seq))
+                sender.publish(p.GainsSetting(k1=0.4, k2=0.1, sigma_s=0.1))
+                sender.publish(track)
+                seq += 1
+                await asyncio.sleep(0.05)
+                assert loop.time() < deadline
+
+            def counted(send) -> None:
+                """Send (again, if need be) until the bus has taken it off Zenoh."""
+                before = bus.counters.received
+                deadline = time.monotonic() + TIMEOUT_S
+                while time.monotonic() < deadline:
+                    send()
+                    resend = time.monotonic() + 1.0
+                    while time.monotonic() < resend:
+                        if bus.counters.received > before:
+                            return
+                        time.sleep(0.001)  # the loop is meant to be blocked here
+                raise AssertionError("the sample never reached the bus")
+
+            # A last setting (reliable, and after the rest on the one link): once it is here, no
+            # warm-up sample is still on its way.
+            sender.publish(p.GainsSetting(k1=0.4, k2=0.2, sigma_s=0.1))
+            while settings[-1] != 0.2:
+                await asyncio.sleep(0.01)
+                assert loop.time() < deadline
+            states.clear(), settings.clear(), intruders.clear()
+            # All of this while the loop is blocked (this is the loop's thread).
+            for k in range(1, 51):
+                for uav_id in (3, 4):
+                    counted(lambda: sender.publish(_state(uav_id, 10_000 + k)))
+            for k in range(5):
+                counted(lambda: sender.publish(p.GainsSetting(k1=0.4, k2=0.5 + k / 10, sigma_s=0.1)))
+            counted(lambda: sender.publish(track))
+            sender.clear_intruder("hawk")  # a delete is not counted as received: the next put shows it came
+            counted(lambda: sender.publish(dataclasses.replace(track, pos_ned_m=(40.0, 0.0, -10.0))))
+            assert not states and not settings and not intruders
+            await asyncio.sleep(0)  # the hand-over was queued before this task's next step
+            assert sorted(states) == [(3, 10_050), (4, 10_050)]
+            assert settings == [0.5, 0.6, 0.7, 0.8, 0.9]
+            assert intruders == [("track", 40.0)]
+            assert bus.counters.superseded >= 2 * 49 + 2
+            assert bus.counters.overflowed == 0
+
+            settings.clear()
+            monkeypatch.setattr(session, "MAX_PENDING", 3)
+            for k in range(5):  # blocked again
+                counted(lambda: sender.publish(p.GainsSetting(k1=0.4, k2=1.0 + k / 10, sigma_s=0.1)))
+            await asyncio.sleep(0)
+            assert settings == [1.0, 1.1, 1.2]
+            assert bus.counters.overflowed == 2
+
+    asyncio.run(main())

@@ -65,7 +65,7 @@ def check_bounded(rss: dict[str, tuple[int, int, int]], what: str) -> None:
 
 def test_a_bus_flood_on_state_keys(swarm):
     target = 2
-    bad0 = swarm.stats[target].bad_payloads
+    bad0, shed0 = swarm.stats[target].bad_payloads, swarm.stats[target].bus_shed
     t0 = time.time()
 
     def flood(seed: int) -> None:
@@ -80,7 +80,8 @@ def test_a_bus_flood_on_state_keys(swarm):
     stats = swarm.wait_for(lambda _, s: s[target].stamp_s > time.time() - FRESH_S and s, 10, "fresh stats")
     bad = stats[target].bad_payloads - bad0
     gap = max_state_gap_s(swarm, target, t0)
-    print(f"bus flood: agent {target} counted {bad} bad payloads; longest gap between its states {gap:.2f} s")
+    print(f"bus flood: agent {target} counted {bad} bad payloads, shed {stats[target].bus_shed - shed0} samples "
+          f"its loop had no time for; longest gap between its states {gap:.2f} s")
     assert bad > BUS_FLOOD_COUNT // 4  # of the 2 x 10 000 bad ones, most arrived (DROP may shed some)
     assert gap < MAX_STATE_GAP_S
     check_bounded(rss, "bus flood")

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import asyncio
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
 from agent.vehicle import Vehicle
 from tests.vehicle.mavpeer import Frames, UdpPeer
 
@@ -26,6 +28,9 @@ class OldArduCopter(UdpPeer):
         self.streaming = False
         self.silent = False
         self.client = None
+        self.armed = False
+        self.heartbeats = True
+        self.boot_ms = 0
         self.seen: dict[str, int] = {}
         self._task = None
 
@@ -50,21 +55,24 @@ class OldArduCopter(UdpPeer):
             self.transport.sendto(self.frames.pack(msg), self.client)
 
     async def run(self) -> None:
-        boot_ms = 0
         while True:
             await asyncio.sleep(0.05)
-            boot_ms += 50
+            self.boot_ms += 50
             if self.silent:
                 continue
             mav = self.frames.mav
-            self._send(mav.heartbeat_encode(2, 3, 1, self.custom_mode, 4))
+            if self.heartbeats:
+                base_mode = 1 | (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+                self._send(mav.heartbeat_encode(2, 3, base_mode, self.custom_mode, 4))
             if self.streaming:
-                self._send(mav.global_position_int_encode(boot_ms, -353632610, 1491652300, 584000, 0,
+                self._send(mav.global_position_int_encode(self.boot_ms, -353632610, 1491652300, 584000, 0,
                                                           0, 0, 0, 0))
 
-    def reboot(self) -> None:
+    def reboot(self, *, streaming: bool = False) -> None:
         self.custom_mode = 0
-        self.streaming = False  # a rebooted ArduPilot streams nothing until asked again
+        self.armed = False
+        self.boot_ms = 0
+        self.streaming = streaming  # a rebooted ArduPilot before 4.0 streams nothing until asked again
 
 
 def test_stream_and_mode_fallbacks_and_recovery_after_a_silent_reboot():
@@ -90,6 +98,34 @@ def test_stream_and_mode_fallbacks_and_recovery_after_a_silent_reboot():
                                            "link back and LOITER restored")
             assert fc.seen["REQUEST_DATA_STREAM"] > requests_before  # streams asked for again
             assert fc.streaming and state.has_position
+        finally:
+            await vehicle.close()
+            task.cancel()
+            fc.close()
+
+    asyncio.run(run())
+
+
+def test_a_vehicle_that_rebooted_is_disarmed_before_its_first_heartbeat():
+    """Its position stream can come back before its HEARTBEAT; the armed flag of the flight
+    before the reboot must not stay on the UAV now standing on the ground."""
+    async def run():
+        fc = await OldArduCopter.open()
+        fc.armed = True
+        fc.boot_ms = 600_000  # ten minutes into a flight
+        task = asyncio.create_task(fc.run())
+        vehicle = await Vehicle.connect(f"udpout://127.0.0.1:{fc.port}", timeout_s=10)
+        try:
+            await vehicle.wait_for(lambda s: s.has_position and s.armed, 5, "armed, with a position")
+            fc.silent = True
+            await vehicle.wait_for(lambda s: not s.link_alive, 10, "link lost")
+            fc.reboot(streaming=True)
+            fc.heartbeats = False
+            fc.silent = False
+            stamp = vehicle.state.position_stamp_s
+            state = await vehicle.wait_for(lambda s: s.position_stamp_s > stamp, 5, "a position after the reboot")
+            assert not state.link_alive  # no HEARTBEAT yet
+            assert not state.armed
         finally:
             await vehicle.close()
             task.cancel()
