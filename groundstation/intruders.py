@@ -8,8 +8,6 @@ ADSB_VEHICLE, the message an ADS-B receiver on a vehicle reports traffic with.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import zlib
@@ -19,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.maths.geodesy import ned_to_global
+from agent.maths.shapes import csv_rows
 from groundstation.errors import GroundStationError
 
 MAX_TRACK_POINTS = 10_000
@@ -115,13 +114,7 @@ def load_track(path: str | Path) -> tuple[ScriptedTrack, dict]:
             data = data.get("points")
         return scripted_track(data, str(p)), meta
     if p.suffix.lower() == ".csv":
-        rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
-        if rows:
-            try:
-                [float(c) for c in rows[0]]
-            except ValueError:
-                rows = rows[1:]  # a header line
-        return scripted_track([[c.strip() for c in r] for r in rows], str(p)), meta
+        return scripted_track(csv_rows(text), str(p)), meta
     raise TrackError(f"track file {p} must end in .json or .csv")
 
 

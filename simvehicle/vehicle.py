@@ -30,8 +30,7 @@ from simvehicle.flight import FORCE_MAGIC, FlightController
 from simvehicle.mission_protocol import MissionProtocol
 from simvehicle.params import ParamStore, decode_value, encode_value
 from simvehicle.setpoints import decode_global_setpoint, decode_local_setpoint
-from agent.vehicle.link import ClockedMAVLink, signing_timestamp
-from simvehicle.signing import VerifyingParser
+from agent.vehicle.link import ClockedMAVLink, VerifyingMAVLink, signing_timestamp
 from simvehicle.streams import ADSB_DEFAULT_HZ, STREAMABLE, StreamSchedule
 
 M = mavlink2
@@ -200,7 +199,7 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ intake
     def _new_parser(self):
-        parser = VerifyingParser(None, srcSystem=self.sysid, srcComponent=COMPONENT)
+        parser = VerifyingMAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT)
         parser.robust_parsing = True
         if self._parser_signing is not None:
             parser.signing = self._parser_signing  # one replay window for all peers

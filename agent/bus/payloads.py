@@ -509,19 +509,7 @@ Setting = Union[
     RouteSetting,
     FlightSetting,
 ]
-SETTING_TYPES: dict[str, type] = {
-    cls.KIND: cls
-    for cls in (
-        OriginSetting,
-        FormationSetting,
-        TopologySetting,
-        GainsSetting,
-        AvoidanceSetting,
-        LinksSetting,
-        RouteSetting,
-        FlightSetting,
-    )
-}
+SETTING_TYPES: dict[str, type] = {cls.KIND: cls for cls in typing.get_args(Setting)}
 assert tuple(SETTING_TYPES) == keys.SETTING_KINDS
 Payload = Union[UavState, UavStats, IntruderTrack, Setting]
 

@@ -124,6 +124,18 @@ def parse_offsets(data) -> np.ndarray:
     return arr
 
 
+def csv_rows(text: str) -> list[list[str]]:
+    """The rows of a CSV file of numbers, cells stripped, without blank lines or a first line
+    that is not all numbers (a header)."""
+    rows = [[c.strip() for c in r] for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
+    if rows:
+        try:
+            [float(c) for c in rows[0]]
+        except ValueError:
+            rows = rows[1:]
+    return rows
+
+
 def load_shape(path) -> np.ndarray:
     """Offsets from a file: JSON (a list of rows, or {"offsets": rows}) or CSV (one row per UAV,
     2 or 3 numeric columns, an optional header line)."""
@@ -138,14 +150,8 @@ def load_shape(path) -> np.ndarray:
         except json.JSONDecodeError as exc:
             raise ShapeError(f"shape file {p} is not valid JSON: {exc}") from None
     if p.suffix.lower() == ".csv":
-        rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
-        if rows:
-            try:
-                [float(c) for c in rows[0]]
-            except ValueError:
-                rows = rows[1:]  # header
         try:
-            return parse_offsets([[float(c) for c in r] for r in rows])
+            return parse_offsets([[float(c) for c in r] for r in csv_rows(text)])
         except ValueError as exc:
             raise ShapeError(f"shape file {p}: {exc}") from None
     raise ShapeError(f"shape file {p} must end in .json or .csv")

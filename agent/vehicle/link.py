@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 DEFAULT_SOURCE_SYSTEM = 245  # MAVSDK's and QGC's companion/GCS convention; not a vehicle sysid
+SIGNATURE_LEN = 6  # bytes of a MAVLink 2 signature's hash
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
 SIGNING_KEY_BYTES = 32
 
@@ -65,7 +66,7 @@ class MavlinkLink:
         self.url = url if isinstance(url, LinkUrl) else parse_url(url)
         if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
             raise ValueError("source_system must be 1..255 and source_component 0..255")
-        self.mav = _MAVLink(_Writer(self), srcSystem=source_system, srcComponent=source_component)
+        self.mav = VerifyingMAVLink(_Writer(self), srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # bad bytes become BAD_DATA messages, never exceptions
         if signing_key is not None:
             _setup_signing(self.mav, signing_key, signing_link_id)
@@ -191,8 +192,9 @@ class ClockedMAVLink(mavlink2.MAVLink):
         super().send(mavmsg, force_mavlink1=force_mavlink1)
 
 
-class _MAVLink(ClockedMAVLink):
-    """pymavlink's parser, with signatures verified before stream timestamps move.
+class VerifyingMAVLink(ClockedMAVLink):
+    """pymavlink's parser, with signatures verified before stream timestamps move (the
+    agent's links and simvehicle's intake).
 
     pymavlink 2.4's ``check_signature`` records a new timestamp before it checks the hash,
     so one forged frame with a far-future timestamp would lock out every later genuine
@@ -200,10 +202,8 @@ class _MAVLink(ClockedMAVLink):
     """
 
     def check_signature(self, msgbuf, srcSystem, srcComponent) -> bool:
-        h = hashlib.sha256()
-        h.update(self.signing.secret_key)
-        h.update(msgbuf[:-6])
-        if h.digest()[:6] != bytes(msgbuf[-6:]):
+        digest = hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-SIGNATURE_LEN])).digest()
+        if digest[:SIGNATURE_LEN] != bytes(msgbuf[-SIGNATURE_LEN:]):
             return False
         return super().check_signature(msgbuf, srcSystem, srcComponent)
 
