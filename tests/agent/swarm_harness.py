@@ -23,6 +23,7 @@ import numpy as np
 
 from agent.bus.payloads import OriginSetting, UavState, UavStats
 from agent.bus.session import SwarmBus
+from tests import processes
 
 HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's field; simvehicle lines up east of it
 READY_TIMEOUT_S = 120.0  # the machine may be loaded: generous
@@ -144,13 +145,8 @@ class Swarm:
         if self.bus is not None:
             self.bus.close()
         for proc in (self.vehicles, self.router):
-            if proc is not None and proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            if proc is not None:
+                processes.stop(proc)
         for proc in self._procs:
             if proc.stdout is not None:
                 proc.stdout.close()

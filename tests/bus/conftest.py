@@ -14,6 +14,7 @@ import pytest
 import zenoh
 
 from agent.bus import zconfig
+from tests import processes
 
 READY_TIMEOUT_S = 30.0
 
@@ -80,14 +81,7 @@ def start_router_process(endpoint: str) -> subprocess.Popen:
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        return proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise
+    return processes.stop(proc, sig, timeout_s, strict=True)
 
 
 @pytest.fixture

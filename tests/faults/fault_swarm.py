@@ -18,6 +18,7 @@ from pathlib import Path
 
 from agent.maths.geodesy import ned_to_global
 from simvehicle.config import SPACING_EAST_M
+from tests import processes
 from tests.agent.swarm_harness import READY_TIMEOUT_S, Swarm, _bin, _read_ready
 from tests.faults.link_cutter import LinkCutter
 from tests.faults.vehicle_watch import VehicleWatch
@@ -53,14 +54,8 @@ def udp_ports_of(pid: int) -> list[int]:
 
 
 def _stop(proc: subprocess.Popen | None, sig: int = signal.SIGTERM) -> None:
-    if proc is None or proc.poll() is not None:
-        return
-    proc.send_signal(sig)
-    try:
-        proc.wait(timeout=STOP_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    if proc is not None:
+        processes.stop(proc, sig, STOP_TIMEOUT_S)
 
 
 class FaultSwarm(Swarm):

@@ -19,7 +19,7 @@ import pytest
 
 from tests.faults.fault_swarm import rss_kib, udp_ports_of
 from tests.faults.floods import flood_udp
-from tests.faults.flight import FRESH_S, IDS, assert_healthy, wait_formed
+from tests.faults.flight import FRESH_S, assert_healthy, wait_formed
 
 pytestmark = pytest.mark.e2e
 

@@ -12,6 +12,8 @@ import sys
 import threading
 import time
 
+from tests import processes
+
 HOME = (47.3977, 8.5456, 488.0)
 READY_RE = re.compile(r"simvehicle ready sysid=(\d+) url=(\S+) autopilot=(\w+)")
 READY_TIMEOUT_S = 30.0
@@ -68,12 +70,7 @@ class SimVehicles:
         if self.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(self.proc.pid, signal.SIGCONT)
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+            processes.stop(self.proc, timeout_s=10)
 
     def __enter__(self) -> "SimVehicles":
         return self

@@ -5,7 +5,6 @@ route and the UAVs end at its last waypoint, in formation, as the agents report 
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import threading
@@ -16,6 +15,7 @@ import pytest
 from agent.bus.session import SwarmBus
 from agent.maths.metrics import formation_error
 from groundstation.missions import parse_mission, route_ned
+from tests import processes
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
@@ -56,13 +56,7 @@ class LiveSwarm:
         self.zenoh = argv[agents[0]][argv[agents[0]].index("--zenoh") + 1]
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        processes.stop(self.proc, timeout_s=60)
         self.proc.stderr.close()
 
 

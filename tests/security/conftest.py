@@ -12,6 +12,7 @@ import pytest
 
 from agent.bus.session import SwarmBus
 from groundstation.keys import Endpoint, SecretsLayout, SwarmSecretsSpec, init_secrets
+from tests import processes
 
 SWARM = "sec"
 VEHICLES = 3
@@ -43,13 +44,7 @@ class RouterProcess:
         return cls(Path(), _args=("--listen", endpoint))
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        processes.stop(self.proc, timeout_s=15)
         self.proc.stdout.close()
         self.proc.stderr.close()
 

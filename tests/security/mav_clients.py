@@ -12,6 +12,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from tests import processes
+
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
 FORCE_ARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips the pre-arm checks
 
@@ -116,13 +118,7 @@ class SimVehicleProcess:
             raise RuntimeError(f"simvehicle did not start (rc={self.proc.poll()})")
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        processes.stop(self.proc, timeout_s=15)
         for stream in (self.proc.stdout, self.proc.stderr):
             if stream is not None:
                 stream.close()

@@ -23,6 +23,7 @@ import zenoh
 
 from agent.bus.payloads import UavStats, encode, key_for
 from agent.bus.session import SwarmBus
+from tests import processes
 from tests.security.bus_clients import state
 from tests.security.conftest import SWARM, free_port
 
@@ -107,11 +108,6 @@ def test_a_flood_of_one_agents_keys_leaves_another_agents_memory_bounded(layout,
         assert rss[-1] - rss[1] < MAX_GROWTH_KB
         assert agent.poll() is None
     finally:
-        agent.terminate()
-        try:
-            agent.wait(30)
-        except subprocess.TimeoutExpired:
-            agent.kill()
-            agent.wait()
+        processes.stop(agent, timeout_s=30)
         agent.stdout.close()
         log.close()

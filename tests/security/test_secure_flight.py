@@ -24,6 +24,7 @@ from agent.bus.payloads import (FlightSetting, FormationSetting, GainsSetting, O
 from agent.bus.session import SwarmBus
 from agent.maths import metrics
 from agent.maths.geodesy import ned_to_global
+from tests import processes
 from tests.security.bus_clients import Witness, forge, intruder
 from tests.security.conftest import SWARM, VEHICLES
 from tests.security.mav_clients import MavClient, SimVehicleProcess, is_armed, vehicle_heartbeat
@@ -143,11 +144,7 @@ def flying_swarm(layout, router, tmp_path):
         for proc in agents:
             proc.terminate()
         for proc in agents:
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            processes.stop(proc, timeout_s=30)
             proc.stdout.close()
         for vehicle in vehicles:
             vehicle.stop()
@@ -219,12 +216,7 @@ def test_an_agent_with_the_wrong_signing_key_never_flies_its_vehicle(layout, rou
             assert heartbeat is not None and not is_armed(heartbeat)
         assert "not reachable" in (tmp_path / "agent.log").read_text()
     finally:
-        agent.terminate()
-        try:
-            agent.wait(30)
-        except subprocess.TimeoutExpired:
-            agent.kill()
-            agent.wait()
+        processes.stop(agent, timeout_s=30)
         agent.stdout.close()
         log.close()
         observer.close()

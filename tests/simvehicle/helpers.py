@@ -12,7 +12,6 @@ import collections
 import contextlib
 import queue
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from simvehicle.cli import build_parser, configs_from_args
 from simvehicle.server import Server
+from tests import processes
 
 READY_RE = re.compile(r"simvehicle ready sysid=(\d+) url=udpout://([\d.]+):(\d+) autopilot=(\w+)")
 WAIT_S = 20.0
@@ -196,14 +196,7 @@ class SimProcess:
         return self.proc.poll() is None
 
     def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return self.proc.returncode
+        return processes.stop(self.proc, timeout_s=10)
 
     def __enter__(self) -> "SimProcess":
         return self

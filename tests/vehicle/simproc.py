@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests import processes
+
 HOME = (-35.363261, 149.165230, 584.0)
 _MAIN = "import sys; from simvehicle.cli import main; sys.exit(main())"
 
@@ -45,13 +47,7 @@ class SimVehicleProcess:
     def stop(self) -> None:
         if self.proc is None:
             return
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
+        processes.stop(self.proc, timeout_s=5)
         self.proc = None
 
     def log(self) -> str:

@@ -15,7 +15,6 @@ import pytest
 
 from agent.vehicle import (
     CommandRejected,
-    CommandTimeout,
     ConnectTimeout,
     LandedState,
     MavlinkLink,
