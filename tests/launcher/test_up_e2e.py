@@ -23,24 +23,35 @@ UP = (sys.executable, "-m", "groundstation.cli", "up")
 
 
 class Up:
-    """A running `groundstation up`, its stderr lines collected as they come."""
+    """A running `groundstation up`, its stdout and stderr lines collected as they come (each
+    pipe has its own reader thread, and only it reads the pipe)."""
 
     def __init__(self, tmp_path: Path, *args: str):
         self.runs = tmp_path / "runs"
         self.proc = subprocess.Popen([*UP, "--free-ports", "--runs-dir", str(self.runs), *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
+        self.out_lines: list[str] = []
         self._cond = threading.Condition()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        self._readers = [threading.Thread(target=self._read, args=(stream, into), daemon=True)
+                         for stream, into in ((self.proc.stderr, self.lines), (self.proc.stdout, self.out_lines))]
+        for reader in self._readers:
+            reader.start()
 
-    def _read(self):
-        for line in self.proc.stderr:
+    def _read(self, stream, into: list[str]):
+        for line in stream:
             with self._cond:
-                self.lines.append(line)
+                into.append(line)
                 self._cond.notify_all()
         with self._cond:
             self._cond.notify_all()
+
+    def wait_exit(self, timeout_s: float) -> str:
+        """Wait for `up` to end and both pipes to reach their end; its stdout."""
+        self.proc.wait(timeout=timeout_s)
+        for reader in self._readers:
+            reader.join(timeout_s)
+        return "".join(self.out_lines)
 
     def wait_line(self, text: str, timeout_s: float) -> bool:
         with self._cond:
@@ -63,7 +74,8 @@ class Up:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait()
-        self._reader.join(5)
+        for reader in self._readers:
+            reader.join(30)  # the pipes end with the process; closing one under its reader would raise there
         self.proc.stdout.close()
         self.proc.stderr.close()
 
@@ -95,8 +107,7 @@ def fly(tmp_path, *extra, during=None) -> tuple[dict, Up]:
     try:
         if during is not None:
             during(up)
-        out, _ = up.proc.communicate(timeout=360)
-        up._reader.join(5)
+        out = up.wait_exit(timeout_s=360)
         summary_lines = [line for line in out.splitlines() if line.startswith("{")]
         assert summary_lines, f"no summary (exit {up.proc.returncode}):\n{up.stderr()}"
         summary = json.loads(summary_lines[-1])
