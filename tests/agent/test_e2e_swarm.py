@@ -112,12 +112,16 @@ def swarm():
 
 
 def positions_at(history, t_wall, ids=IDS):
-    """Each UAV's newest published position at or before wall time ``t_wall``."""
+    """Each UAV's position at wall time ``t_wall``: its newest published one at or before it,
+    moved on along its velocity to ``t_wall`` (agents step at different moments: their
+    newest states are up to a control period apart)."""
     out = {}
     for _t, st in history:
         if st.stamp_s <= t_wall:
-            out[st.id] = st.pos_ned_m[:2]
-    return np.array([out[i] for i in ids])
+            out[st.id] = st
+    return np.array([np.add(out[i].pos_ned_m[:2], np.multiply(out[i].vel_ned_mps[:2],
+                                                               (t_wall - out[i].stamp_s) * SPEEDUP))
+                     for i in ids])
 
 
 def test_eleven_uavs_form_the_v_like_the_lockstep_simulator(swarm):
