@@ -41,11 +41,12 @@ from agent.bus.payloads import (
 from agent.bus.session import SwarmBus
 from agent.bus.settings import SettingsStore
 from agent.errors import AgentError
-from agent.loop import FLYING_MODES, ControlStep, Obstacle, adsb_obstacle
+from agent.loop import FLYING_MODES, INTRUDER_EXPIRE_S, ControlStep, Obstacle, adsb_obstacle
 from agent.maths.geodesy import global_to_ned
 from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
 from agent.settings import SettingsApplier
 from agent.stats import DeadlineSchedule, Rolling
+from agent.tracks import RecentTracks
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,8 @@ HOLD_ON_EXIT_TIMEOUT_S = 3.0
 BRAKE_S = 0.2  # vehicle seconds of zero-velocity setpoints before a hold
 FLIGHT_COMMAND_TIMEOUT_S = 60.0  # wall seconds; a takeoff at real time fits easily
 POSITION_STALE_MIN_S = 1.0  # vehicle seconds: never call a position stale sooner
+#: Intruder tracks an agent keeps at once (whoever may publish them could send many names).
+MAX_INTRUDER_TRACKS = 256
 #: Setpoints re-sent this often (vehicle time) between control steps: the 10 Hz both
 #: autopilots are happy with, and no more (an agent's CPU goes mostly into MAVLink).
 SETPOINT_RATE_HZ = 10.0
@@ -86,7 +89,7 @@ class Agent:
         self.mode = "idle"
         self.vehicle = None
         self.bus: SwarmBus | None = None
-        self._intruders: dict[str, Obstacle] = {}
+        self._intruders: RecentTracks[str, Obstacle] = RecentTracks(MAX_INTRUDER_TRACKS)
         self._seq = 0
         self._hold_alt_m: float | None = None
         self._flight_done = 0  # revision of the last flight command carried out (or skipped)
@@ -111,11 +114,11 @@ class Agent:
             self._flight_wake.set()
 
     def _on_intruder(self, track: IntruderTrack, _recv_s: float) -> None:
-        self._intruders[track.name] = Obstacle(np.array(track.pos_ned_m), np.array(track.vel_ned_mps),
-                                               track.radius_m, track.stamp_s)
+        self._intruders.put(track.name, Obstacle(np.array(track.pos_ned_m), np.array(track.vel_ned_mps),
+                                                 track.radius_m, track.stamp_s))
 
     def _on_intruder_clear(self, name: str, _recv_s: float) -> None:
-        self._intruders.pop(name, None)
+        self._intruders.pop(name)
 
     # ------------------------------------------------------------------ main --
 
@@ -337,7 +340,7 @@ class Agent:
                             cmd_vel=cmd_vel)
 
     def _obstacles(self, cfg, pos) -> list[Obstacle]:
-        out = list(self._intruders.values())
+        out = list(self._intruders.since(time.time() - INTRUDER_EXPIRE_S / self.options.speedup).values())
         for track in self.vehicle.adsb_tracks.values():
             out.append(adsb_obstacle(track, cfg.origin, float(pos[2])))
         return out

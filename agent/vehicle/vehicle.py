@@ -31,6 +31,7 @@ import math
 import time
 from typing import Callable
 
+from agent.tracks import RecentTracks
 from agent.vehicle.adsb import AdsbTrack, track_from_adsb_vehicle
 from agent.vehicle.autopilots import DATA_STREAMS, STREAMS, Autopilot, autopilot_for
 from agent.vehicle.commands import MAV_RESULT_UNSUPPORTED, CommandSender
@@ -80,6 +81,7 @@ HEARTBEAT_PERIOD_S = 1.0
 LINK_TIMEOUT_S = 3.0
 POSITION_STALE_S = 3.0  # heartbeats but no position this long: ask for the streams again
 ADSB_EXPIRE_S = 10.0
+MAX_ADSB_TRACKS = 256  # aircraft kept at once: far more than a receiver reports near a UAV
 MODE_CONFIRM_S = 3.0
 ARM_RETRY_PERIOD_S = 1.0
 READY_TIMEOUT_S = 15.0  # a fresh vehicle refuses arming and position modes for a few seconds
@@ -126,7 +128,7 @@ class Vehicle:
         self._statustext: collections.deque = collections.deque(maxlen=16)
         self._param_bytewise: bool | None = None  # from AUTOPILOT_VERSION; None until known
         self._version_seen = asyncio.Event()
-        self._adsb: dict[int, AdsbTrack] = {}
+        self._adsb: RecentTracks[int, AdsbTrack] = RecentTracks(MAX_ADSB_TRACKS)
         self._adsb_callbacks: list[Callable[[AdsbTrack], None]] = []
 
         # what the agent asked for, restored after a lost link
@@ -265,10 +267,7 @@ class Vehicle:
     @property
     def adsb_tracks(self) -> dict[int, AdsbTrack]:
         """Traffic the vehicle reported recently, by ICAO address (stale tracks dropped)."""
-        oldest = time.time() - self._wall(ADSB_EXPIRE_S)
-        for icao in [i for i, t in self._adsb.items() if t.stamp_s < oldest]:
-            del self._adsb[icao]
-        return dict(self._adsb)
+        return self._adsb.since(time.time() - self._wall(ADSB_EXPIRE_S))
 
     def on_adsb(self, callback: Callable[[AdsbTrack], None]) -> Callable[[], None]:
         """Call ``callback(track)`` for every ADSB_VEHICLE report; returns a remover."""
@@ -446,7 +445,7 @@ class Vehicle:
         track = track_from_adsb_vehicle(msg, time.time())
         if track is None:
             return
-        self._adsb[track.icao_address] = track
+        self._adsb.put(track.icao_address, track)
         for callback in list(self._adsb_callbacks):
             try:
                 callback(track)

@@ -3,8 +3,9 @@
 Both are seeded, bounded in count and in time, and go to loopback only.
 
 The bus flood runs in its own process (``python -m tests.faults.floods ENDPOINT SWARM COUNT
-MAX_S SEED``), so the test process's own subscriber is not what slows it down. It puts, in
-a seeded mix, on ``swarm/<s>/uav/<id>/state``:
+MAX_S SEED [state|intruder]``), so the test process's own subscriber is not what slows it down.
+``intruder`` puts valid intruder tracks far away, each under a name of its own (what an agent
+keeps by name). ``state`` (the default) puts, in a seeded mix, on ``swarm/<s>/uav/<id>/state``:
 
 - valid ``UavState``s of UAV ids FAKE_IDS (not in the swarm, far away), so they pass every
   check and reach the neighbour tables;
@@ -26,7 +27,7 @@ import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from agent.bus import keys
-from agent.bus.payloads import MAX_PAYLOAD_BYTES, UavState, encode
+from agent.bus.payloads import MAX_PAYLOAD_BYTES, IntruderTrack, UavState, encode
 from agent.bus.zconfig import client_config
 
 FAKE_IDS = range(200, 255)
@@ -58,17 +59,30 @@ def bus_messages(swarm: str, count: int, seed: int):
             yield key, oversize if k % 64 == 7 else b"[" * 5_000  # nested deeper than the JSON reader recurses
 
 
-def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int) -> tuple[int, float]:
+def intruder_messages(swarm: str, count: int, seed: int):
+    """(key, payload) pairs of valid intruder tracks, far off, each with a new name."""
+    for k in range(count):
+        track = IntruderTrack(name=f"flood-{seed}-{k}", pos_ned_m=(FAR_NORTH_M, float(k % 100), -10.0),
+                              vel_ned_mps=(0.0, 0.0, 0.0), radius_m=1.0, stamp_s=time.time())
+        yield keys.intruder_key(swarm, track.name), encode(track)
+
+
+def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int,
+              kind: str = "state") -> tuple[int, float]:
+    messages = {"state": bus_messages, "intruder": intruder_messages}[kind]
     t0 = time.monotonic()
     sent = 0
     with zenoh.open(client_config(endpoint)) as session:
         publishers: dict[str, zenoh.Publisher] = {}
-        for key, payload in bus_messages(swarm, count, seed):
-            pub = publishers.get(key)
-            if pub is None:
-                pub = publishers[key] = session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.DROP, express=True)
-            pub.put(payload)
+        for key, payload in messages(swarm, count, seed):
+            if kind == "intruder":  # one put per name: no publisher to keep per key
+                session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP, express=True)
+            else:
+                pub = publishers.get(key)
+                if pub is None:
+                    pub = publishers[key] = session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                pub.put(payload)
             sent += 1
             if time.monotonic() - t0 > max_s:
                 break
@@ -127,8 +141,8 @@ def flood_udp(address: tuple[str, int], count: int, max_s: float, *, seed: int, 
 
 
 def main(argv: list[str]) -> int:
-    endpoint, swarm, count, max_s, seed = argv
-    sent, took_s = flood_bus(endpoint, swarm, int(count), float(max_s), int(seed))
+    endpoint, swarm, count, max_s, seed, *kind = argv
+    sent, took_s = flood_bus(endpoint, swarm, int(count), float(max_s), int(seed), *kind)
     print(f"flooded {sent} messages in {took_s:.1f} s", flush=True)
     return 0
 

@@ -63,19 +63,22 @@ def check_bounded(rss: dict[str, tuple[int, int, int]], what: str) -> None:
             raise MemoryGrew(f"{name} grew {(after - middle) / 1024:.1f} MiB in the second flood")
 
 
+def bus_flood(swarm, kind: str):
+    """A flood of ``kind`` ("state", "intruder") from its own process, for :func:`twice`."""
+    def flood(seed: int) -> None:
+        r = subprocess.run([sys.executable, "-m", "tests.faults.floods", swarm.endpoint, swarm.name,
+                            str(BUS_FLOOD_COUNT), str(FLOOD_MAX_S), str(seed), kind],
+                           cwd=REPO, capture_output=True, text=True, timeout=FLOOD_MAX_S + 60)
+        assert r.returncode == 0, r.stderr
+        print(f"{kind}: {r.stdout.strip()}")
+    return flood
+
+
 def test_a_bus_flood_on_state_keys(swarm):
     target = 2
     bad0, shed0 = swarm.stats[target].bad_payloads, swarm.stats[target].bus_shed
     t0 = time.time()
-
-    def flood(seed: int) -> None:
-        r = subprocess.run([sys.executable, "-m", "tests.faults.floods", swarm.endpoint, swarm.name,
-                            str(BUS_FLOOD_COUNT), str(FLOOD_MAX_S), str(seed)],
-                           cwd=REPO, capture_output=True, text=True, timeout=FLOOD_MAX_S + 60)
-        assert r.returncode == 0, r.stderr
-        print(r.stdout.strip())
-
-    rss = twice(flood, {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid})
+    rss = twice(bus_flood(swarm, "state"), {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid})
     # The bad half reached the agent and was counted, not fatal.
     stats = swarm.wait_for(lambda _, s: s[target].stamp_s > time.time() - FRESH_S and s, 10, "fresh stats")
     bad = stats[target].bad_payloads - bad0
@@ -86,6 +89,20 @@ def test_a_bus_flood_on_state_keys(swarm):
     assert gap < MAX_STATE_GAP_S
     check_bounded(rss, "bus flood")
     wait_formed(swarm, "the V after the bus flood")
+    assert_healthy(swarm)
+
+
+def test_a_bus_flood_of_intruder_names(swarm):
+    """Every agent keeps intruder tracks by name: 2 x 20 000 names must not be 40 000 tracks
+    (agent.app.MAX_INTRUDER_TRACKS). They stand far off, out of every sensing range."""
+    target = 3
+    t0 = time.time()
+    rss = twice(bus_flood(swarm, "intruder"), {f"agent {target}": swarm.agents[target].pid})
+    gap = max_state_gap_s(swarm, target, t0)
+    print(f"intruder flood: longest gap between agent {target}'s states {gap:.2f} s")
+    assert gap < MAX_STATE_GAP_S
+    check_bounded(rss, "intruder flood")
+    wait_formed(swarm, "the V after the intruder flood")
     assert_healthy(swarm)
 
 
