@@ -24,6 +24,7 @@ What remains in the tolerance is that damping, the phase between agents and GPS 
 
 from __future__ import annotations
 
+import dataclasses
 import asyncio
 import json
 import signal
@@ -303,6 +304,14 @@ def test_intruder_passing_through_keeps_every_uav_clear(swarm):
                           radius_m=0.5, stamp_s=t0)
     swarm.publish(track)
     crossing_sim_s = 80.0 / speed_mps
+    # Reported again every few seconds, as a sensor does: agents forget a track not refreshed
+    # for INTRUDER_EXPIRE_S (60 simulated s), and the crossing takes 80.
+    end_s = t0 + wall_s(crossing_sim_s)
+    while (now := time.time()) < end_s:
+        time.sleep(min(wall_s(5.0), end_s - now))  # the sensor's report period
+        now = time.time()
+        swarm.publish(dataclasses.replace(track, pos_ned_m=tuple(start + track_offset(now - t0, speed_mps)),
+                                          stamp_s=now))
     swarm.wait_for(lambda st, _: all(st[i].stamp_s > t0 + wall_s(crossing_sim_s) for i in IDS),
                    wall_s(crossing_sim_s) + 30, "the intruder to cross the formation")
     history = swarm.history_since(t0 - 1.0)
