@@ -65,9 +65,10 @@ log = logging.getLogger(__name__)
 FETCH_TIMEOUT_S = 2.0
 #: The error reply of a member that holds no settings yet.
 NO_SETTINGS = b"no settings held"
-#: Samples that may wait for the asyncio loop: every state, stats and intruder key of a full
-#: swarm (254 UAVs) several times over.
-MAX_PENDING = 4096
+#: Samples that may wait for the asyncio loop: every state and stats key of a full swarm
+#: (2 x 254) twice over. Each waiting sample holds a decoded payload (about 1 KB): a flood of
+#: distinct keys (intruder names) could fill 4096 of them, about 4 MB, while the loop stalls.
+MAX_PENDING = 1024
 
 _SETTING_CLASSES = tuple(SETTING_TYPES.values())
 # Strong references: a bus dropped without close() must still be closed at exit.
