@@ -63,6 +63,17 @@ def check_bounded(rss: dict[str, tuple[int, int, int]], what: str) -> None:
             raise MemoryGrew(f"{name} grew {(after - middle) / 1024:.1f} MiB in the second flood")
 
 
+def survived(swarm, target: int, t0: float, rss: dict[str, tuple[int, int, int]], what: str) -> None:
+    """After a flood: ``target`` kept publishing its states, memory stayed bounded, the V
+    formed again and every process is healthy."""
+    gap = max_state_gap_s(swarm, target, t0)
+    print(f"{what}: longest gap between UAV {target}'s states {gap:.2f} s")
+    assert gap < MAX_STATE_GAP_S
+    check_bounded(rss, what)
+    wait_formed(swarm, f"the V after the {what}")
+    assert_healthy(swarm)
+
+
 def bus_flood(swarm, kind: str):
     """A flood of ``kind`` ("state", "intruder") from its own process, for :func:`twice`."""
     def flood(seed: int) -> None:
@@ -82,14 +93,10 @@ def test_a_bus_flood_on_state_keys(swarm):
     # The bad half reached the agent and was counted, not fatal.
     stats = swarm.wait_for(lambda _, s: s[target].stamp_s > time.time() - FRESH_S and s, 10, "fresh stats")
     bad = stats[target].bad_payloads - bad0
-    gap = max_state_gap_s(swarm, target, t0)
     print(f"bus flood: agent {target} counted {bad} bad payloads, shed {stats[target].bus_shed - shed0} samples "
-          f"its loop had no time for; longest gap between its states {gap:.2f} s")
+          "its loop had no time for")
     assert bad > BUS_FLOOD_COUNT // 4  # of the 2 x 10 000 bad ones, most arrived (DROP may shed some)
-    assert gap < MAX_STATE_GAP_S
-    check_bounded(rss, "bus flood")
-    wait_formed(swarm, "the V after the bus flood")
-    assert_healthy(swarm)
+    survived(swarm, target, t0, rss, "bus flood")
 
 
 def test_a_bus_flood_of_intruder_names(swarm):
@@ -98,12 +105,7 @@ def test_a_bus_flood_of_intruder_names(swarm):
     target = 3
     t0 = time.time()
     rss = twice(bus_flood(swarm, "intruder"), {f"agent {target}": swarm.agents[target].pid})
-    gap = max_state_gap_s(swarm, target, t0)
-    print(f"intruder flood: longest gap between agent {target}'s states {gap:.2f} s")
-    assert gap < MAX_STATE_GAP_S
-    check_bounded(rss, "intruder flood")
-    wait_formed(swarm, "the V after the intruder flood")
-    assert_healthy(swarm)
+    survived(swarm, target, t0, rss, "intruder flood")
 
 
 def test_a_datagram_flood_at_a_simvehicle(swarm):
@@ -120,12 +122,7 @@ def test_a_datagram_flood_at_a_simvehicle(swarm):
         assert time.time() - swarm.watch.last_heard_s(target) < FRESH_S
 
     rss = twice(flood, {"simvehicle": swarm.vehicles.pid})
-    gap = max_state_gap_s(swarm, target, t0)
-    print(f"udp flood: longest gap between UAV {target}'s states {gap:.2f} s")
-    assert gap < MAX_STATE_GAP_S
-    check_bounded(rss, "udp flood at a simvehicle")
-    wait_formed(swarm, "the V after the datagram flood")
-    assert_healthy(swarm)
+    survived(swarm, target, t0, rss, "udp flood at a simvehicle")
 
 
 def test_a_datagram_flood_at_an_agents_vehicle_port(swarm):
@@ -144,10 +141,5 @@ def test_a_datagram_flood_at_an_agents_vehicle_port(swarm):
         assert sent > UDP_FLOOD_COUNT // 2
 
     rss = twice(flood, {f"agent {target}": pid})
-    gap = max_state_gap_s(swarm, target, t0)
-    print(f"udp flood: longest gap between UAV {target}'s states {gap:.2f} s")
-    assert gap < MAX_STATE_GAP_S
-    check_bounded(rss, "udp flood at an agent")
+    survived(swarm, target, t0, rss, "udp flood at an agent")
     assert swarm.stats[target].vehicle_link_up
-    wait_formed(swarm, "the V after the flood at an agent")
-    assert_healthy(swarm)
