@@ -5,6 +5,11 @@ is forgotten, so a vehicle does not stream to clients that went away; only valid
 makes a peer (see ``SimVehicle.handle_datagram``). Permanent peers (the
 ``--gcs`` target) are never forgotten. Each peer has its own parser, so a broken datagram
 from one can never mix with another's bytes.
+
+At most MAX_CLIENTS peers at once: valid frames from thousands of source ports (a flood; a
+spoofed address needs no reply to send one) would otherwise each be a parser kept and a copy
+of every stream sent for CLIENT_TIMEOUT_S. When the table is full a new address is refused,
+not a known one evicted: the peers already flying the vehicle keep their link.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from typing import Any
 
 Address = tuple[str, int]
 CLIENT_TIMEOUT_S = 10.0
+MAX_CLIENTS = 16  # an agent, a ground station, a recorder, a GCS or two, with room to spare
 
 
 @dataclass
@@ -25,8 +31,9 @@ class Client:
 
 
 class ClientTable:
-    def __init__(self, timeout_s: float = CLIENT_TIMEOUT_S) -> None:
+    def __init__(self, timeout_s: float = CLIENT_TIMEOUT_S, max_clients: int = MAX_CLIENTS) -> None:
         self.timeout_s = timeout_s
+        self.max_clients = max_clients
         self._clients: dict[Address, Client] = {}
 
     def __len__(self) -> int:
@@ -35,7 +42,10 @@ class ClientTable:
     def get(self, address: Address) -> Client | None:
         return self._clients.get(address)
 
-    def add(self, client: Client) -> Client:
+    def add(self, client: Client) -> Client | None:
+        """Add (or replace) ``client``; None, and nothing added, when the table is full."""
+        if client.address not in self._clients and len(self._clients) >= self.max_clients:
+            return None
         self._clients[client.address] = client
         return client
 

@@ -50,6 +50,7 @@ class Counters:
     bad_data: int = 0
     bad_signature: int = 0
     not_for_us: int = 0
+    clients_refused: int = 0  # datagrams from a new address while the client table was full
     handler_errors: int = 0
     step_errors: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
@@ -219,6 +220,9 @@ class SimVehicle:
         if any(m.get_type() != "BAD_DATA" for m in msgs):
             if client is None:
                 client = self.clients.add(Client(address, parser, now))
+                if client is None:
+                    self.counters.clients_refused += 1
+                    return
             client.last_heard_s = now
         for msg in msgs:
             self._dispatch(msg, client)

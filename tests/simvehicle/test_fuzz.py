@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from simvehicle.cli import build_parser, configs_from_args
+from simvehicle.clients import MAX_CLIENTS
 from simvehicle.fleet import Fleet
 from simvehicle.vehicle import SimVehicle
 from tests.simvehicle.helpers import MavClient, SimProcess
@@ -75,12 +76,12 @@ def _vehicle(*args: str) -> tuple[SimVehicle, list[bytes]]:
     return vehicle, sent
 
 
-def _answers(vehicle: SimVehicle, sent: list[bytes]) -> bool:
-    """After the abuse: does a valid REQUEST_MESSAGE still get its COMMAND_ACK?"""
+def _answers(vehicle: SimVehicle, sent: list[bytes], address=("127.0.0.1", 40001)) -> bool:
+    """After the abuse: does a valid REQUEST_MESSAGE from ``address`` still get its COMMAND_ACK?"""
     sent.clear()
     ping = M.MAVLink(_Buffer(), srcSystem=255, srcComponent=190)
     vehicle.handle_datagram(bytes(M.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0).pack(ping)),
-                            ("127.0.0.1", 40001))
+                            address)
     parser = M.MAVLink(None)
     parser.robust_parsing = True
     msgs = [m for buf in sent for m in (parser.parse_buffer(buf) or [])]
@@ -158,6 +159,20 @@ def test_unsigned_badly_signed_and_stale_frames_are_refused_when_signing():
     vehicle.handle_datagram(good[1], ("127.0.0.1", 40002))  # the same frame replayed elsewhere
     assert vehicle.counters.messages == 1 and vehicle.counters.bad_signature == len(refused) + 1
     assert vehicle.clients.addresses() == [PEER], "only the correctly signed sender is a client"
+
+
+def test_valid_frames_from_many_source_ports_make_at_most_max_clients():
+    vehicle, sent = _vehicle()
+    vehicle.handle_datagram(FRAMES[0], PEER)
+    flood = [("127.0.0.1", 41000 + k) for k in range(3 * MAX_CLIENTS)]
+    for address in flood:
+        vehicle.handle_datagram(FRAMES[0], address)
+    assert len(vehicle.clients) == MAX_CLIENTS
+    assert vehicle.counters.clients_refused == len(flood) - (MAX_CLIENTS - 1)
+    assert PEER in vehicle.clients.addresses()
+    assert _answers(vehicle, sent, PEER), "the client already there keeps its link"
+    assert not _answers(vehicle, sent, flood[-1]), "a refused address gets no answer"
+    assert vehicle.counters.clients_refused == len(flood) - (MAX_CLIENTS - 1) + 1
 
 
 def test_a_real_process_survives_a_flood_of_hostile_datagrams():

@@ -121,6 +121,17 @@ def test_client_table_expires_quiet_peers_but_never_permanent_ones():
     assert table.addresses() == [("127.0.0.1", 3)]
 
 
+def test_a_full_client_table_refuses_new_addresses_and_keeps_the_known_ones():
+    table = ClientTable(timeout_s=10.0, max_clients=2)
+    first = table.add(Client(("127.0.0.1", 1), None, last_heard_s=0.0))
+    assert table.add(Client(("127.0.0.1", 2), None, last_heard_s=0.0)) is not None
+    assert table.add(Client(("127.0.0.1", 3), None, last_heard_s=0.0)) is None
+    assert table.get(("127.0.0.1", 1)) is first and len(table) == 2
+    assert table.add(Client(("127.0.0.1", 1), None, last_heard_s=1.0)) is not None  # a known one
+    table.expire(10.5)  # address 2 went quiet: there is room again
+    assert table.add(Client(("127.0.0.1", 3), None, last_heard_s=10.5)) is not None
+
+
 def _adsb(icao: int, lat: int = 0):
     return SimpleNamespace(ICAO_address=icao, lat=lat, lon=0)
 
