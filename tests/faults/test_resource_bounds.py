@@ -1,11 +1,17 @@
 """Floods during formation flight: memory stays bounded and the target keeps working.
 
-Each flood is bounded in count and time, seeded, and on loopback. It is sent twice: the
-first one may grow the target's RSS (allocator arenas, Zenoh buffers and queues reaching
-their working size); the second, identical one must add almost nothing (SECOND_FLOOD_KIB),
-which is what "does not grow without bound" means for a process that retained anything per
-message (20 000 messages of ~1 KiB each would show as tens of MiB). The figures printed are
-the RSS (VmRSS of /proc/PID/status) before and after each flood.
+Each flood is bounded in count and time, seeded, and on loopback. It is sent FLOODS times.
+The first may grow the target's RSS a lot (allocator arenas, Zenoh buffers and queues
+reaching their working size: WARM_UP_KIB). After it, a process that retained anything per
+message grows with every flood (20 000 messages of ~1 KiB each would be ~20 MiB a flood),
+while a bounded one grows now and then, in steps: a working set that peaks higher once,
+a backlog still being read when RSS is taken. Measured on a flying agent, ten state-key
+floods in a row, RSS settled after each: 65 -> 67 -> 67 -> 65 -> 76 -> 76 -> 75 -> 75 -> 79
+-> 75 MiB (one step of 11 MiB at the fifth, none after it), and a second flood alone had
+grown up to 4.7 MiB (a failure of the old two-flood check). So the figure checked is the
+median growth of the floods after the first (MEDIAN_FLOOD_KIB): a few steps do not move it,
+retention of ~100 bytes or more per message does. The figures printed are the RSS (VmRSS of
+/proc/PID/status) before the first flood and after each.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.faults.fault_swarm import rss_kib, udp_ports_of
@@ -27,8 +34,9 @@ REPO = Path(__file__).resolve().parents[2]
 BUS_FLOOD_COUNT = 20_000
 UDP_FLOOD_COUNT = 100_000
 FLOOD_MAX_S = 30.0
-FIRST_FLOOD_KIB = 32 * 1024  # warm-up allowance of the first flood
-SECOND_FLOOD_KIB = 4 * 1024  # what a second, identical flood may add
+FLOODS = 6  # the first warms up; the median of the other five is checked
+WARM_UP_KIB = 32 * 1024  # what the first flood may add
+MEDIAN_FLOOD_KIB = 2 * 1024  # the median growth of a flood after the first
 UDP_SOURCES = 64
 # The target kept working: its states never stopped for longer than this (wall seconds). On a
 # loaded two-core machine gaps of 2-3 s were measured under a flood; a stalled or wedged
@@ -45,25 +53,28 @@ def max_state_gap_s(swarm, uav_id: int, t0_s: float) -> float:
     return max((b - a for a, b in zip(stamps, stamps[1:])), default=float("inf"))
 
 
-def twice(flood, pids: dict[str, int]) -> dict[str, tuple[int, int, int]]:
-    """Run ``flood`` twice; the RSS in KiB of each pid before, after one and after two."""
-    before = {name: rss_kib(pid) for name, pid in pids.items()}
-    flood(1)
-    middle = {name: rss_kib(pid) for name, pid in pids.items()}
-    flood(2)
-    return {name: (before[name], middle[name], rss_kib(pid)) for name, pid in pids.items()}
+def repeated(flood, pids: dict[str, int]) -> dict[str, list[int]]:
+    """Run ``flood`` FLOODS times; the RSS in KiB of each pid before the first and after each."""
+    rss = {name: [rss_kib(pid)] for name, pid in pids.items()}
+    for seed in range(1, FLOODS + 1):
+        flood(seed)
+        for name, pid in pids.items():
+            rss[name].append(rss_kib(pid))
+    return rss
 
 
-def check_bounded(rss: dict[str, tuple[int, int, int]], what: str) -> None:
-    for name, (before, middle, after) in rss.items():
-        print(f"{what}: {name} RSS {before / 1024:.1f} -> {middle / 1024:.1f} -> {after / 1024:.1f} MiB")
-        if middle - before >= FIRST_FLOOD_KIB:
-            raise MemoryGrew(f"{name} grew {(middle - before) / 1024:.1f} MiB in the first flood")
-        if after - middle >= SECOND_FLOOD_KIB:
-            raise MemoryGrew(f"{name} grew {(after - middle) / 1024:.1f} MiB in the second flood")
+def check_bounded(rss: dict[str, list[int]], what: str) -> None:
+    for name, series in rss.items():
+        print(f"{what}: {name} RSS " + " -> ".join(f"{kib / 1024:.1f}" for kib in series) + " MiB")
+        growth = np.diff(series)
+        if growth[0] >= WARM_UP_KIB:
+            raise MemoryGrew(f"{name} grew {growth[0] / 1024:.1f} MiB in the first flood")
+        median = float(np.median(growth[1:]))
+        if median >= MEDIAN_FLOOD_KIB:
+            raise MemoryGrew(f"{name} grew a median {median / 1024:.1f} MiB per flood after the first")
 
 
-def survived(swarm, target: int, t0: float, rss: dict[str, tuple[int, int, int]], what: str) -> None:
+def survived(swarm, target: int, t0: float, rss: dict[str, list[int]], what: str) -> None:
     """After a flood: ``target`` kept publishing its states, memory stayed bounded, the V
     formed again and every process is healthy."""
     gap = max_state_gap_s(swarm, target, t0)
@@ -75,7 +86,7 @@ def survived(swarm, target: int, t0: float, rss: dict[str, tuple[int, int, int]]
 
 
 def bus_flood(swarm, kind: str):
-    """A flood of ``kind`` ("state", "intruder") from its own process, for :func:`twice`."""
+    """A flood of ``kind`` ("state", "intruder") from its own process, for :func:`repeated`."""
     def flood(seed: int) -> None:
         r = subprocess.run([sys.executable, "-m", "tests.faults.floods", swarm.endpoint, swarm.name,
                             str(BUS_FLOOD_COUNT), str(FLOOD_MAX_S), str(seed), kind],
@@ -89,22 +100,22 @@ def test_a_bus_flood_on_state_keys(swarm):
     target = 2
     bad0, shed0 = swarm.stats[target].bad_payloads, swarm.stats[target].bus_shed
     t0 = time.time()
-    rss = twice(bus_flood(swarm, "state"), {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid})
+    rss = repeated(bus_flood(swarm, "state"), {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid})
     # The bad half reached the agent and was counted, not fatal.
     stats = swarm.wait_for(lambda _, s: s[target].stamp_s > time.time() - FRESH_S and s, 10, "fresh stats")
     bad = stats[target].bad_payloads - bad0
     print(f"bus flood: agent {target} counted {bad} bad payloads, shed {stats[target].bus_shed - shed0} samples "
           "its loop had no time for")
-    assert bad > BUS_FLOOD_COUNT // 4  # of the 2 x 10 000 bad ones, most arrived (DROP may shed some)
+    assert bad > FLOODS * BUS_FLOOD_COUNT // 4  # of the bad half, most arrived (DROP may shed some)
     survived(swarm, target, t0, rss, "bus flood")
 
 
 def test_a_bus_flood_of_intruder_names(swarm):
-    """Every agent keeps intruder tracks by name: 2 x 20 000 names must not be 40 000 tracks
+    """Every agent keeps intruder tracks by name: FLOODS x 20 000 names must not be as many tracks
     (agent.app.MAX_INTRUDER_TRACKS). They stand far off, out of every sensing range."""
     target = 3
     t0 = time.time()
-    rss = twice(bus_flood(swarm, "intruder"), {f"agent {target}": swarm.agents[target].pid})
+    rss = repeated(bus_flood(swarm, "intruder"), {f"agent {target}": swarm.agents[target].pid})
     survived(swarm, target, t0, rss, "intruder flood")
 
 
@@ -121,7 +132,7 @@ def test_a_datagram_flood_at_a_simvehicle(swarm):
         # the vehicle answered through it: its position stream kept reaching the watch
         assert time.time() - swarm.watch.last_heard_s(target) < FRESH_S
 
-    rss = twice(flood, {"simvehicle": swarm.vehicles.pid})
+    rss = repeated(flood, {"simvehicle": swarm.vehicles.pid})
     survived(swarm, target, t0, rss, "udp flood at a simvehicle")
 
 
@@ -140,6 +151,6 @@ def test_a_datagram_flood_at_an_agents_vehicle_port(swarm):
         print(f"udp flood at agent {target}'s port {port}: {sent} datagrams in {took_s:.1f} s")
         assert sent > UDP_FLOOD_COUNT // 2
 
-    rss = twice(flood, {f"agent {target}": pid})
+    rss = repeated(flood, {f"agent {target}": pid})
     survived(swarm, target, t0, rss, "udp flood at an agent")
     assert swarm.stats[target].vehicle_link_up
