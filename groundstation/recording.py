@@ -68,10 +68,14 @@ def read_tlog(path: str | Path, types: set[str] | None = None) -> Iterator[tuple
 
 @dataclass(frozen=True)
 class VehicleTrack:
-    """One vehicle's GLOBAL_POSITION_INT samples in the swarm frame, and its mode changes."""
+    """One vehicle's GLOBAL_POSITION_INT samples in the swarm frame, and its mode changes.
+
+    ``t_s`` places each position by the vehicle's own clock (see :func:`on_vehicle_clock`);
+    ``mode_t_s`` are receive times (a HEARTBEAT carries no time).
+    """
 
     sysid: int
-    t_s: np.ndarray  # (K,)
+    t_s: np.ndarray  # (K,) wall seconds
     pos_ned_m: np.ndarray  # (K, 3)
     vel_ned_mps: np.ndarray  # (K, 3)
     mode_t_s: np.ndarray  # (M,) times of HEARTBEATs
@@ -98,16 +102,38 @@ class Recording:
     tracks: dict[int, VehicleTrack]
     swarm: SwarmSeries | None
     manifest: dict
+    speedup: float  # simulated seconds per wall second of the run
 
 
-def _track(sysid: int, path: Path, origin) -> VehicleTrack:
-    t, lat, lon, alt, vel, mode_t, modes = [], [], [], [], [], [], []
+def on_vehicle_clock(recv_s, boot_s, speedup: float = 1.0) -> np.ndarray:
+    """Wall times of a vehicle's samples by its own clock: ``boot_s`` (time_boot_ms, simulated
+    seconds for a simulated vehicle) over ``speedup``, anchored at the sample that arrived
+    soonest after it was made (the least delayed), per boot (time_boot_ms restarting marks a
+    reboot).
+
+    Receive times are the recorder's: on a loaded machine it reads frames late, in bursts
+    (up to 1.6 s late measured in a demo run on two cores), which moves vehicles against each
+    other by metres at flight speed. A real autopilot's crystal drifts some tens of ppm: a
+    tenth of a second over an hour, left uncorrected.
+    """
+    recv = np.asarray(recv_s, dtype=float)
+    made = np.asarray(boot_s, dtype=float) / speedup
+    out = np.empty_like(recv)
+    for seg in np.split(np.arange(len(recv)), np.flatnonzero(np.diff(made) < 0) + 1):
+        if len(seg):
+            out[seg] = made[seg] + np.min(recv[seg] - made[seg])
+    return out
+
+
+def _track(sysid: int, path: Path, origin, speedup: float) -> VehicleTrack:
+    t, boot, lat, lon, alt, vel, mode_t, modes = [], [], [], [], [], [], [], []
     for t_s, msg in read_tlog(path, {"GLOBAL_POSITION_INT", "HEARTBEAT"}):
         if msg.get_srcSystem() != sysid:
             continue
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             t.append(t_s)
+            boot.append(msg.time_boot_ms / 1000.0)
             lat.append(msg.lat / 1e7)
             lon.append(msg.lon / 1e7)
             alt.append(msg.alt / 1000.0)
@@ -116,7 +142,7 @@ def _track(sysid: int, path: Path, origin) -> VehicleTrack:
             mode_t.append(t_s)
             modes.append(msg.custom_mode)
     pos = global_to_ned(np.array(lat), np.array(lon), np.array(alt), origin) if t else np.zeros((0, 3))
-    return VehicleTrack(sysid, np.array(t), pos.reshape(-1, 3), np.array(vel).reshape(-1, 3),
+    return VehicleTrack(sysid, on_vehicle_clock(t, boot, speedup), pos.reshape(-1, 3), np.array(vel).reshape(-1, 3),
                         np.array(mode_t), np.array(modes, dtype=int))
 
 
@@ -156,9 +182,9 @@ def _swarm_series(path: Path) -> SwarmSeries:
                        {i: (np.array(ts), ns) for i, (ts, ns) in modes.items()}, formations, bad)
 
 
-def load_recording(directory: str | Path, origin=None) -> Recording:
+def load_recording(directory: str | Path, origin=None, speedup: float | None = None) -> Recording:
     """Everything in a recording directory; the origin defaults to the manifest's, else the
-    first position of the lowest UAV id."""
+    first position of the lowest UAV id; the speedup to the manifest's, else 1."""
     d = Path(directory)
     try:
         manifest = json.loads((d / MANIFEST).read_text())
@@ -174,9 +200,13 @@ def load_recording(directory: str | Path, origin=None) -> Recording:
         origin = next((o for i in sorted(vehicles) if (o := _first_position(vehicles[i], i))), None)
     if origin is None:
         raise RecordingError(f"{d}: no vehicle position recorded, and no origin given")
-    tracks = {i: _track(i, p, origin) for i, p in sorted(vehicles.items())}
+    if speedup is None:
+        speedup = manifest.get("speedup", 1.0)
+    if isinstance(speedup, bool) or not isinstance(speedup, (int, float)) or not speedup > 0:
+        raise RecordingError(f"{d}: speedup must be a positive number, got {speedup!r}")
+    tracks = {i: _track(i, p, origin, float(speedup)) for i, p in sorted(vehicles.items())}
     swarm = _swarm_series(d / SWARM_LOG) if (d / SWARM_LOG).exists() else None
-    return Recording(d, tuple(origin), tracks, swarm, manifest)
+    return Recording(d, tuple(origin), tracks, swarm, manifest, float(speedup))
 
 
 @dataclass(frozen=True)

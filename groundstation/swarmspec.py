@@ -215,7 +215,7 @@ RECORDER_READY = r"^recording \d+ vehicle"
 
 
 def recorder_service(n: int, net: Addressing, *, out_dir: str, swarm: str,
-                     origin: tuple[float, float, float],
+                     origin: tuple[float, float, float], speedup: str,
                      secrets: SecretsLayout | None = None) -> Service:
     """The ground station's recorder: a .tlog per vehicle and the swarm log of the bus."""
     secure = () if secrets is None else ("--signing-key", str(secrets.root))
@@ -224,7 +224,8 @@ def recorder_service(n: int, net: Addressing, *, out_dir: str, swarm: str,
         ("groundstation", "record", "--out", out_dir,
          "--vehicles", ",".join(net.vehicle_url(i) for i in range(1, n + 1)),
          "--zenoh", net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
-         "--swarm", swarm, "--origin", ",".join(repr(c) for c in origin), *secure),
+         "--swarm", swarm, "--origin", ",".join(repr(c) for c in origin), "--speedup", speedup,
+         *secure),
         RECORDER_READY)
 
 

@@ -41,13 +41,12 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.period > 0:
         raise GroundStationError("--period must be positive")
-    rec = load_recording(args.dir, parse_origin(args.origin) if args.origin else None)
+    if args.speedup is not None and not args.speedup > 0:
+        raise GroundStationError("--speedup must be positive")
+    rec = load_recording(args.dir, parse_origin(args.origin) if args.origin else None, args.speedup)
     g = on_grid(rec, args.period)
     out = Path(args.out) if args.out else Path(args.dir) / "plots"
-    speedup = args.speedup if args.speedup is not None else float(rec.manifest.get("speedup", 1.0))
-    if not speedup > 0:
-        raise GroundStationError("--speedup must be positive")
-    t = (g.t_s - g.t_s[0]) * speedup  # simulated seconds, as the scenario counts them
+    t = (g.t_s - g.t_s[0]) * rec.speedup  # simulated seconds, as the scenario counts them
     n = len(g.ids)
     written = [
         plots.plot_trajectories(out / "trajectories.png", g.pos_ned_m[:, :, :2],

@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
                     print(f"{role} processes ready", file=log, flush=True)
             recorder = sup.start(swarmspec.recorder_service(
                 n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
-                origin=origin, secrets=secrets).process())
+                origin=origin, speedup=speedup, secrets=secrets).process())
             sup.wait_ready([recorder], args.ready_timeout)
             print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
                   f"logs in {sup.log_dir}", file=log, flush=True)
