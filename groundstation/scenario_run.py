@@ -5,7 +5,9 @@ on the bus, commands takeoff, waits for the shape to form, sends the route, play
 tracks, waits for the shape to re-form and lands, while a ``FlightWatch`` fed by every UAV
 state measures separations, intruder distances, collisions and controller modes. Each phase
 waits on the UAV states (never a fixed sleep) up to the scenario's limit for it; a phase that
-runs out of time is reported and the swarm is landed all the same.
+runs out of time is reported and the swarm is landed all the same. Separations measured on
+the bus lag under load: ``groundstation up`` replaces them with the vehicles' own from the
+recording (groundstation.separations) and keeps these as ``bus_*``.
 
 Times in the summary are simulated seconds (wall seconds x speedup).
 """
@@ -435,6 +437,7 @@ class ScenarioRun:
             "min_separation_m": _round(watch.min_separation_m),
             "min_intruder_distance_m": _round(watch.min_intruder_distance_m),
             "collisions": watch.collisions,
+            "intruder_collisions": watch.intruder_collisions,
             "collision_distance_m": sc.collision_distance_m,
             "link_loss": {"configured_p": next(
                 (s.loss_p for s in self.settings if isinstance(s, pl.LinksSetting)), 0.0),
@@ -446,9 +449,15 @@ class ScenarioRun:
             "sim_time_s": _round(self.clock.now_s()),
             "flight_wall_time_s": _round(time.monotonic() - wall0),
         })
-        result["ok"] = bool(result["formed"] and result["reformed"] and landed and
-                            watch.collisions == 0 and (avoided or not sc.intruders))
+        result["ok"] = summary_ok(result, bool(sc.intruders))
         return result
+
+
+def summary_ok(summary: dict, intruders: bool) -> bool:
+    """What a scenario claims: formed, re-formed, landed, no collision, and every intruder
+    avoided (if it had any)."""
+    return bool(summary["formed"] and summary["reformed"] and summary["landed"]
+                and summary["collisions"] == 0 and (summary["intruder_avoided"] or not intruders))
 
 
 def _round(value: float | None, digits: int = 2) -> float | None:

@@ -262,6 +262,7 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s: float) 
     # the recording is complete once its recorder has stopped; the figures come from it
     watchdog.sup.stop_child(recorder)
     summary["recording"] = str((run_dir / "recording").resolve())
+    _vehicle_separations(summary, run_dir / "recording", scenario)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))  # kept if plots fail
     summary["figures"] = _figures(run_dir)
     # from `up` to here; stopping the processes takes a few seconds more
@@ -272,6 +273,24 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s: float) 
     else:
         print(json.dumps(summary, indent=1), flush=True)
     return 0 if summary["ok"] else 1
+
+
+def _vehicle_separations(summary: dict, recording: Path, scenario) -> None:
+    """The summary's UAV separations and collisions by the vehicles' own telemetry (see
+    groundstation.separations), the bus's kept as ``bus_*``; ``ok`` again from them. The
+    intruder, which exists only on the bus, is still measured from the bus states."""
+    from groundstation.recording import load_recording
+    from groundstation.scenario_run import LANDED_ALT_M, summary_ok
+    from groundstation.separations import closest_approaches
+
+    closest = closest_approaches(load_recording(recording), scenario.collision_distance_m, LANDED_ALT_M)
+    summary["bus_min_separation_m"] = summary["min_separation_m"]
+    summary["bus_collisions"] = summary["collisions"] - summary["intruder_collisions"]
+    summary["min_separation_m"] = (round(closest.min_separation_m, 2)
+                                   if math.isfinite(closest.min_separation_m) else None)
+    summary["closest_pair"] = list(closest.pair) if closest.pair else None
+    summary["collisions"] = summary["intruder_collisions"] + closest.collisions
+    summary["ok"] = summary_ok(summary, bool(scenario.intruders))
 
 
 def _figures(run_dir: Path) -> list[str]:
