@@ -70,8 +70,10 @@ def read_tlog(path: str | Path, types: set[str] | None = None) -> Iterator[tuple
 class VehicleTrack:
     """One vehicle's GLOBAL_POSITION_INT samples in the swarm frame, and its mode changes.
 
-    ``t_s`` places each position by the vehicle's own clock (see :func:`on_vehicle_clock`);
-    ``mode_t_s`` are receive times (a HEARTBEAT carries no time).
+    Times are when the recorder received them, not the vehicle's time_boot_ms: simulated
+    vehicles are separate processes whose clocks slip behind wall time x speedup differently
+    on a loaded machine (6 % over a compose demo on two cores), so only the wall clock puts
+    two of them at the same moment.
     """
 
     sysid: int
@@ -105,35 +107,14 @@ class Recording:
     speedup: float  # simulated seconds per wall second of the run
 
 
-def on_vehicle_clock(recv_s, boot_s, speedup: float = 1.0) -> np.ndarray:
-    """Wall times of a vehicle's samples by its own clock: ``boot_s`` (time_boot_ms, simulated
-    seconds for a simulated vehicle) over ``speedup``, anchored at the sample that arrived
-    soonest after it was made (the least delayed), per boot (time_boot_ms restarting marks a
-    reboot).
-
-    Receive times are the recorder's: on a loaded machine it reads frames late, in bursts
-    (up to 1.6 s late measured in a demo run on two cores), which moves vehicles against each
-    other by metres at flight speed. A real autopilot's crystal drifts some tens of ppm: a
-    tenth of a second over an hour, left uncorrected.
-    """
-    recv = np.asarray(recv_s, dtype=float)
-    made = np.asarray(boot_s, dtype=float) / speedup
-    out = np.empty_like(recv)
-    for seg in np.split(np.arange(len(recv)), np.flatnonzero(np.diff(made) < 0) + 1):
-        if len(seg):
-            out[seg] = made[seg] + np.min(recv[seg] - made[seg])
-    return out
-
-
-def _track(sysid: int, path: Path, origin, speedup: float) -> VehicleTrack:
-    t, boot, lat, lon, alt, vel, mode_t, modes = [], [], [], [], [], [], [], []
+def _track(sysid: int, path: Path, origin) -> VehicleTrack:
+    t, lat, lon, alt, vel, mode_t, modes = [], [], [], [], [], [], []
     for t_s, msg in read_tlog(path, {"GLOBAL_POSITION_INT", "HEARTBEAT"}):
         if msg.get_srcSystem() != sysid:
             continue
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             t.append(t_s)
-            boot.append(msg.time_boot_ms / 1000.0)
             lat.append(msg.lat / 1e7)
             lon.append(msg.lon / 1e7)
             alt.append(msg.alt / 1000.0)
@@ -142,7 +123,7 @@ def _track(sysid: int, path: Path, origin, speedup: float) -> VehicleTrack:
             mode_t.append(t_s)
             modes.append(msg.custom_mode)
     pos = global_to_ned(np.array(lat), np.array(lon), np.array(alt), origin) if t else np.zeros((0, 3))
-    return VehicleTrack(sysid, on_vehicle_clock(t, boot, speedup), pos.reshape(-1, 3), np.array(vel).reshape(-1, 3),
+    return VehicleTrack(sysid, np.array(t), pos.reshape(-1, 3), np.array(vel).reshape(-1, 3),
                         np.array(mode_t), np.array(modes, dtype=int))
 
 
@@ -204,7 +185,7 @@ def load_recording(directory: str | Path, origin=None, speedup: float | None = N
         speedup = manifest.get("speedup", 1.0)
     if isinstance(speedup, bool) or not isinstance(speedup, (int, float)) or not speedup > 0:
         raise RecordingError(f"{d}: speedup must be a positive number, got {speedup!r}")
-    tracks = {i: _track(i, p, origin, float(speedup)) for i, p in sorted(vehicles.items())}
+    tracks = {i: _track(i, p, origin) for i, p in sorted(vehicles.items())}
     swarm = _swarm_series(d / SWARM_LOG) if (d / SWARM_LOG).exists() else None
     return Recording(d, tuple(origin), tracks, swarm, manifest, float(speedup))
 

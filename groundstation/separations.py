@@ -3,9 +3,9 @@
 A scenario's live watch measures separations from the agents' states on the bus: positions
 each agent last had from its vehicle, moved on to the state's stamp along its velocity. On a
 loaded machine those lag and jump (a demo run on two cores: the bus put UAVs 5 and 7 0.91 m
-apart, a "collision", while their vehicles, on their own clocks, never came closer than
-1.65 m). The summary's separations and collisions are the vehicles' (:func:`closest_approaches`);
-the bus's figure is kept beside them.
+apart, a "collision", while the positions the vehicles themselves sent never came closer
+than 1.66 m). The summary's separations and collisions are the vehicles'
+(:func:`closest_approaches`); the bus's figure is kept beside them.
 """
 
 from __future__ import annotations

@@ -21,7 +21,11 @@ REPO = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO / "docker"
 BASE_IMAGE = "swarm-stack-base:bookworm"
 IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
-SPEEDUP = "2"  # slow enough that 23 containers on 2 cores keep their control deadlines
+# What `docker compose up` runs by default (SWARM_SPEEDUP unset). At 2, 23 containers on two
+# cores did not always keep up: in one CI run the agents' loop latency p99 was 200 ms of a
+# 250 ms period, with 9-17 missed deadlines each, the vehicles' clocks fell 6 % behind and
+# two UAVs came within 0.15 m.
+SPEEDUP = "1"
 
 
 def _engine_problem() -> str | None:
