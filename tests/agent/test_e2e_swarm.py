@@ -46,6 +46,7 @@ from agent.maths.shapes import paper_v
 from agent.settings import DEFAULT_LIMITS
 from groundstation.sim import Intruder, SimConfig, run_lockstep
 from tests.agent.swarm_harness import Swarm
+from tests.faults.vehicle_watch import VehicleWatch
 
 pytestmark = pytest.mark.e2e
 
@@ -299,30 +300,39 @@ def test_intruder_passing_through_keeps_every_uav_clear(swarm):
                                  limits=DEFAULT_LIMITS,
                                  intruders=(Intruder(start[:2], np.array([0.0, -speed_mps]), 0.5),)))
     assert ref.min_intruder_distance.min() > C0_M and ref.min_separation.min() > C0_M
-    t0 = time.time()
-    track = IntruderTrack(name="bird", pos_ned_m=start, vel_ned_mps=[0.0, -speed_mps, 0.0],
-                          radius_m=0.5, stamp_s=t0)
-    swarm.publish(track)
-    crossing_sim_s = 80.0 / speed_mps
-    # Reported again every few seconds, as a sensor does: agents forget a track not refreshed
-    # for INTRUDER_EXPIRE_S (60 simulated s), and the crossing takes 80.
-    end_s = t0 + wall_s(crossing_sim_s)
-    while (now := time.time()) < end_s:
-        time.sleep(min(wall_s(5.0), end_s - now))  # the sensor's report period
-        now = time.time()
-        swarm.publish(dataclasses.replace(track, pos_ned_m=tuple(start + track_offset(now - t0, speed_mps)),
-                                          stamp_s=now))
-    swarm.wait_for(lambda st, _: all(st[i].stamp_s > t0 + wall_s(crossing_sim_s) for i in IDS),
-                   wall_s(crossing_sim_s) + 30, "the intruder to cross the formation")
+    # UAV separations from the vehicles themselves: the agents' states lag their vehicles on
+    # a loaded machine (see groundstation.separations)
+    watch = VehicleWatch(swarm.urls, swarm.origin, swarm.speedup)
+    try:
+        t0 = time.time()
+        track = IntruderTrack(name="bird", pos_ned_m=start, vel_ned_mps=[0.0, -speed_mps, 0.0],
+                              radius_m=0.5, stamp_s=t0)
+        swarm.publish(track)
+        crossing_sim_s = 80.0 / speed_mps
+        # Reported again every few seconds, as a sensor does: agents forget a track not
+        # refreshed for INTRUDER_EXPIRE_S (60 simulated s), and the crossing takes 80.
+        end_s = t0 + wall_s(crossing_sim_s)
+        while (now := time.time()) < end_s:
+            time.sleep(min(wall_s(5.0), end_s - now))  # the sensor's report period
+            now = time.time()
+            swarm.publish(dataclasses.replace(track, pos_ned_m=tuple(start + track_offset(now - t0, speed_mps)),
+                                              stamp_s=now))
+        swarm.wait_for(lambda st, _: all(st[i].stamp_s > t0 + wall_s(crossing_sim_s) for i in IDS),
+                       wall_s(crossing_sim_s) + 30, "the intruder to cross the formation")
+        nearest_uav, a, b, _t, samples = watch.min_separation_since(t0)
+    finally:
+        watch.close()
+    assert samples > 0
     history = swarm.history_since(t0 - 1.0)
     avoided = {st.id for _t, st in history if st.mode == "avoid"}
     nearest_intruder = min(
         np.linalg.norm(np.subtract(st.pos_ned_m[:2], (start + track_offset(st.stamp_s - t0, speed_mps))[:2]))
         - track.radius_m for _t, st in history)
     grid = np.arange(t0, t0 + wall_s(crossing_sim_s), wall_s(SIGMA_S))
-    nearest_uav = min(metrics.min_separation(positions_at(history, t)) for t in grid[1:])
+    bus_nearest_uav = min(metrics.min_separation(positions_at(history, t)) for t in grid[1:])
     print(f"intruder: {len(avoided)} UAVs avoided, nearest approach {nearest_intruder:.2f} m, "
-          f"nearest UAV pair {nearest_uav:.2f} m (lock-step: {ref.min_intruder_distance.min():.2f} m, "
+          f"nearest UAV pair {nearest_uav:.2f} m (UAVs {a}, {b}; by the bus states "
+          f"{bus_nearest_uav:.2f} m) (lock-step: {ref.min_intruder_distance.min():.2f} m, "
           f"{ref.min_separation.min():.2f} m)")
     assert avoided  # the intruder came within c of some UAVs ...
     assert nearest_intruder > C0_M  # ... and none let it within c0
