@@ -21,10 +21,8 @@ REPO = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO / "docker"
 BASE_IMAGE = "swarm-stack-base:bookworm"
 IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
-# What `docker compose up` runs by default (SWARM_SPEEDUP unset). At 2, 23 containers on two
-# cores did not always keep up: in one CI run the agents' loop latency p99 was 200 ms of a
-# 250 ms period, with 9-17 missed deadlines each, the vehicles' clocks fell 6 % behind and
-# two UAVs came within 0.15 m.
+# What `docker compose up` runs by default (SWARM_SPEEDUP unset): the claims are tested as a
+# user meets them, with the most slack for 23 containers on two cores.
 SPEEDUP = "1"
 
 
