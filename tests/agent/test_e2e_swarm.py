@@ -126,17 +126,22 @@ def positions_at(history, t_wall, ids=IDS):
                      for i in ids])
 
 
-def test_eleven_uavs_form_the_v_like_the_lockstep_simulator(swarm):
-    # Hold, so that the swarm starts at rest: consensus (12) keeps whatever common velocity
-    # forming from the row left, and the reference starts from zero velocities.
+def at_rest_with(swarm, gains: GainsSetting, what: str) -> None:
+    """Hold until every UAV stands still, set ``gains``, fly the wide V again: the lock-step
+    references start from zero velocities, and consensus (12) keeps whatever common velocity
+    the swarm had (from forming out of the row, or a UAV killed and back)."""
     swarm.publish(FlightSetting(action="hold"))
     swarm.wait_for(lambda st, _: all(st[i].mode == "hold" and np.linalg.norm(st[i].vel_ned_mps) < 0.1
                                      for i in IDS), wall_s(60), "every UAV holding still")
-    gentle = GainsSetting(k1=GENTLE_K[0], k2=GENTLE_K[1], sigma_s=SIGMA_S)
-    swarm.publish(gentle)
-    wait_running(swarm, gentle)
+    swarm.publish(gains)
+    wait_running(swarm, gains)
     swarm.publish(FlightSetting(action="start"))
-    wait_formed(swarm, WIDE_V, what="the wide V flying again")
+    wait_formed(swarm, WIDE_V, what=what)
+
+
+def test_eleven_uavs_form_the_v_like_the_lockstep_simulator(swarm):
+    at_rest_with(swarm, GainsSetting(k1=GENTLE_K[0], k2=GENTLE_K[1], sigma_s=SIGMA_S),
+                 "the wide V flying again")
     x0, v0 = swarm.positions(IDS), np.zeros((N, 2))
     t0 = time.time()
     swarm.publish(FormationSetting(offsets_ned_m=V, shape="v", alt_m=ALT_M))
@@ -285,10 +290,11 @@ def test_killed_agent_leaves_its_vehicle_holding_and_its_restart_rejoins(swarm):
 
 
 def test_intruder_passing_through_keeps_every_uav_clear(swarm):
-    paper = GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S)
-    swarm.publish(paper)
-    wait_running(swarm, paper)
-    wait_formed(swarm, WIDE_V, what="the wide V before the intruder")
+    # At rest where the reference starts: in one CI run the V, still drifting after the test
+    # before, was never within c of the intruder's path (0 UAVs avoided, 12.04 m), where at
+    # rest two UAVs stand 1.6 m from it.
+    at_rest_with(swarm, GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S),
+                 "the wide V at rest before the intruder")
     x_now = swarm.positions(IDS)
     centre = x_now.mean(axis=0)
     speed_mps = 1.0
