@@ -250,6 +250,24 @@ class FlightWatch:
         return {"dropped": dropped, "stale": stale, "used": used,
                 "measured_p": round(dropped / total, 4) if total else None}
 
+    def timing(self) -> dict:
+        """How well the agents kept their loop's timing, from their newest stats: (12)/(17)
+        assume a synchronous step on fresh neighbour states, so a run with missed deadlines,
+        a loop latency near the period or neighbour states a period old or more does not
+        test what the paper analyses (bench/README.md: the agents' phase lock)."""
+        with self._cond:
+            stats = list(self.stats.values())
+
+        def worst(name: str) -> float | None:
+            values = [getattr(st, name) for st in stats if getattr(st, name) is not None]
+            return _round(max(values), 3) if values else None
+
+        return {"period_s": _round(stats[0].period_s, 3) if stats else None,
+                "missed_deadlines": sum(st.missed_deadlines for st in stats),
+                "worst_loop_latency_p99_ms": worst("loop_latency_p99_ms"),
+                "worst_neighbour_age_p50_s": worst("neighbour_age_p50_s"),
+                "worst_neighbour_age_p99_s": worst("neighbour_age_p99_s")}
+
 
 @dataclass(frozen=True)
 class PhaseResult:
@@ -442,6 +460,7 @@ class ScenarioRun:
             "link_loss": {"configured_p": next(
                 (s.loss_p for s in self.settings if isinstance(s, pl.LinksSetting)), 0.0),
                 **watch.link_loss()},
+            "agent_timing": watch.timing(),
             "landed": landed,
             "phases": {p.name: {"ok": p.ok, "duration_s": _round(p.duration_s),
                                 **({"waiting_for": list(p.waiting_for)} if p.waiting_for else {})}

@@ -18,7 +18,7 @@ from tests.launcher.proctools import pid_gone, tcp_port_free, udp_port_free, wai
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
-SPEEDUP = "2"  # as the compose test: at 3 a loaded 2-core machine stales the neighbours' states by a second of flight
+SPEEDUP = "2"  # at 3 a loaded 2-core machine stales the neighbours' states by a second of flight
 UP = (sys.executable, "-m", "groundstation.cli", "up")
 
 
@@ -129,6 +129,10 @@ def test_demo_meets_its_claims(kept_on_failure):
     assert summary["collisions"] == 0
     assert summary["min_separation_m"] >= summary["collision_distance_m"]
     assert summary["link_loss"]["configured_p"] == 0.0
+    # how the agents kept time, from their own stats: the demo's sigma 0.5 s at speedup 2
+    timing = summary["agent_timing"]
+    assert timing["period_s"] == 0.25 and timing["missed_deadlines"] >= 0
+    assert 0 < timing["worst_loop_latency_p99_ms"] and 0 < timing["worst_neighbour_age_p99_s"]
     assert summary["ok"]
     # what the run folder holds: logs of every process, the recording, figures
     processes = up.processes()
