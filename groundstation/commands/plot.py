@@ -41,8 +41,6 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.period > 0:
         raise GroundStationError("--period must be positive")
-    if args.speedup is not None and not args.speedup > 0:
-        raise GroundStationError("--speedup must be positive")
     rec = load_recording(args.dir, parse_origin(args.origin) if args.origin else None, args.speedup)
     g = on_grid(rec, args.period)
     out = Path(args.out) if args.out else Path(args.dir) / "plots"
