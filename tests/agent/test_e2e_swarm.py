@@ -24,8 +24,8 @@ What remains in the tolerance is that damping, the phase between agents and GPS 
 
 from __future__ import annotations
 
-import dataclasses
 import asyncio
+import dataclasses
 import json
 import signal
 import tempfile
