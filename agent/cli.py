@@ -18,6 +18,7 @@ import sys
 
 from agent.bus import zconfig
 from agent.bus.keys import MAX_UAV_ID, MIN_UAV_ID
+from agent.command_line import ArgumentParser, add_signing_key_option
 from agent.errors import AgentError
 
 
@@ -41,8 +42,14 @@ def _speedup(text: str) -> float:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="swarm-agent", description=__doc__.splitlines()[0])
+def _signing_key(path: str) -> bytes:
+    from agent.vehicle.link import load_signing_key
+
+    return load_signing_key(path)
+
+
+def build_parser() -> ArgumentParser:
+    parser = ArgumentParser(prog="swarm-agent", description=__doc__.splitlines()[0])
     parser.add_argument("--id", type=_uav_id, required=True, metavar="I",
                         help="this UAV's id on the bus: its vehicle's MAVLink sysid")
     parser.add_argument("--vehicle", required=True, metavar="URL",
@@ -51,8 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     zconfig.add_arguments(parser)
     parser.add_argument("--speedup", type=_speedup, default=1.0, metavar="F",
                         help="simulated seconds per wall second, the same for every process of a run")
-    parser.add_argument("--signing-key", metavar="FILE",
-                        help="MAVLink 2 signing key file (32 raw bytes) shared with the vehicle")
+    add_signing_key_option(parser, check=_signing_key,
+                           help="MAVLink 2 signing key file (32 raw bytes) shared with the vehicle")
     parser.add_argument("--log-level", default="INFO",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity (default INFO)")
     return parser

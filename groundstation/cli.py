@@ -11,6 +11,7 @@ import argparse
 import importlib
 import sys
 
+from agent.command_line import SIGNING_KEY_ENV, SWARM_ENV, ZENOH_ENV, ArgumentParser
 from groundstation.errors import GroundStationError
 
 # subcommand name -> module path
@@ -39,10 +40,46 @@ COMMANDS: dict[str, str] = {
 }
 
 
-def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+# Options of the bus and vehicle commands that may also come before the command name.
+COMMON_OPTIONS: dict[str, tuple[str, str]] = {
+    "--zenoh": ("FILE|ENDPOINT", "the swarm's Zenoh router or a Zenoh config file"),
+    "--swarm": ("NAME", "swarm name on the bus"),
+    "--signing-key": ("FILE|DIR", "MAVLink 2 signing key, or the secrets DIR of `keys init`"),
+}
+
+
+def move_common_options(argv: list[str]) -> list[str]:
+    """``--zenoh E status`` -> ``status --zenoh E``. Each command's parser owns its common
+    options (their defaults, environment variables and checks), so those typed before the
+    command name move behind it (before a ``--``, if any); a command without the option then
+    refuses it as usual."""
+    head: list[str] = []
+    moved: list[str] = []
+    i = 0
+    while i < len(argv) and argv[i].startswith("-") and argv[i] != "--":
+        take = 1 if "=" in argv[i] else 2
+        if argv[i].split("=", 1)[0] in COMMON_OPTIONS:
+            moved += argv[i:i + take]
+            i += take
+        else:
+            head.append(argv[i])
+            i += 1
+    rest = argv[i:]
+    cut = rest.index("--") if "--" in rest else len(rest)
+    return head + rest[:cut] + moved + rest[cut:]
+
+
+def build_parser(argv: list[str] | None = None) -> ArgumentParser:
     """The parser; only the subcommand named in ``argv`` gets its options (None: all do), so
     one command's imports never slow down another's start."""
-    parser = argparse.ArgumentParser(prog="groundstation", description=__doc__.splitlines()[0])
+    # No abbreviations here: an abbreviated common option would land in this parser, where
+    # the command's own default would overwrite it.
+    parser = ArgumentParser(prog="groundstation", description=__doc__.splitlines()[0], allow_abbrev=False)
+    common = parser.add_argument_group(
+        "common options", "accepted before or after the command, by the commands that take them; "
+        f"when not given: ${ZENOH_ENV}, ${SWARM_ENV}, ${SIGNING_KEY_ENV}")
+    for flag, (metavar, text) in COMMON_OPTIONS.items():
+        common.add_argument(flag, metavar=metavar, default=argparse.SUPPRESS, help=text)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = None if argv is None else next((a for a in argv if a in COMMANDS), None)
     for name, module_path in COMMANDS.items():
@@ -57,7 +94,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = move_common_options(sys.argv[1:] if argv is None else list(argv))
     args = build_parser(argv).parse_args(argv)
     try:
         return int(args._run(args) or 0)

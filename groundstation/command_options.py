@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from agent.command_line import add_signing_key_option, add_swarm_option, add_zenoh_option
+
 
 def add_vehicle_options(p: argparse.ArgumentParser, required: bool = False, timeout_s: float = 5.0) -> None:
     """--vehicles URL,... | --count N, --timeout S, --signing-key FILE."""
@@ -13,9 +15,19 @@ def add_vehicle_options(p: argparse.ArgumentParser, required: bool = False, time
     g.add_argument("--count", type=int, metavar="N", help="N simvehicles on their default ports")
     p.add_argument("--timeout", type=float, default=timeout_s, metavar="S",
                    help=f"seconds to wait for each vehicle's heartbeat (default {timeout_s:g})")
-    p.add_argument("--signing-key", metavar="FILE|DIR",
-                   help="MAVLink 2 signing: one key FILE for every vehicle, or the secrets DIR of "
-                        "`groundstation keys init` (mavlink/uav-I.key for the I-th vehicle listed)")
+    add_signing_key_option(p, check=_check_signing_key, metavar="FILE|DIR",
+                           help="MAVLink 2 signing: one key FILE for every vehicle, or the secrets DIR of "
+                                "`groundstation keys init`, whose mavlink/uav-I.key signs the I-th vehicle listed")
+
+
+def _check_signing_key(path: str) -> None:
+    """A --signing-key value as signing_keys() reads it: a secrets DIR or a key FILE."""
+    from pathlib import Path
+
+    if not Path(path).is_dir():
+        from agent.vehicle.link import load_signing_key
+
+        load_signing_key(path)
 
 
 def signing_key(args: argparse.Namespace) -> bytes | None:
@@ -54,8 +66,8 @@ def signing_keys(args: argparse.Namespace, count: int) -> list[bytes | None]:
 def add_bus_options(p: argparse.ArgumentParser, settings: bool = False) -> None:
     """--zenoh (optional: without it the command uses MAVLink only) and --swarm; with
     ``settings`` also --force and --ack-timeout for the settings it sends to the agents."""
-    p.add_argument("--zenoh", metavar="FILE|ENDPOINT", help="the swarm's Zenoh router (or a config file)")
-    p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name on the bus (default: default)")
+    add_zenoh_option(p, default=None, help="the swarm's Zenoh router or a config file; none: MAVLink only")
+    add_swarm_option(p)
     if settings:
         # swarm_control.ACK_TIMEOUT_S, written out: importing it would pull zenoh into --help
         p.add_argument("--ack-timeout", type=float, default=15.0, metavar="S",

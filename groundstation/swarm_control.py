@@ -21,6 +21,7 @@ from pathlib import Path
 from agent.bus import payloads as pl
 from agent.bus.session import BusError, SwarmBus
 from agent.bus.zconfig import DEFAULT_ENDPOINT, ZenohConfigError
+from agent.command_line import add_swarm_option, add_zenoh_option
 from agent.errors import AgentError
 from agent.settings import SettingsApplier
 from groundstation.errors import GroundStationError
@@ -39,9 +40,9 @@ class NoSwarm(GroundStationError):
 
 def add_swarm_options(p: argparse.ArgumentParser, *, force: bool = True, timeout: bool = True) -> None:
     """--zenoh, --swarm, --timeout, and --force for commands that send settings."""
-    p.add_argument("--zenoh", default=DEFAULT_ENDPOINT, metavar="FILE|ENDPOINT",
-                   help=f"the swarm's Zenoh router or a Zenoh config file (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--swarm", default="default", metavar="NAME", help="swarm name (default: default)")
+    add_zenoh_option(p, default=DEFAULT_ENDPOINT,
+                     help="the swarm's Zenoh router or a Zenoh config file")
+    add_swarm_option(p)
     if timeout:
         p.add_argument("--timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
                        help=f"seconds to wait for every agent to apply it (default {ACK_TIMEOUT_S:g})")

@@ -13,6 +13,7 @@ import argparse
 import signal
 import sys
 
+from agent.command_line import ArgumentParser, add_signing_key_option
 from agent.maths.geodesy import ned_to_global
 from simvehicle.config import (
     BASE_PORT, DEFAULT_HOME, PORT_STRIDE, SPACING_EAST_M, VehicleConfig, flavour_named,
@@ -22,8 +23,8 @@ from simvehicle.errors import ConfigError
 from simvehicle.server import Server
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="simvehicle", description=__doc__.split("\n")[0].split(": ", 1)[1])
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="simvehicle", description=__doc__.split("\n")[0].split(": ", 1)[1])
     which = p.add_mutually_exclusive_group()
     which.add_argument("--instance", type=int, default=0, metavar="I",
                        help="serve instance I: sysid I+1 on udp 127.0.0.1:(14560+10*I)")
@@ -37,8 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", default="ardupilot", choices=("ardupilot", "px4"),
                    help="firmware to behave like")
     p.add_argument("--gcs", metavar="URL", help="udpout://HOST:PORT to stream to as well, as SITL does for 14550")
-    p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing key (64 hex digits or 32 bytes); unsigned traffic is refused")
+    add_signing_key_option(p, check=load_signing_key,
+                           help="MAVLink 2 signing key (64 hex digits or 32 bytes); unsigned traffic is refused")
     p.add_argument("--seed", type=int, default=0, help="seed of wind and sensor noise")
     return p
 

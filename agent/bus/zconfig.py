@@ -18,7 +18,6 @@ from collections.abc import Sequence
 
 import zenoh
 
-from agent.bus.keys import DEFAULT_SWARM
 from agent.errors import AgentError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -144,14 +143,10 @@ def peer_config(listen_endpoints: Sequence[str], connect_endpoints: Sequence[str
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``--zenoh FILE|ENDPOINT`` and ``--swarm NAME`` options every bus program takes."""
-    parser.add_argument(
-        "--zenoh",
-        default=DEFAULT_ENDPOINT,
-        metavar="FILE|ENDPOINT",
-        help=f"router endpoint to connect to as a client, or a Zenoh JSON5 config file "
-        f"(default {DEFAULT_ENDPOINT})",
-    )
-    parser.add_argument(
-        "--swarm", default=DEFAULT_SWARM, metavar="NAME", help=f"swarm name on the bus (default {DEFAULT_SWARM})"
-    )
+    """The ``--zenoh FILE|ENDPOINT`` and ``--swarm NAME`` options every bus program takes
+    (with their environment variables, ``agent.command_line``)."""
+    from agent.command_line import add_swarm_option, add_zenoh_option
+
+    add_zenoh_option(parser, default=DEFAULT_ENDPOINT,
+                     help="router endpoint to connect to as a client, or a Zenoh JSON5 config file")
+    add_swarm_option(parser)

@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src = i.add_mutually_exclusive_group(required=True)
     src.add_argument("--from", dest="start", metavar="N,E[,D]", help="start, swarm-frame metres")
     src.add_argument("--file", metavar="TRACK", help="scripted track: .json or .csv of t_s,north,east[,down]")
-    i.add_argument("--velocity", metavar="VN,VE[,VD]", help="straight track's velocity, m/s (negative values: --velocity=-5,0)")
+    i.add_argument("--velocity", metavar="VN,VE[,VD]", help="straight track's velocity, m/s")
     i.add_argument("--duration", type=float, default=30.0, metavar="S",
                    help="straight track's length in simulated seconds (default 30)")
     i.add_argument("--radius", type=float, default=None, metavar="M", help="obstacle radius (default 1)")

@@ -30,6 +30,8 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from agent.command_line import add_swarm_option
+
 if TYPE_CHECKING:
     from groundstation.keys import SecretsLayout
     from groundstation.swarmspec import Addressing
@@ -57,8 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default 1)")
     parser.add_argument("--link-loss", type=float, metavar="P",
                         help="override the scenario's per-link loss probability (0..1)")
-    parser.add_argument("--swarm", default="default", metavar="NAME",
-                        help="swarm name on the bus (default 'default')")
+    add_swarm_option(parser)
     parser.add_argument("--runs-dir", default="runs", metavar="DIR",
                         help="where the run folder is made (default ./runs)")
     parser.add_argument("--free-ports", action="store_true",

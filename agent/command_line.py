@@ -1,0 +1,131 @@
+"""What the command lines of ``simvehicle``, ``swarm-agent`` and ``groundstation`` share.
+
+- :class:`ArgumentParser` takes numeric vectors that start with a minus sign as typed:
+  ``--home -35.363261,149.165230,584``, ``--from -60,-30,-10``. Plain argparse reads such a
+  word as an unknown option ("expected one argument"), since only a plain negative number
+  escapes that; the ``=`` form (``--home=-35.36,...``) works with both.
+- The common options fall back to environment variables, so that an operator sets them
+  once per shell: ``--zenoh`` <- ``SWARM_ZENOH``, ``--swarm`` <- ``SWARM_NAME``,
+  ``--signing-key`` <- ``SWARM_SIGNING_KEY``. An option on the line wins; an empty variable
+  counts as unset; a bad value in a variable exits 2 with a message naming the variable.
+
+No zenoh or MAVLink import happens here unless a variable's value is checked, so every
+program's ``--help`` stays quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+from collections.abc import Callable, Sequence
+
+from agent.bus.keys import DEFAULT_SWARM, check_name
+from agent.errors import AgentError
+
+ZENOH_ENV = "SWARM_ZENOH"
+SWARM_ENV = "SWARM_NAME"
+SIGNING_KEY_ENV = "SWARM_SIGNING_KEY"
+
+_NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+# A comma-separated list of numbers whose first is negative: what argparse mistakes for an option.
+_NEGATIVE_VECTOR = re.compile(rf"-{_NUMBER}(?:,[-+]?{_NUMBER})+")
+_OPTION_NAME = re.compile(r"--?[A-Za-z][A-Za-z0-9_-]*")
+
+
+def join_negative_vectors(argv: Sequence[str]) -> list[str]:
+    """``argv`` with each negative numeric vector that follows an option name joined to it
+    with ``=`` (``--home -35.3,149.1,584`` -> ``--home=-35.3,149.1,584``), which argparse
+    reads as that option's value. Nothing after a ``--`` changes. An option that takes no
+    value still refuses one ("ignored explicit argument"), as it should."""
+    out: list[str] = []
+    for word in argv:
+        if "--" not in out and out and _OPTION_NAME.fullmatch(out[-1]) \
+                and _NEGATIVE_VECTOR.fullmatch(word):
+            out[-1] = f"{out[-1]}={word}"
+        else:
+            out.append(word)
+    return out
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, taking negative numeric vectors as option values (see above).
+    Subparsers made by ``add_subparsers`` are of this class too."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        argv = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(join_negative_vectors(argv), namespace)
+
+
+class _FromEnvironment(str):
+    """A default read from an environment variable, knowing which (for error messages)."""
+
+    variable: str
+
+
+class _CheckEnvironment:
+    """The option's ``type``: checks a value taken from the environment, passes typed ones
+    through untouched (the program checks those where it always did)."""
+
+    def __init__(self, check: Callable[[str], object] | None) -> None:
+        self.check = check
+        self.__name__ = "value"  # argparse names the type in some of its messages
+
+    def __call__(self, text: str) -> str:
+        if isinstance(text, _FromEnvironment) and self.check is not None:
+            try:
+                self.check(str(text))
+            except (ValueError, OSError, AgentError) as exc:
+                raise argparse.ArgumentTypeError(
+                    f"{text.variable}={str(text)!r} in the environment: {exc}") from None
+        return str(text)
+
+
+def environment_default(variable: str, default: str | None) -> str | None:
+    """The value of ``variable`` if set and not blank (marked as coming from there), else ``default``."""
+    raw = os.environ.get(variable, "").strip()
+    if not raw:
+        return default
+    value = _FromEnvironment(raw)
+    value.variable = variable
+    return value
+
+
+def add_env_option(parser, flag: str, *, env: str, default: str | None, help: str,
+                   check: Callable[[str], object] | None = None, **kwargs) -> None:
+    """Add ``flag`` taking one string that falls back to environment variable ``env``
+    (then to ``default``). ``check(value)`` raises ValueError/OSError/AgentError for a bad
+    value of the variable."""
+    fallback = f"${env}" if default is None else f"${env}, else {default}"
+    parser.add_argument(flag, default=environment_default(env, default), type=_CheckEnvironment(check),
+                        help=f"{help} (default {fallback})", **kwargs)
+
+
+def _check_zenoh(spec: str) -> None:
+    from agent.bus import zconfig
+
+    zconfig.client_config(spec)
+
+
+def _check_swarm(name: str) -> None:
+    check_name(name, "swarm name")
+
+
+def add_zenoh_option(parser, *, default: str | None, help: str) -> None:
+    """``--zenoh FILE|ENDPOINT`` (``SWARM_ZENOH``); ``default`` None: no bus unless given."""
+    add_env_option(parser, "--zenoh", env=ZENOH_ENV, default=default, check=_check_zenoh,
+                   metavar="FILE|ENDPOINT", help=help)
+
+
+def add_swarm_option(parser, *, help: str = "swarm name on the bus") -> None:
+    """``--swarm NAME`` (``SWARM_NAME``)."""
+    add_env_option(parser, "--swarm", env=SWARM_ENV, default=DEFAULT_SWARM, check=_check_swarm,
+                   metavar="NAME", help=help)
+
+
+def add_signing_key_option(parser, *, check: Callable[[str], object], help: str,
+                           metavar: str = "FILE") -> None:
+    """``--signing-key`` (``SWARM_SIGNING_KEY``); ``check`` loads the key as the program will."""
+    add_env_option(parser, "--signing-key", env=SIGNING_KEY_ENV, default=None, check=check,
+                   metavar=metavar, help=help)
