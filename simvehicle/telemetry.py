@@ -29,6 +29,7 @@ MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
 SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 65536
            | 2097152 | 33554432)
 SENSOR_PREARM = 0x10000000
+SENSOR_GEOFENCE = M.MAV_SYS_STATUS_GEOFENCE
 CELLS = 4
 CELL_FULL_V, CELL_EMPTY_V = 4.2, 3.5
 UINT16_MAX = 65535
@@ -59,14 +60,33 @@ def heartbeat(v: SimVehicle) -> None:
     v.mav.heartbeat_send(MAV_TYPE_QUADROTOR, v.flavour.mav_autopilot, base, f.mode.custom_mode, state)
 
 
+def _geofence_bits(v: SimVehicle) -> tuple[int, int, int]:
+    """MAV_SYS_STATUS_GEOFENCE in (present, enabled, health), as the firmware sets it.
+
+    ArduPilot (GCS_MAVLINK::update_sensor_status_flags with AC_Fence::sys_status_*): present
+    when a fence type is configured, which ArduCopter's default FENCE_TYPE 7 (altitude,
+    circle, polygon) is; enabled when FENCE_ENABLE is set (and FENCE_ACTION, default RTL, is
+    not report-only); healthy unless a fence is breached, whether enabled or not. simvehicle
+    enforces no fence, so none is ever breached: the health bit stays set. It matters: MAVProxy
+    says "fence breach" when that bit goes from set to clear. PX4's SYS_STATUS (filled from its
+    health report) carries no geofence bits at all.
+    """
+    if not v.flavour.geofence_in_sys_status:
+        return 0, 0, 0
+    enabled = SENSOR_GEOFENCE if v.params.get("FENCE_ENABLE") else 0
+    return SENSOR_GEOFENCE, enabled, SENSOR_GEOFENCE
+
+
 def sys_status(v: SimVehicle) -> None:
     f = v.flight
-    health = SENSORS if f.gps_fix else SENSORS & ~32
-    present = SENSORS | SENSOR_PREARM
+    fence_present, fence_enabled, fence_health = _geofence_bits(v)
+    health = (SENSORS if f.gps_fix else SENSORS & ~32) | fence_health
+    present = SENSORS | SENSOR_PREARM | fence_present
+    enabled = SENSORS | SENSOR_PREARM | fence_enabled
     if f.prearm_ok():
         health |= SENSOR_PREARM
     remaining = f.battery_remaining()
-    v.mav.sys_status_send(present, present, health, 200, _battery_voltage_mv(remaining),
+    v.mav.sys_status_send(present, enabled, health, 200, _battery_voltage_mv(remaining),
                           1200 if f.armed else 40, int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
 
 

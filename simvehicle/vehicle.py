@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from simvehicle import ftp
 from simvehicle import mission as mi
 from simvehicle import telemetry
 from simvehicle.adsb import TrackTable
@@ -125,6 +126,7 @@ class SimVehicle:
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
             "ADSB_VEHICLE": self._on_adsb_vehicle,
+            "FILE_TRANSFER_PROTOCOL": self._on_file_transfer_protocol,
         }
         self._commands = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
@@ -468,6 +470,9 @@ class SimVehicle:
             return
         self._send_param(index)
         self.flight.params_changed()
+
+    def _on_file_transfer_protocol(self, msg, peer, client) -> None:
+        self.mav.file_transfer_protocol_send(0, peer[0], peer[1], ftp.refusal(msg.payload))
 
     # ------------------------------------------------------------------ ADS-B
     def _on_adsb_vehicle(self, msg, peer, client) -> None:

@@ -80,5 +80,6 @@ ARDUCOPTER = Flavour(
     reposition_holds=False,
     wp_radius_from_item=False,
     gps_fix_text="EKF3 IMU0 is using GPS",
+    geofence_in_sys_status=True,
     custom_from_command=lambda main, sub: main,
 )

@@ -142,6 +142,8 @@ class Flavour:
     wp_radius_from_item: bool
     # STATUSTEXT when the position estimate first uses GPS ("" sends none).
     gps_fix_text: str
+    # ArduPilot reports its fence in SYS_STATUS's MAV_SYS_STATUS_GEOFENCE bits; PX4 never sets them.
+    geofence_in_sys_status: bool
     # DO_SET_MODE (param2, param3) -> HEARTBEAT custom_mode
     custom_from_command: Callable[[int, int], int]
     _by_name: dict[str, Mode] = field(init=False, repr=False, compare=False)

@@ -93,5 +93,6 @@ PX4 = Flavour(
     reposition_holds=True,
     wp_radius_from_item=True,
     gps_fix_text="",
+    geofence_in_sys_status=False,
     custom_from_command=_from_command,
 )

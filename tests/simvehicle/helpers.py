@@ -153,9 +153,12 @@ def port_of(server: Server, index: int = 0) -> int:
 class SimProcess:
     """``simvehicle ARGS --listen udp://127.0.0.1:0`` as a real process."""
 
-    def __init__(self, *args: str, count: int = 1, ready_timeout_s: float = 30.0) -> None:
-        argv = [sys.executable, "-m", "simvehicle.cli", "--listen", "udp://127.0.0.1:0", *args]
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def __init__(self, *args: str, count: int = 1, ready_timeout_s: float = 30.0,
+                 console_script: bool = False, env: dict[str, str] | None = None) -> None:
+        # console_script: the installed `simvehicle` entry point rather than the module
+        program = [processes.console_script("simvehicle")] if console_script else [sys.executable, "-m", "simvehicle.cli"]
+        argv = [*program, "--listen", "udp://127.0.0.1:0", *args]
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         self.ports: list[int] = []
         self.sysids: list[int] = []
         self.stderr_lines: list[str] = []
