@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agent.command_line import add_signing_key_option, add_swarm_option, add_zenoh_option
+from agent.command_line import (
+    add_signing_key_option,
+    add_swarm_option,
+    add_zenoh_option,
+)
 
 
 def add_vehicle_options(p: argparse.ArgumentParser, required: bool = False, timeout_s: float = 5.0) -> None:

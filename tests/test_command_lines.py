@@ -40,7 +40,7 @@ def _env(**variables: str) -> dict[str, str]:
 
 
 def _run(program: str, *args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([processes.console_script(program), *args], capture_output=True, text=True,
+    return subprocess.run([processes.console_script(program), *args], check=False, capture_output=True, text=True,
                           timeout=COMMAND_S, env=env or _env())
 
 
