@@ -68,12 +68,11 @@ class _CheckEnvironment:
     """The option's ``type``: checks a value taken from the environment, passes typed ones
     through untouched (the program checks those where it always did)."""
 
-    def __init__(self, check: Callable[[str], object] | None) -> None:
+    def __init__(self, check: Callable[[str], object]) -> None:
         self.check = check
-        self.__name__ = "value"  # argparse names the type in some of its messages
 
     def __call__(self, text: str) -> str:
-        if isinstance(text, _FromEnvironment) and self.check is not None:
+        if isinstance(text, _FromEnvironment):
             try:
                 self.check(str(text))
             except (ValueError, OSError, AgentError) as exc:
@@ -93,7 +92,7 @@ def environment_default(variable: str, default: str | None) -> str | None:
 
 
 def add_env_option(parser, flag: str, *, env: str, default: str | None, help: str,
-                   check: Callable[[str], object] | None = None, **kwargs) -> None:
+                   check: Callable[[str], object], **kwargs) -> None:
     """Add ``flag`` taking one string that falls back to environment variable ``env``
     (then to ``default``). ``check(value)`` raises ValueError/OSError/AgentError for a bad
     value of the variable."""

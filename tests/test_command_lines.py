@@ -73,6 +73,21 @@ def test_common_options_before_the_command_move_behind_it(argv, expected):
     assert move_common_options(argv) == expected
 
 
+def test_an_option_on_the_line_wins_and_the_variable_is_then_not_even_read(monkeypatch):
+    from agent.cli import build_parser
+
+    monkeypatch.setenv("SWARM_ZENOH", "garbage")
+    monkeypatch.setenv("SWARM_NAME", "bad name")
+    args = build_parser().parse_args(["--id", "1", "--vehicle", "udpout://127.0.0.1:9",
+                                      "--zenoh", "tcp/127.0.0.1:7000", "--swarm", "red"])
+    assert (args.zenoh, args.swarm, args.signing_key) == ("tcp/127.0.0.1:7000", "red", None)
+    monkeypatch.setenv("SWARM_NAME", "  ")  # blank: unset
+    monkeypatch.setenv("SWARM_ZENOH", "tcp/127.0.0.1:7001")
+    args = build_parser().parse_args(["--id", "1", "--vehicle", "udpout://127.0.0.1:9"])
+    assert (args.zenoh, args.swarm) == ("tcp/127.0.0.1:7001", "default")
+    assert type(args.zenoh) is str
+
+
 # --- simvehicle -------------------------------------------------------------------------
 
 
