@@ -1,6 +1,7 @@
 """The running agent: one vehicle over MAVLink, one session on the swarm bus, one control loop.
 
-``Agent(options).run()`` (asyncio) does, until SIGINT/SIGTERM or :meth:`Agent.stop`:
+``Agent(options).run()`` (asyncio) does, until :meth:`Agent.stop` (which `swarm-agent` calls on
+SIGINT/SIGTERM, agent.stop_signals):
 
 - opens the bus (callbacks handed to the asyncio loop), serves the settings it runs to late
   joiners, holds its presence token and fetches the swarm's current settings on join;
@@ -24,7 +25,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import signal
 import time
 from dataclasses import dataclass
 
@@ -127,9 +127,6 @@ class Agent:
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.add_signal_handler(sig, self.stop)
         bus = self.bus = SwarmBus(self.options.zenoh, self.options.swarm, loop=loop)
         bus.open()
         try:

@@ -19,6 +19,7 @@ import sys
 from agent.bus import zconfig
 from agent.bus.keys import MAX_UAV_ID, MIN_UAV_ID
 from agent.errors import AgentError
+from agent.stop_signals import StopSignals
 
 
 def _uav_id(text: str) -> int:
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         options = AgentOptions(uav_id=args.id, vehicle_url=args.vehicle, zenoh=args.zenoh,
                                swarm=args.swarm, speedup=args.speedup, signing_key=key)
         agent = Agent(options)
-        return asyncio.run(_run(agent))
+        with StopSignals() as signals:
+            return asyncio.run(_run(agent, signals))
     except (AgentError, ValueError) as exc:
         print(f"swarm-agent: error: {exc}", file=sys.stderr)
         return 2
@@ -81,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-async def _run(agent) -> int:
+async def _run(agent, signals: StopSignals) -> int:
+    signals.on_stop(asyncio.get_running_loop(), agent.stop)
+
     async def announce() -> None:
         await agent.ready.wait()
         print(f"swarm-agent {agent.uav_id} ready on swarm {agent.options.swarm} "

@@ -10,10 +10,10 @@ At start it prints one line per vehicle (flushed), for example::
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 
 from agent.maths.geodesy import ned_to_global
+from agent.stop_signals import StopSignals
 from simvehicle.config import (
     BASE_PORT, DEFAULT_HOME, PORT_STRIDE, SPACING_EAST_M, VehicleConfig, flavour_named,
     load_signing_key, parse_home, parse_udp_url,
@@ -88,14 +88,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"simvehicle: error: {exc}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    signal.signal(signal.SIGINT, lambda *_: server.stop())
-    for line in server.ready_lines():
-        print(line, flush=True)
-    try:
-        server.run()
-    finally:
-        server.close()
+    with StopSignals() as signals:
+        for line in server.ready_lines():
+            print(line, flush=True)
+        try:
+            server.run(stopping=lambda: signals.stopping)
+        finally:
+            server.close()
     return 0
 
 

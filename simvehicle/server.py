@@ -12,6 +12,7 @@ import selectors
 import socket
 import threading
 import time
+from typing import Callable
 
 from simvehicle.config import VehicleConfig
 from simvehicle.errors import ConfigError
@@ -78,11 +79,11 @@ class Server:
                 for (sysid, host, port), v in zip(self.endpoints(), self.vehicles)]
 
     # ------------------------------------------------------------------ loop
-    def run(self) -> None:
-        """Serve until :meth:`stop`."""
+    def run(self, stopping: Callable[[], bool] = lambda: False) -> None:
+        """Serve until :meth:`stop`, or until ``stopping()`` (checked every step) holds."""
         wall_start = time.monotonic()
         next_wall_tick = wall_start
-        while not self._stop.is_set():
+        while not self._stop.is_set() and not stopping():
             due = wall_start + (self.time_s + STEP_S) / self.speedup
             timeout = max(0.0, due - time.monotonic())
             for key, _ in self.selector.select(min(timeout, 0.1)):

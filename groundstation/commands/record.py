@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import signal
 
+from agent.stop_signals import StopSignals
 from groundstation.command_options import (
     add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_keys,
 )
@@ -38,24 +38,18 @@ def run(args: argparse.Namespace) -> int:
     origin = parse_origin(args.origin) if args.origin else None
     keys = signing_keys(args, len(urls))
     out_dir = prepare_out_dir(args.out)
-    with open_bus(args) as bus:
-        manifest = asyncio.run(_record(args, urls, out_dir, bus, origin, keys))
+    with StopSignals() as signals, open_bus(args) as bus:
+        manifest = asyncio.run(_record(args, urls, out_dir, bus, origin, keys, signals))
     got = [v["sysid"] for v in manifest["vehicles"]]
     say(f"recording in {out_dir}: vehicle(s) {got or 'none'}")
     return 0 if len(got) == len(urls) else 1
 
 
-async def _record(args, urls, out_dir, bus, origin, keys) -> dict:
+async def _record(args, urls, out_dir, bus, origin, keys, signals: StopSignals) -> dict:
     from groundstation.record import record
 
     stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    try:
-        return await record(urls, out_dir, stop=stop, bus=bus, origin=origin, stream_rate_hz=args.stream_rate,
-                            connect_timeout_s=args.timeout, say=say, signing_keys=keys,
-                            speedup=args.speedup, duration_s=args.duration)
-    finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(sig)
+    signals.on_stop(asyncio.get_running_loop(), stop.set)
+    return await record(urls, out_dir, stop=stop, bus=bus, origin=origin, stream_rate_hz=args.stream_rate,
+                        connect_timeout_s=args.timeout, say=say, signing_keys=keys,
+                        speedup=args.speedup, duration_s=args.duration)

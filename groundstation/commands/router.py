@@ -28,12 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     import zenoh
 
     from agent.bus import zconfig
+    from agent.stop_signals import StopSignals
     from groundstation.errors import GroundStationError
 
     try:
@@ -52,20 +50,15 @@ def run(args: argparse.Namespace) -> int:
     except zconfig.ZenohConfigError as exc:
         raise GroundStationError(str(exc)) from None
 
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with StopSignals() as signals:
         try:
             session = zenoh.open(conf)
         except Exception as exc:  # ZError: address in use, bad certificate, ...
             raise GroundStationError(f"cannot start the router on {' '.join(endpoints)}: {exc}") from None
         with session:
             print(f"router ready on {' '.join(endpoints)} (zid {session.zid()})", flush=True)
-            stop.wait()
+            signals.wait()
         print("router closed", flush=True)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return 0
 
 

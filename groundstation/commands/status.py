@@ -54,11 +54,13 @@ def snapshot(swarm, stats: dict, now_s: float) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import json
     import sys
     import threading
     import time
 
+    from agent.stop_signals import StopSignals
     from groundstation.status_table import render_status
     from groundstation.swarm_control import swarm_control
 
@@ -69,7 +71,10 @@ def run(args: argparse.Namespace) -> int:
         with lock:
             stats[s.id] = s
 
-    with swarm_control(args) as swarm:
+    # --watch runs until a stop signal, taken without a lock (agent.stop_signals); installed
+    # before the bus opens, so that the bus closes whole however many signals come
+    with (StopSignals() if args.watch else contextlib.nullcontext()) as signals, \
+            swarm_control(args) as swarm:
         swarm.bus.on_stats(on_stats)
         swarm.require_members()
         swarm.wait_states(SNAPSHOT_WAIT_S)  # a snapshot of every member, not just the first
@@ -87,4 +92,5 @@ def run(args: argparse.Namespace) -> int:
                 return 0
             sys.stdout.write(("\x1b[H\x1b[J" if tty else "") + table + "\n(Ctrl-C to quit)\n")
             sys.stdout.flush()
-            time.sleep(WATCH_PERIOD_S)
+            if signals.wait(WATCH_PERIOD_S):
+                return signals.exit_code
