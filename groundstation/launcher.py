@@ -5,7 +5,10 @@ then stops the children in order), with stdout and stderr into one log file per 
 run folder. A reader thread per child copies its output to the log and watches for the child's
 ready line. ``stop()`` sends SIGTERM to every child's process group, waits a grace period, then
 SIGKILLs what is left, so nothing the launcher started outlives it. Children also get
-PR_SET_PDEATHSIG, so even a SIGKILLed launcher leaves no orphans behind.
+PR_SET_PDEATHSIG (SIGTERM), so even a launcher that dies without cleaning up (SIGKILL, the
+OOM killer) leaves no orphans behind. The kernel sends that signal when the *thread* that
+forked the child ends, not the process: start children from the main thread (as `up` does)
+or from a thread that lives as long as the supervisor.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Callable, Iterable, Mapping
 
 from groundstation.errors import GroundStationError
 
@@ -60,19 +63,24 @@ def make_run_dir(root: Path, label: str) -> Path:
     raise LaunchError(f"cannot make a new run folder in {root}")
 
 
-def _pdeathsig_preexec():
-    """A preexec_fn that asks the kernel to SIGTERM the child when the launcher dies.
+def die_with_parent() -> Callable[[], None] | None:
+    """A preexec_fn that asks the kernel to SIGTERM the child when its parent dies (the
+    thread that starts it: see the module's note); None where there is no libc prctl.
 
-    libc's prctl is looked up here, in the parent, so the child only makes one C call
-    between fork and exec.
+    libc's prctl is looked up here, in the parent, so the child only makes C calls between
+    fork and exec. A parent that died before the prctl took effect cannot signal: the child,
+    which then has another parent, exits at once.
     """
     libc_name = ctypes.util.find_library("c")
     if libc_name is None:
         return None
     prctl = ctypes.CDLL(libc_name, use_errno=True).prctl
+    parent = os.getpid()
 
     def preexec() -> None:
         prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(128 + signal.SIGTERM)
 
     return preexec
 
@@ -128,16 +136,19 @@ class Supervisor:
     """Starts processes with per-process logs in ``run_dir/logs`` and stops them all.
 
     Use as a context manager: leaving the block (normally, by exception or by Ctrl-C) stops
-    every process this supervisor started.
+    every process this supervisor started. ``checkpoint`` is called about every 0.1 s while
+    it waits for ready lines and may raise to end the wait (e.g. on a stop signal).
     """
 
-    def __init__(self, run_dir: Path, grace_s: float = 3.0):
+    def __init__(self, run_dir: Path, grace_s: float = 3.0,
+                 checkpoint: Callable[[], None] | None = None):
         self.run_dir = Path(run_dir)
         self.log_dir = self.run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.grace_s = grace_s
         self.children: list[Child] = []
-        self._preexec = _pdeathsig_preexec()
+        self._checkpoint = checkpoint
+        self._preexec = die_with_parent()
 
     def __enter__(self) -> "Supervisor":
         return self
@@ -176,6 +187,8 @@ class Supervisor:
         deadline = time.monotonic() + timeout_s
         for child in children:
             while not child.ready.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
+                if self._checkpoint is not None:
+                    self._checkpoint()
                 if not child.alive():
                     child.join_reader(1.0)  # its last lines may still be in the pipe
                     if child.ready.is_set():

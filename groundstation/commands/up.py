@@ -22,7 +22,6 @@ import argparse
 import dataclasses
 import json
 import math
-import signal
 import socket
 import sys
 import time
@@ -110,13 +109,9 @@ def free_ports(count: int, kind: int) -> list[int]:
             s.close()
 
 
-def _sigterm(_signum, _frame) -> None:
-    # unwinds every `with` block: the bus closes and the supervisor stops its children
-    raise SystemExit(143)
-
-
 def run(args: argparse.Namespace) -> int:
     from agent.bus.session import SwarmBus
+    from agent.stop_signals import StopSignals
     from groundstation import swarmspec
     from groundstation.launcher import Supervisor, make_run_dir
     from groundstation.scenario import load_scenario
@@ -148,35 +143,43 @@ def run(args: argparse.Namespace) -> int:
         print(f"secure bus: give ground-station commands --zenoh {secrets.groundstation_config}"
               f" (and --signing-key {secrets.root} for vehicle links)", file=log, flush=True)
 
-    previous = signal.signal(signal.SIGTERM, _sigterm)
-    try:
-        with ExitStack() as stack:
-            sup = stack.enter_context(Supervisor(run_dir))
-            t0 = time.monotonic()
-            if not args.attach:
-                services = swarmspec.swarm_services(
-                    n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
-                    speedup=speedup, secrets=secrets)
-                for role in ("router", "vehicle", "agent"):
-                    sup.start_all([s.process() for s in services if s.role == role],
-                                  args.ready_timeout)
-                    print(f"{role} processes ready", file=log, flush=True)
-            recorder = sup.start(swarmspec.recorder_service(
-                n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
-                origin=origin, speedup=speedup, secrets=secrets).process())
-            sup.wait_ready([recorder], args.ready_timeout)
-            print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
-                  f"logs in {sup.log_dir}", file=log, flush=True)
-            bus = stack.enter_context(SwarmBus(
-                net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
-                args.swarm))
-            SettingsKeeper(bus).start()  # before the first setting is published
-            watchdog = _Watchdog(sup, log, {c.name for c in sup.children} - {recorder.name})
-            if args.scenario:
-                return _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s)
-            return _status(args, scenario, bus, n, watchdog)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    # A stop signal only sets a flag (agent.stop_signals); the work below ends at its next check
+    # point (a ready wait, a status refresh, a scenario tick) with SystemExit(128 + signal),
+    # which unwinds the `with` blocks: the bus closes and the supervisor stops its children.
+    with StopSignals() as signals:
+        sup = Supervisor(run_dir, checkpoint=signals.exit_if_stopping)
+        try:
+            with ExitStack() as stack:
+                stack.enter_context(sup)
+                t0 = time.monotonic()
+                if not args.attach:
+                    services = swarmspec.swarm_services(
+                        n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
+                        speedup=speedup, secrets=secrets)
+                    for role in ("router", "vehicle", "agent"):
+                        sup.start_all([s.process() for s in services if s.role == role],
+                                      args.ready_timeout)
+                        print(f"{role} processes ready", file=log, flush=True)
+                recorder = sup.start(swarmspec.recorder_service(
+                    n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
+                    origin=origin, speedup=speedup, secrets=secrets).process())
+                sup.wait_ready([recorder], args.ready_timeout)
+                print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
+                      f"logs in {sup.log_dir}", file=log, flush=True)
+                bus = stack.enter_context(SwarmBus(
+                    net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
+                    args.swarm))
+                SettingsKeeper(bus).start()  # before the first setting is published
+                watchdog = _Watchdog(sup, log, {c.name for c in sup.children} - {recorder.name},
+                                     signals)
+                if args.scenario:
+                    code = _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s)
+                else:
+                    code = _status(args, scenario, bus, n, watchdog, signals)
+        finally:
+            print(f"{len(sup.children)} processes stopped", file=log, flush=True)
+        # a signal during the last steps (the recorder's stop, the plots) still says so
+        return signals.exit_code if signals.stopping else code
 
 
 def _new_secrets(out_dir: Path, args: argparse.Namespace, net: Addressing) -> SecretsLayout:
@@ -226,17 +229,20 @@ def _given_secrets(root: Path, args: argparse.Namespace,
 
 class _Watchdog:
     """Restarts a process of the swarm (router, vehicle, agent) that died, at most
-    MAX_RESTARTS times each; the recorder is not restarted (its folder is taken)."""
+    MAX_RESTARTS times each; the recorder is not restarted (its folder is taken). Its check,
+    made at every status refresh and scenario tick, is also where a stop signal ends `up`."""
 
-    def __init__(self, sup, log, names: set[str]):
+    def __init__(self, sup, log, names: set[str], signals):
         self.sup = sup
         self.log = log
         self.names = names
+        self.signals = signals
         self.restarts: dict[str, int] = {}
 
     def check(self, _watch=None) -> None:
         from groundstation.errors import GroundStationError
 
+        self.signals.exit_if_stopping()
         for child in self.sup.exited():
             if child.name not in self.names:
                 continue
@@ -301,12 +307,13 @@ def _figures(run_dir: Path) -> list[str]:
     import subprocess
 
     from groundstation.errors import GroundStationError
+    from groundstation.launcher import die_with_parent
     from groundstation.swarmspec import program_path
 
     done = subprocess.run(
         [program_path("groundstation"), "plot", str(run_dir / "recording"),
          "--out", str(run_dir / "figures")],
-        capture_output=True, text=True, timeout=PLOT_TIMEOUT_S)
+        capture_output=True, text=True, timeout=PLOT_TIMEOUT_S, preexec_fn=die_with_parent())
     (run_dir / "logs" / "plot.log").write_text(done.stdout + done.stderr)
     if done.returncode != 0:
         raise GroundStationError(f"plotting the recording failed (exit {done.returncode}); "
@@ -314,7 +321,7 @@ def _figures(run_dir: Path) -> list[str]:
     return [str(Path(line).resolve()) for line in done.stdout.splitlines() if line.strip()]
 
 
-def _status(args, scenario, bus, n, watchdog) -> int:
+def _status(args, scenario, bus, n, watchdog, signals) -> int:
     """Show the status table until Ctrl-C, SIGTERM or --duration."""
     import threading
 
@@ -340,13 +347,15 @@ def _status(args, scenario, bus, n, watchdog) -> int:
         for setting in settings:  # again for an agent that missed them: same revision, no-op
             bus.publish(setting)
         with reporting:
-            if reporting.wait_for(lambda: len(states) >= n,
+            if reporting.wait_for(lambda: len(states) >= n or signals.stopping,
                                   min(RESEND_S, max(0.0, ready_by - time.monotonic()))):
                 break
+        signals.exit_if_stopping()
         if time.monotonic() >= ready_by:
             raise GroundStationError(
                 f"only {len(states)} of {n} UAVs report on the bus after "
                 f"{args.ready_timeout:.0f} s; see the agents' logs")
+    signals.exit_if_stopping()
     print(f"swarm up: all {n} UAVs reporting {time.monotonic() - t0:.1f} s after the bus "
           "opened", file=sys.stderr, flush=True)
     offsets = next(s for s in settings if isinstance(s, pl.FormationSetting)).offsets_ned_m
@@ -360,6 +369,6 @@ def _status(args, scenario, bus, n, watchdog) -> int:
         else:
             sys.stdout.write(table + "\n\n")
         sys.stdout.flush()
-        time.sleep(STATUS_PERIOD_S if deadline is None
-                   else max(0.0, min(STATUS_PERIOD_S, deadline - time.monotonic())))
+        signals.wait(STATUS_PERIOD_S if deadline is None
+                     else max(0.0, min(STATUS_PERIOD_S, deadline - time.monotonic())))
     return 0
