@@ -88,8 +88,8 @@ class Swarm:
 
     def _spawn(self, argv: list[str], log_name: str) -> subprocess.Popen:
         err = open(self.logs / log_name, "a")
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        proc = processes.popen(argv, stdout=subprocess.PIPE, stderr=err, text=True,
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
         err.close()
         self._procs.append(proc)
         return proc

@@ -39,7 +39,7 @@ def router():
 
 def spawn(args: list[str]) -> subprocess.Popen:
     """Start ``args`` with its stdout lines collected by a reader thread (``proc.lines``)."""
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = processes.popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     proc.lines = queue.Queue()  # type: ignore[attr-defined]
 
     def pump() -> None:

@@ -19,6 +19,7 @@ from tests.bus.conftest import READY_TIMEOUT_S, free_endpoint, free_port, read_l
 pytestmark = pytest.mark.e2e
 
 
+@pytest.mark.signals
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_router_serves_clients_and_closes_cleanly(sig):
     a_ep, b_ep = free_endpoint(), free_endpoint()

@@ -188,12 +188,15 @@ def test_status_json_and_table_show_every_uav(swarm):
     assert f"{N} reporting" in lines[-1]
 
 
+@pytest.mark.signals
 def test_status_watch_refreshes_until_interrupted(swarm):
     import signal
 
+    from tests.processes import popen
+
     exe = str(Path(sys.executable).with_name("groundstation"))
-    proc = subprocess.Popen([exe, "status", "--watch", "--zenoh", swarm.endpoint, "--swarm", swarm.name],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = popen([exe, "status", "--watch", "--zenoh", swarm.endpoint, "--swarm", swarm.name],
+                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         tables = 0
         for line in proc.stdout:

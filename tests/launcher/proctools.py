@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
 import time
 from pathlib import Path
@@ -9,12 +11,8 @@ from pathlib import Path
 
 def pid_gone(pid: int) -> bool:
     """True once the process no longer runs (absent, or a zombie nobody has reaped yet)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except (FileNotFoundError, ProcessLookupError):
-        return True
-    # the state letter follows the parenthesised command name, which may contain spaces
-    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    fields = _stat_fields(pid)
+    return fields is None or fields[0] in ("Z", "X")
 
 
 def wait_until(predicate, timeout_s: float, interval_s: float = 0.05) -> bool:
@@ -46,3 +44,49 @@ def udp_port_free(port: int) -> bool:
         except OSError:
             return False
     return True
+
+
+def _stat_fields(pid: int) -> list[str] | None:
+    """/proc/PID/stat's fields after the command name (state first), None if it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    # the command name is parenthesised and may contain spaces
+    return stat.rsplit(")", 1)[1].split()
+
+
+def start_time(pid: int) -> int | None:
+    """When the process started (clock ticks since boot): with its PID, who it is."""
+    fields = _stat_fields(pid)
+    return None if fields is None else int(fields[19])
+
+
+def children_of(pid: int) -> dict[int, int]:
+    """The running children of ``pid`` (by their parent PID in /proc), with their start times."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            fields = _stat_fields(int(entry.name))
+            if fields is not None and int(fields[1]) == pid and fields[0] not in ("Z", "X"):
+                found[int(entry.name)] = int(fields[19])
+    return found
+
+
+def still_running(known: dict[int, int]) -> list[int]:
+    """Those of ``known`` (PID -> start time) that still run: same PID, same start time."""
+    return [pid for pid, started in known.items()
+            if not pid_gone(pid) and start_time(pid) == started]
+
+
+def kill_leftovers(known: dict[int, int], timeout_s: float) -> list[int]:
+    """Give the processes of ``known`` ``timeout_s`` to end, then SIGKILL (by PID, once sure
+    it is the same process) those that did not; the PIDs that needed it."""
+    wait_until(lambda: not still_running(known), timeout_s)
+    left = still_running(known)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return left

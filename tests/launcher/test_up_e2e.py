@@ -1,6 +1,7 @@
-"""`groundstation up` end to end with real processes: the demo's claims, Ctrl-C, and a demo
-under 30 % link loss with an agent SIGKILLed mid-flight. Processes are checked by the PIDs
-the launcher recorded (processes.json), never by name; ports are free loopback ones."""
+"""`groundstation up` end to end with real processes: the demo's claims, Ctrl-C, SIGTERM,
+SIGKILL, and a demo under 30 % link loss with an agent SIGKILLed mid-flight. Processes are
+checked by the PIDs the launcher recorded (processes.json) or /proc lists as its children,
+never by name; ports are free loopback ones."""
 
 from __future__ import annotations
 
@@ -14,7 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.launcher.proctools import pid_gone, tcp_port_free, udp_port_free, wait_until
+from tests.launcher.proctools import (
+    children_of, kill_leftovers, pid_gone, still_running, tcp_port_free, udp_port_free, wait_until,
+)
+from tests.processes import burst, popen, stop
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
@@ -24,12 +28,14 @@ UP = (sys.executable, "-m", "groundstation.cli", "up")
 
 class Up:
     """A running `groundstation up`, its stdout and stderr lines collected as they come (each
-    pipe has its own reader thread, and only it reads the pipe)."""
+    pipe has its own reader thread, and only it reads the pipe). The children it is seen
+    with (``children()``) are remembered, so that ``close()`` can make sure none is left."""
 
     def __init__(self, tmp_path: Path, *args: str):
         self.runs = tmp_path / "runs"
-        self.proc = subprocess.Popen([*UP, "--free-ports", "--runs-dir", str(self.runs), *args],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = popen([*UP, "--free-ports", "--runs-dir", str(self.runs), *args],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.seen: dict[int, int] = {}  # children seen: PID -> start time
         self.lines: list[str] = []
         self.out_lines: list[str] = []
         self._cond = threading.Condition()
@@ -65,19 +71,29 @@ class Up:
         return run_dir
 
     def processes(self) -> list[dict]:
+        self.children()
         return json.loads((self.run_dir / "processes.json").read_text())
 
     def stderr(self) -> str:
         return "".join(self.lines[-60:])
 
+    def children(self) -> dict[int, int]:
+        """`up`'s running children now (PID -> start time), from /proc; remembered."""
+        found = children_of(self.proc.pid) if self.proc.poll() is None else {}
+        self.seen.update(found)
+        return found
+
     def close(self):
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait()
+        """Stop `up` (SIGTERM: it stops its children; SIGKILL if it hangs), then SIGKILL any
+        child it was seen with that outlived it, whatever the test did or failed to do."""
+        self.children()
+        stop(self.proc, signal.SIGTERM, timeout_s=30)
+        left = kill_leftovers(self.seen, timeout_s=15)
         for reader in self._readers:
             reader.join(30)  # the pipes end with the process; closing one under its reader would raise there
         self.proc.stdout.close()
         self.proc.stderr.close()
+        assert not left, f"children of `up` outlived it: {left}\n{self.stderr()}"
 
 
 def ports_of(processes: list[dict]) -> tuple[list[int], list[int]]:
@@ -147,6 +163,7 @@ def test_demo_meets_its_claims(kept_on_failure):
     assert_all_gone(processes)
 
 
+@pytest.mark.signals
 def test_ctrl_c_stops_everything(tmp_path):
     up = Up(tmp_path, "--vehicles", "3", "--speedup", "2")
     try:
@@ -162,6 +179,26 @@ def test_ctrl_c_stops_everything(tmp_path):
         up.close()
 
 
+@pytest.mark.signals
+def test_a_burst_of_signals_stops_it_once(tmp_path):
+    # a terminal's Ctrl-C to the process group, a supervisor's SIGTERM, an impatient operator:
+    # `up` stops once (the first signal's code), its clean-up whole, and says so
+    up = Up(tmp_path, "--vehicles", "2")
+    try:
+        assert up.wait_line("swarm up", timeout_s=120), up.stderr()
+        processes = up.processes()
+        burst(up.proc)
+        up.proc.wait(timeout=60)
+        assert up.proc.returncode == 130, up.stderr()
+        up.wait_exit(timeout_s=30)
+        assert any(line == f"{len(processes)} processes stopped\n" for line in up.lines), \
+            up.stderr()
+        assert "Traceback" not in "".join(up.lines), up.stderr()
+        assert_all_gone(processes)
+    finally:
+        up.close()
+
+
 def test_sigterm_stops_everything(tmp_path):
     up = Up(tmp_path, "--vehicles", "2")
     try:
@@ -171,6 +208,22 @@ def test_sigterm_stops_everything(tmp_path):
         up.proc.wait(timeout=15)
         assert up.proc.returncode == 143
         assert_all_gone(processes)
+    finally:
+        up.close()
+
+
+def test_sigkilled_up_leaves_no_child_behind(tmp_path):
+    # no clean-up by `up` itself: its children end by PR_SET_PDEATHSIG
+    up = Up(tmp_path, "--vehicles", "2")
+    try:
+        assert up.wait_line("swarm up", timeout_s=120), up.stderr()
+        listed = {p["pid"] for p in up.processes()}
+        children = up.children()
+        assert len(listed) == 1 + 2 + 2 + 1 and listed <= set(children), (listed, children)
+        up.proc.kill()
+        assert up.proc.wait(timeout=15) == -signal.SIGKILL
+        assert wait_until(lambda: not still_running(children), timeout_s=30), \
+            still_running(children)
     finally:
         up.close()
 
