@@ -8,7 +8,10 @@
   unreachable; meanwhile it publishes its stats with ``vehicle_link_up = false``;
 - every control period ``sigma / speedup`` wall seconds, on absolute deadlines: reads the
   vehicle state, converts it into the swarm frame, publishes its ``UavState``, and while it
-  flies formation runs :class:`agent.loop.ControlStep` and sends the velocity setpoint;
+  flies formation runs :class:`agent.loop.ControlStep` and sends the velocity setpoint.
+  Before the swarm has an origin the state goes out all the same, without the swarm-frame
+  position (global position, home, modes, GPS/EKF and the settings' revisions: what the
+  ground station needs to see the UAV, pick an origin and see its commands applied);
 - carries out flight commands (the ``flight`` setting) aimed at it;
 - publishes ``UavStats`` once a second.
 
@@ -31,9 +34,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.bus.payloads import (
+    ALT_AMSL_RANGE_M,
     FlightSetting,
+    GeoPoint,
     IntruderTrack,
     LinkStat,
+    PayloadError,
     Setting,
     UavState,
     UavStats,
@@ -101,7 +107,8 @@ class Agent:
     # ------------------------------------------------------------------ bus intake --
 
     def _on_state(self, state: UavState, _recv_s: float) -> None:
-        self.table.offer(state.id, state)
+        if state.pos_ned_m is not None:  # no swarm-frame position yet: no formation neighbour
+            self.table.offer(state.id, state)
 
     def _on_setting(self, setting: Setting, _recv_s: float | None = None) -> None:
         if not self.settings.offer(setting):
@@ -314,11 +321,12 @@ class Agent:
                     alt = cfg.origin[2] + cfg.formation_alt_m
                 self.vehicle.set_velocity_ned((0.0, 0.0, 0.0), alt_m=alt)
                 self.control.reset()
-            if self.vehicle is not None and self.vehicle.state.has_position and cfg.origin is not None:
+            if self.vehicle is not None:  # say what is known (a vehicle waiting for its GPS fix)
                 self._publish_state(self.vehicle.state, cfg, now_s, healthy=False, neighbours=())
             return
-        if cfg.origin is None:
-            return  # positions on the bus are relative to the origin: nothing to say yet
+        if cfg.origin is None:  # no swarm frame yet: the state goes without pos_ned_m
+            self._publish_state(state, cfg, now_s, healthy=True, neighbours=())
+            return
         pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
         vel = np.asarray(state.vel_ned_mps, dtype=float)
         flying = (self.mode in FLYING_MODES and self.vehicle.velocity_control
@@ -346,10 +354,18 @@ class Agent:
         return out
 
     def _publish_state(self, state, cfg, now_s, *, healthy, neighbours, pos=None, cmd_vel=None) -> None:
-        if pos is None:
+        """Publish what is known: the global position, home, fix and modes always; the
+        swarm-frame position once there is an origin and a position."""
+        here = _geo_point(state.lat_deg, state.lon_deg, state.alt_m)
+        if pos is None and cfg.origin is not None and here is not None:
             pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
+        home = state.home and _geo_point(state.home.lat_deg, state.home.lon_deg, state.home.alt_m)
+        rel_alt = state.relative_alt_m
         vel = state.vel_ned_mps if all(math.isfinite(v) for v in state.vel_ned_mps) else (0.0, 0.0, 0.0)
         msg = UavState(id=self.uav_id, seq=self._seq, stamp_s=now_s, pos_ned_m=pos, vel_ned_mps=vel,
+                       global_position=here, home=home,
+                       relative_alt_m=rel_alt if abs(rel_alt) <= ALT_AMSL_RANGE_M[1] else None,  # NaN: None
+                       gps_fix_type=state.gps_fix_type, ekf_ready=state.ekf_ready,
                        mode=self.mode, armed=state.armed, flight_mode=state.mode[:32],
                        autopilot=_autopilot_name(state.autopilot), healthy=healthy,
                        neighbours=neighbours, revisions=self.settings.revisions(),
@@ -388,6 +404,14 @@ class Agent:
                 self.bus.publish(self.stats())
             except Exception:
                 log.exception("publishing stats failed on UAV %d", self.uav_id)
+
+
+def _geo_point(lat_deg: float, lon_deg: float, alt_m: float) -> GeoPoint | None:
+    """The position as the bus carries it; None when unknown (NaN) or out of any range."""
+    try:
+        return GeoPoint(lat_deg=lat_deg, lon_deg=lon_deg, alt_amsl_m=alt_m)
+    except PayloadError:
+        return None
 
 
 def _autopilot_name(name: str) -> str:

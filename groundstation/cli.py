@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "links": "groundstation.commands.links",
     "intruder": "groundstation.commands.intruder",
     "status": "groundstation.commands.status",
+    "origin": "groundstation.commands.origin",
     "arm": "groundstation.commands.flight",
     "takeoff": "groundstation.commands.flight",
     "start": "groundstation.commands.flight",

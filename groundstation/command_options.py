@@ -78,16 +78,16 @@ def say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
-def parse_origin(text: str):
+def parse_origin(text: str, what: str = "--origin"):
     from groundstation.errors import GroundStationError
 
     try:
         lat, lon, alt = (float(v) for v in text.split(","))
     except ValueError:
-        raise GroundStationError(f"--origin {text!r}: expected LAT,LON,ALT in degrees and metres AMSL") from None
+        raise GroundStationError(f"{what} {text!r}: expected LAT,LON,ALT in degrees and metres AMSL") from None
     from groundstation.missions import check_position
 
-    check_position(lat, lon, alt, "--origin")
+    check_position(lat, lon, alt, what)
     return (lat, lon, alt)
 
 

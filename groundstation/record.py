@@ -148,7 +148,8 @@ class SwarmLog:
         from agent.maths.metrics import aggregation_coefficient, formation_error, min_separation
 
         with self._lock:
-            fresh = {i: s for i, (t, s) in self._states.items() if now_s - t <= STATE_FRESH_S}
+            fresh = {i: s for i, (t, s) in self._states.items()
+                     if now_s - t <= STATE_FRESH_S and s.pos_ned_m is not None}  # in the swarm frame
             offsets = self._offsets
         if not fresh:
             return None

@@ -119,7 +119,7 @@ class FlightWatch:
     # --- fed by the bus -----------------------------------------------------------------
 
     def on_state(self, state: pl.UavState, _recv_s: float) -> None:
-        if state.id > self.n:
+        if state.id > self.n or state.pos_ned_m is None:  # the phases measure in the swarm frame
             return
         with self._cond:
             self.states[state.id] = state
@@ -391,8 +391,8 @@ class ScenarioRun:
         self.bus.watch_presence(watch.on_join, watch.on_leave)
         limit_s = SETTINGS_TIMEOUT_WALL_S * self.clock.speedup
         ok = self._until("presence", limit_s, lambda st: len(watch.present) >= n).ok
-        # agents publish states once they know the origin: settings first, then their
-        # acknowledgement (UavState.revisions); re-sent now and then for any that missed them
+        # settings first, then every agent's acknowledgement (UavState.revisions); re-sent
+        # now and then for any that missed them
         sent = [self._send(s) for s in self.settings]
         resend = Every(RESEND_WALL_S, lambda: [self.bus.publish(s) for s in sent])
         acknowledged = self._every_uav(lambda st: all(

@@ -6,6 +6,12 @@ together with that exactly as the agents will (``agent.settings.SettingsApplier`
 path for both), publishes it, and waits until every present agent reports the new revision in
 its ``UavState.revisions``. A setting that an agent would refuse is refused here first, and
 nothing is sent, unless ``force``.
+
+The swarm origin (docs/architecture.md, "The swarm origin"): a command that needs one calls
+:meth:`SwarmControl.ensure_origin`, which, when the swarm runs none, sends an ``origin``
+setting taken from the lowest-id UAV's home (else its global position) and waits for every
+agent to run it. As an ordinary setting it is then the same for every agent, served to late
+joiners, and never changes by itself under a flying swarm.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ from groundstation.errors import GroundStationError
 
 ACK_TIMEOUT_S = 15.0
 JOIN_WAIT_S = 10.0  # only an empty swarm waits this long; a loaded machine needed over 3 s
+STATE_WAIT_S = 5.0  # every member publishes a state each control period: seconds are plenty
+AIRBORNE_M = 1.0  # above home: flying, as the agent judges it (agent.app.Agent._airborne)
 
 
 class SettingRefused(GroundStationError, ValueError):
@@ -48,6 +56,41 @@ def add_swarm_options(p: argparse.ArgumentParser, *, force: bool = True, timeout
     if force:
         p.add_argument("--force", action="store_true",
                        help="send a setting even though the agents would refuse it or it is unstable")
+
+
+def flying(state: pl.UavState) -> bool:
+    """Armed and off the ground, from its state (armed at an unknown height counts as flying:
+    the safe side for what is refused while a swarm flies)."""
+    return state.armed and (state.relative_alt_m is None or state.relative_alt_m > AIRBORNE_M)
+
+
+@dataclass(frozen=True)
+class OriginPick:
+    """Where an origin taken from a UAV comes from."""
+
+    uav_id: int
+    source: str  # "home" or "position"
+    point: pl.GeoPoint
+
+    def setting(self) -> pl.OriginSetting:
+        return pl.OriginSetting(lat_deg=self.point.lat_deg, lon_deg=self.point.lon_deg,
+                                alt_m=self.point.alt_amsl_m)
+
+    def describe(self) -> str:
+        p = self.point
+        return f"UAV {self.uav_id}'s {self.source} {p.lat_deg:.7f},{p.lon_deg:.7f},{p.alt_amsl_m:.1f}"
+
+
+def origin_from(states: dict[int, pl.UavState], uav_id: int | None = None) -> OriginPick | None:
+    """The origin to take from UAV ``uav_id`` (None: the lowest-id UAV with a home, else the
+    lowest-id one with a global position): its home, else its global position."""
+    ids = sorted(states) if uav_id is None else [uav_id] if uav_id in states else []
+    for source in ("home", "global_position"):
+        for i in ids:
+            point = getattr(states[i], source)
+            if point is not None:
+                return OriginPick(i, "home" if source == "home" else "position", point)
+    return None
 
 
 @dataclass(frozen=True)
@@ -124,6 +167,31 @@ class SwarmControl:
             raise SettingRefused(f"{setting.KIND} refused, nothing sent: {reason} (--force sends it anyway)")
         self.bus.publish(setting)
         return self.wait_applied(setting, timeout_s)
+
+    def flying_ids(self) -> list[int]:
+        """Members that fly now (their newest state says armed and airborne)."""
+        with self._lock:
+            return sorted(i for i, s in self.states.items() if i in self.members and flying(s))
+
+    def ensure_origin(self, timeout_s: float = ACK_TIMEOUT_S) -> pl.OriginSetting:
+        """The swarm's origin; when it runs none, agree one now (the lowest-id UAV's home,
+        else its position), sent and run by every member, or GroundStationError."""
+        current = self.current.get("origin")
+        if current is not None:
+            return current
+        self.require_members()
+        self.wait_states(STATE_WAIT_S)
+        with self._lock:
+            pick = origin_from({i: s for i, s in self.states.items() if i in self.members})
+        if pick is None:
+            raise NoSwarm("the swarm has no origin, and no UAV reports a position to take one from "
+                          "(waiting for a GPS fix?); set one: `groundstation origin set LAT,LON,ALT`")
+        applied = self.send(pick.setting(), timeout_s=timeout_s)
+        report(applied, f"none was set; took {pick.describe()} m AMSL")
+        if applied.missing:
+            raise GroundStationError("the origin is not run by every UAV: nothing else sent")
+        self.current["origin"] = applied.setting
+        return applied.setting
 
     def wait_applied(self, setting: pl.Setting, timeout_s: float) -> Applied:
         deadline = time.monotonic() + timeout_s

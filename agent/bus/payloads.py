@@ -243,24 +243,55 @@ def _vectors(max_items: int, **checks: Any) -> Any:
 # --- UAV messages -----------------------------------------------------------------------
 
 
+#: AMSL altitudes a vehicle can report: below the Dead Sea shore to far above any UAV.
+ALT_AMSL_RANGE_M = (-1000.0, 100_000.0)
+#: GPS_FIX_TYPE of GPS_RAW_INT: 0 no GPS, 1 no fix, 2 2-D, 3 3-D, 4 DGPS, 5 RTK float,
+#: 6 RTK fixed, 7 static, 8 PPP.
+GPS_FIX_TYPE_MAX = 8
+
+
+@dataclass(frozen=True, kw_only=True)
+class GeoPoint(_Checked):
+    """A global position: WGS84 latitude/longitude, altitude above mean sea level."""
+
+    lat_deg: float = spec(lo=-90.0, hi=90.0)
+    lon_deg: float = spec(lo=-180.0, hi=180.0)
+    alt_amsl_m: float = spec(lo=ALT_AMSL_RANGE_M[0], hi=ALT_AMSL_RANGE_M[1])
+
+
 @dataclass(frozen=True, kw_only=True)
 class UavState(_Checked):
-    """One agent's state in the swarm frame, published every control period.
+    """One agent's state, published every control period from its vehicle's first HEARTBEAT on.
 
-    ``mode`` is the agent's controller mode (CONTROLLER_MODES); ``flight_mode`` the
-    autopilot's own mode name (e.g. "GUIDED", "OFFBOARD"). ``neighbours`` are the UAV ids
-    whose states went into the last control step; ``revisions`` maps each setting kind the
-    agent runs to the revision it applied (so a ground station sees who runs what).
-    ``cmd_vel_ned_mps`` is the velocity setpoint the agent just sent its vehicle (None when
-    it flies none): where the UAV is heading, a vehicle lag ahead of ``vel_ned_mps``.
+    What needs no swarm origin is always there: ``global_position`` (None until the vehicle
+    reports a position), ``home`` (None until it reports one), ``relative_alt_m`` (above
+    home, as the autopilot says), ``autopilot``, ``flight_mode`` (the autopilot's own mode
+    name, e.g. "GUIDED", "OFFBOARD"), ``armed``, ``gps_fix_type`` (GPS_RAW_INT's
+    GPS_FIX_TYPE) and ``ekf_ready`` (the autopilot's position estimate has an absolute
+    horizontal position; None for both while the vehicle does not say), and ``revisions``,
+    which maps each setting kind the agent runs to the revision it applied (so a ground
+    station sees who runs what, origin or not).
+
+    ``pos_ned_m`` is the position in the swarm frame: None until the agent knows the swarm
+    origin (or while its vehicle reports no position). A state without it makes no formation
+    neighbour. ``vel_ned_mps`` is NED (zeros while unknown). ``mode`` is the agent's
+    controller mode (CONTROLLER_MODES); ``neighbours`` are the UAV ids whose states went into
+    the last control step. ``cmd_vel_ned_mps`` is the velocity setpoint the agent just sent
+    its vehicle (None when it flies none): where the UAV is heading, a vehicle lag ahead of
+    ``vel_ned_mps``.
     """
 
     TYPE: ClassVar[str] = "state"
     id: int = spec(uav_id=True)
     seq: int = spec(lo=0)
     stamp_s: float = spec(lo=0.0)
-    pos_ned_m: tuple[float, ...] = _vec3()
+    pos_ned_m: tuple[float, ...] | None = spec(None, len=3)
     vel_ned_mps: tuple[float, ...] = _vec3()
+    global_position: GeoPoint | None = None
+    home: GeoPoint | None = None
+    relative_alt_m: float | None = spec(None, lo=-ALT_AMSL_RANGE_M[1], hi=ALT_AMSL_RANGE_M[1])
+    gps_fix_type: int | None = spec(None, lo=0, hi=GPS_FIX_TYPE_MAX)
+    ekf_ready: bool | None = None
     mode: str = spec("idle", choices=CONTROLLER_MODES)
     armed: bool = False
     flight_mode: str = spec("", max_len=32)

@@ -51,6 +51,8 @@ class VehicleState:
     position_stamp_s: float  # time.time() when the position arrived (NaN before any)
     heartbeat_age_s: float  # wall seconds since the last HEARTBEAT
     link_alive: bool
+    gps_fix_type: int | None = None  # GPS_RAW_INT's GPS_FIX_TYPE; None before the first
+    ekf_ready: bool | None = None  # estimator_position_ok(); None before the first report
 
     @property
     def has_position(self) -> bool:
@@ -89,6 +91,19 @@ def position_from_global_position_int(msg) -> Position | None:
         vel_ned_mps=(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
         heading_deg=heading_deg,
     )
+
+
+# Flags EKF_STATUS_REPORT (ArduPilot) and ESTIMATOR_STATUS (PX4) share: an absolute horizontal
+# position (16), constant-position mode (128, no GPS use yet), EKF uninitialised (1024) /
+# GPS glitch (1024).
+_POS_HORIZ_ABS = 16
+_NOT_READY = 128 | 1024
+
+
+def estimator_position_ok(flags: int) -> bool:
+    """Whether the autopilot's estimator reports a usable global horizontal position: what
+    both autopilots wait for before they arm in a position mode."""
+    return bool(flags & _POS_HORIZ_ABS) and not flags & _NOT_READY
 
 
 def home_from_home_position(msg) -> Home | None:

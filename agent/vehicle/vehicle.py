@@ -51,6 +51,7 @@ from agent.vehicle.state import (
     Home,
     LandedState,
     VehicleState,
+    estimator_position_ok,
     home_from_home_position,
     position_from_global_position_int,
 )
@@ -121,6 +122,8 @@ class Vehicle:
         self._system_status = 0
         self._landed_state = LandedState.UNDEFINED
         self._home: Home | None = None
+        self._gps_fix_type: int | None = None
+        self._ekf_ready: bool | None = None
         self._ready_to_arm: bool | None = None
         self._heartbeat_wall = -math.inf
         self._link_alive = False
@@ -159,6 +162,9 @@ class Vehicle:
             ("EXTENDED_SYS_STATE", self._on_extended_sys_state),
             ("SYS_STATUS", self._on_sys_status),
             ("HOME_POSITION", self._on_home_position),
+            ("GPS_RAW_INT", self._on_gps_raw),
+            ("EKF_STATUS_REPORT", self._on_estimator_status),
+            ("ESTIMATOR_STATUS", self._on_estimator_status),
             ("STATUSTEXT", self._on_statustext),
             ("AUTOPILOT_VERSION", self._on_autopilot_version),
             ("ADSB_VEHICLE", self._on_adsb_vehicle),
@@ -256,6 +262,8 @@ class Vehicle:
             position_stamp_s=self._position_stamp_s,
             heartbeat_age_s=self._loop.time() - self._heartbeat_wall,
             link_alive=self._link_alive,
+            gps_fix_type=self._gps_fix_type,
+            ekf_ready=self._ekf_ready,
         )
 
     @property
@@ -417,6 +425,14 @@ class Vehicle:
     def _on_sys_status(self, msg) -> None:
         if self._from_autopilot(msg) and msg.onboard_control_sensors_present & MAV_SYS_STATUS_PREARM_CHECK:
             self._ready_to_arm = bool(msg.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK)
+
+    def _on_gps_raw(self, msg) -> None:
+        if self._from_autopilot(msg) and 0 <= msg.fix_type <= 8:
+            self._gps_fix_type = int(msg.fix_type)
+
+    def _on_estimator_status(self, msg) -> None:
+        if self._from_autopilot(msg):
+            self._ekf_ready = estimator_position_ok(int(msg.flags))
 
     def _on_home_position(self, msg) -> None:
         if self._from_autopilot(msg):

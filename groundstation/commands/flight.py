@@ -50,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
     except pl.PayloadError as exc:
         raise SettingRefused(f"{action}: {exc}") from None
     with swarm_control(args) as swarm:
+        if action == "start":  # formation flight is in the swarm frame
+            swarm.ensure_origin(args.timeout)
         if setting.ids:
             absent = sorted(set(setting.ids) - swarm.members)
             if absent and not args.force:

@@ -31,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.swarm_control import SettingRefused, display_name, report, swarm_control
 
     with swarm_control(args) as swarm:
+        swarm.ensure_origin(args.timeout)  # the offsets are flown in the swarm frame
         n = args.vehicles or swarm.n_uavs()
         try:
             offsets = shapes.rotate_heading(shapes.resolve_shape(args.shape, n, args.spacing), args.heading)

@@ -128,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
     except pl.PayloadError as exc:
         raise TrackError(f"intruder: {exc}") from None
     with swarm_control(args) as swarm:
+        swarm.ensure_origin()  # the track is flown in the swarm frame
         where = f" and {args.vehicles or args.count} vehicle(s) as ADS-B" if (args.vehicles or args.count) else ""
         print(f"intruder {name}: playing {track.duration_s:g} s of track to the bus{where}", flush=True)
         updates = asyncio.run(_inject(args, swarm, track, name, radius_m))

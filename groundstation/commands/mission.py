@@ -88,6 +88,8 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
     from groundstation.vehicle_link import vehicle_urls
 
     urls = [] if args.dry_run and not (args.vehicles or args.count) else vehicle_urls(args.vehicles, args.count)
+    if swarm is not None and not args.origin and not args.dry_run:
+        swarm.ensure_origin(args.ack_timeout)  # the route goes on the bus in the swarm frame
     current = swarm.current if swarm is not None else {}
     if args.origin:
         origin = parse_origin(args.origin)

@@ -1,4 +1,8 @@
-"""`groundstation status [--json] [--watch]`: what every UAV of the swarm is doing."""
+"""`groundstation status [--json] [--watch]`: what every UAV of the swarm is doing.
+
+A UAV shows from its agent's first state on, before the swarm has an origin: with its
+global position, autopilot, modes and GPS/EKF, and why its swarm-frame position is missing.
+"""
 
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ def snapshot(swarm, stats: dict, now_s: float) -> dict:
     import dataclasses
     import math
 
-    from groundstation.status_table import swarm_figures
+    from groundstation.status_table import swarm_figures, unplaced_reason
 
     formation = swarm.current.get("formation")
     offsets = formation.offsets_ned_m if formation is not None else None
@@ -36,6 +40,7 @@ def snapshot(swarm, stats: dict, now_s: float) -> dict:
     for uav_id, s in sorted(swarm.states.items()):
         row = dataclasses.asdict(s)
         row["age_s"] = max(0.0, now_s - s.stamp_s)
+        row["no_swarm_position"] = unplaced_reason(s)  # why pos_ned_m is null, else null
         st = stats.get(uav_id)
         if st is not None:
             used = sum(link.used for link in st.links)

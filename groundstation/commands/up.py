@@ -332,20 +332,25 @@ def _status(args, scenario, bus, n, watchdog) -> int:
 
     t0 = time.monotonic()
     bus.on_states(on_state)
-    # a swarm that is up is ready to fly: it knows its origin, shape and links (and agents
-    # publish their states only once they know the origin)
+    # a swarm that is up is ready to fly: it knows its origin, shape and links (agents
+    # report before they have an origin: a UAV counts once it runs this one)
     settings = [dataclasses.replace(s, revision=pl.new_revision()) for s in scenario.settings(n)]
+    origin = next(s for s in settings if isinstance(s, pl.OriginSetting))
+
+    def running(state: pl.UavState) -> bool:
+        return state.revisions.get("origin", -1) >= origin.revision
+
     ready_by = time.monotonic() + args.ready_timeout
     while True:
         for setting in settings:  # again for an agent that missed them: same revision, no-op
             bus.publish(setting)
         with reporting:
-            if reporting.wait_for(lambda: len(states) >= n,
+            if reporting.wait_for(lambda: sum(map(running, states.values())) >= n,
                                   min(RESEND_S, max(0.0, ready_by - time.monotonic()))):
                 break
         if time.monotonic() >= ready_by:
             raise GroundStationError(
-                f"only {len(states)} of {n} UAVs report on the bus after "
+                f"only {sum(map(running, states.values()))} of {n} UAVs report in the swarm's frame after "
                 f"{args.ready_timeout:.0f} s; see the agents' logs")
     print(f"swarm up: all {n} UAVs reporting {time.monotonic() - t0:.1f} s after the bus "
           "opened", file=sys.stderr, flush=True)

@@ -80,7 +80,8 @@ class Swarm:
         self.vehicles: subprocess.Popen | None = None
         self.bus: SwarmBus | None = None
         self._cond = threading.Condition()
-        self.latest: dict[int, UavState] = {}
+        self.latest: dict[int, UavState] = {}  # newest state in the swarm frame, per UAV
+        self.reported: dict[int, UavState] = {}  # newest state of any kind (before an origin too)
         self.stats: dict[int, UavStats] = {}
         self.history: deque[tuple[float, UavState]] = deque(maxlen=200_000)
 
@@ -158,8 +159,10 @@ class Swarm:
 
     def _on_state(self, state: UavState, recv_s: float) -> None:
         with self._cond:
-            self.latest[state.id] = state
-            self.history.append((recv_s, state))
+            self.reported[state.id] = state
+            if state.pos_ned_m is not None:  # what the flight tests measure: the swarm frame
+                self.latest[state.id] = state
+                self.history.append((recv_s, state))
             self._cond.notify_all()
 
     def _on_stats(self, stats: UavStats, _recv_s: float) -> None:
@@ -174,18 +177,20 @@ class Swarm:
         lat, lon, alt = self.origin
         self.publish(OriginSetting(lat_deg=lat, lon_deg=lon, alt_m=alt))
 
-    def wait_for(self, predicate, timeout_s: float, what: str):
-        """Wait until ``predicate(latest_states, stats)`` is truthy; return its value."""
+    def wait_for(self, predicate, timeout_s: float, what: str, *, reported: bool = False):
+        """Wait until ``predicate(latest_states, stats)`` is truthy; return its value.
+        ``reported``: over every UAV's newest state, with or without a swarm-frame position."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
-                value = predicate(dict(self.latest), dict(self.stats))
+                value = predicate(dict(self.reported if reported else self.latest), dict(self.stats))
                 if value:
                     return value
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    summary = {i: (s.mode, s.flight_mode, np.round(s.pos_ned_m, 1).tolist())
-                               for i, s in sorted(self.latest.items())}
+                    summary = {i: (s.mode, s.flight_mode,
+                                   None if s.pos_ned_m is None else np.round(s.pos_ned_m, 1).tolist())
+                               for i, s in sorted(self.reported.items())}
                     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; "
                                          f"latest states: {summary}")
                 self._cond.wait(min(remaining, 0.5))

@@ -32,6 +32,10 @@ def _vectors(min_size: int, max_size: int):
     )
 
 
+geo_points = st.builds(p.GeoPoint, lat_deg=st.floats(-90.0, 90.0), lon_deg=st.floats(-180.0, 180.0),
+                       alt_amsl_m=st.floats(*p.ALT_AMSL_RANGE_M))
+
+
 @st.composite
 def states(draw):
     uav_id = draw(ids)
@@ -39,8 +43,13 @@ def states(draw):
         id=uav_id,
         seq=draw(st.integers(0, 2**40)),
         stamp_s=draw(stamp),
-        pos_ned_m=draw(vec3),
+        pos_ned_m=draw(st.none() | vec3),
         vel_ned_mps=draw(vec3),
+        global_position=draw(st.none() | geo_points),
+        home=draw(st.none() | geo_points),
+        relative_alt_m=draw(st.none() | st.floats(-1e4, 1e4)),
+        gps_fix_type=draw(st.none() | st.integers(0, p.GPS_FIX_TYPE_MAX)),
+        ekf_ready=draw(st.none() | st.booleans()),
         mode=draw(st.sampled_from(p.CONTROLLER_MODES)),
         armed=draw(st.booleans()),
         flight_mode=draw(st.text(max_size=32)),
@@ -190,6 +199,17 @@ STATE_KEY = keys.state_key(S, 4)
         (_state_bytes(pos_ned_m=[0, 0]), "3 items"),
         (_state_bytes(pos_ned_m=[0, 0, 0, 0]), "3 items"),
         (_state_bytes(pos_ned_m="000"), "list"),
+        (_state_bytes(global_position={"lat_deg": -90.5, "lon_deg": 0, "alt_amsl_m": 0}), ">= -90"),
+        (_state_bytes(global_position={"lat_deg": 0, "lon_deg": 180.5, "alt_amsl_m": 0}), "<= 180"),
+        (_state_bytes(global_position={"lat_deg": 0, "lon_deg": 0}), "missing field"),
+        (_state_bytes(global_position={"lat_deg": 0, "lon_deg": 0, "alt_amsl_m": 0, "x": 1}), "unknown field"),
+        (_state_bytes(global_position=[0, 0, 0]), "object"),
+        (_state_bytes(home={"lat_deg": 0, "lon_deg": 0, "alt_amsl_m": 1e6}), "<= 100000"),
+        (_state_bytes(home={"lat_deg": "0", "lon_deg": 0, "alt_amsl_m": 0}), "number"),
+        (_state_bytes(gps_fix_type=9), "<= 8"),
+        (_state_bytes(gps_fix_type=3.0), "integer"),
+        (_state_bytes(ekf_ready=1), "true or false"),
+        (_state_bytes(relative_alt_m=True), "number"),
         (_state_bytes(vel_ned_mps=[0, None, 0]), "number"),
         (_state_bytes(seq=1.5), "integer"),
         (_state_bytes(seq=-1), ">= 0"),
@@ -215,7 +235,7 @@ def test_malformed_states_are_refused(data, why):
 
 def test_missing_fields_are_refused():
     msg = json.loads(_state_bytes())
-    del msg["pos_ned_m"]
+    del msg["vel_ned_mps"]
     with pytest.raises(p.PayloadError, match="missing field"):
         p.decode(STATE_KEY, json.dumps(msg).encode())
 

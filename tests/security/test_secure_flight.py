@@ -55,6 +55,8 @@ class SwarmView:
         bus.on_stats(self._on_stats)
 
     def _on_state(self, state: UavState, _recv_s: float) -> None:
+        if state.pos_ned_m is None:  # before its origin: the flight is measured in the swarm frame
+            return
         with self._cond:
             self.latest[state.id] = state
             self.history.append(state)

@@ -42,6 +42,10 @@ STREAMS: tuple[StreamRequest, ...] = (
     StreamRequest(245, 2.0),  # EXTENDED_SYS_STATE: landed state
     StreamRequest(242, 0.5, essential=False),  # HOME_POSITION
     StreamRequest(246, 5.0, essential=False),  # ADSB_VEHICLE: ArduPilot's SRx_ADSB may be low
+    # shown by `groundstation status` before an origin: fix and estimator (one family each)
+    StreamRequest(24, 1.0, essential=False),  # GPS_RAW_INT
+    StreamRequest(193, 1.0, essential=False),  # EKF_STATUS_REPORT (ArduPilot)
+    StreamRequest(230, 1.0, essential=False),  # ESTIMATOR_STATUS (PX4)
 )
 # REQUEST_DATA_STREAM fallback for firmware without SET_MESSAGE_INTERVAL: (stream id, Hz)
 DATA_STREAMS: tuple[tuple[int, float], ...] = ((6, 20.0), (2, 2.0), (10, 4.0), (12, 2.0))
