@@ -40,3 +40,29 @@ def test_empty_swarm():
     fig = swarm_figures({})
     assert fig.reporting == 0 and math.isnan(fig.min_separation_m)
     assert render_status({}, 0.0).splitlines()[-1].startswith("0 reporting")
+
+
+def unplaced(uav_id, *, revisions=None, position=True):
+    from agent.bus.payloads import GeoPoint
+
+    geo = GeoPoint(lat_deg=-35.3632610, lon_deg=149.1652300 + 1e-4 * uav_id, alt_amsl_m=584.0)
+    return UavState(id=uav_id, seq=1, stamp_s=100.0, vel_ned_mps=(0.0, 0.0, 0.0), armed=False,
+                    flight_mode="STABILIZE", autopilot="ardupilot", revisions=revisions or {},
+                    global_position=geo if position else None, gps_fix_type=3 if position else 1,
+                    ekf_ready=position)
+
+
+def test_uavs_without_a_swarm_frame_show_what_is_known_and_why_the_rest_is_not():
+    states = {1: unplaced(1), 2: unplaced(2, revisions={"origin": 5}, position=False),
+              3: state(3, 0.0, 4.0)}
+    lines = render_status(states, now_s=101.0, expected=3).splitlines()
+    row1, row2 = lines[1].split(), lines[2].split()
+    assert row1[5:8] == ["-", "-", "-"] and row1[9:13] == ["-35.3632610", "149.1653300", "584.0", "3D/ok"]
+    assert row2[9:13] == ["-", "-", "-", "nofix/wait"]
+    assert lines[3].split()[12] == "-/-"  # a state that does not say
+    assert "UAV(s) 1: no swarm-frame position: no swarm origin yet; set one with" in lines[4]
+    assert lines[5] == "UAV(s) 2: no swarm-frame position: its vehicle reports no position (GPS fix?)"
+    # figures count every UAV that reports, and measure the ones in the swarm frame
+    assert lines[-1].startswith("3 reporting, 1 armed, 0 avoiding; formation error - m, C 0.00 m")
+    fig = swarm_figures(states)
+    assert fig.reporting == 3 and math.isnan(fig.min_separation_m)
