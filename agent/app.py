@@ -364,7 +364,8 @@ class Agent:
         vel = state.vel_ned_mps if all(math.isfinite(v) for v in state.vel_ned_mps) else (0.0, 0.0, 0.0)
         msg = UavState(id=self.uav_id, seq=self._seq, stamp_s=now_s, pos_ned_m=pos, vel_ned_mps=vel,
                        global_position=here, home=home,
-                       relative_alt_m=rel_alt if abs(rel_alt) <= ALT_AMSL_RANGE_M[1] else None,  # NaN: None
+                       # unknown (NaN fails the comparison) or absurd: None
+                       relative_alt_m=rel_alt if abs(rel_alt) <= ALT_AMSL_RANGE_M[1] else None,
                        gps_fix_type=state.gps_fix_type, ekf_ready=state.ekf_ready,
                        mode=self.mode, armed=state.armed, flight_mode=state.mode[:32],
                        autopilot=_autopilot_name(state.autopilot), healthy=healthy,

@@ -59,9 +59,11 @@ def _show(swarm) -> int:
         where = (f"home {home.lat_deg:.7f},{home.lon_deg:.7f},{home.alt_amsl_m:.1f}" if home is not None
                  else "no home yet")
         why = unplaced_reason(s)
-        print(f"UAV {uav_id}: {where}; " + (f"no swarm-frame position: {why}" if why else
-                                            "N {:.1f} E {:.1f} alt {:.1f} m".format(
-                                                s.pos_ned_m[0], s.pos_ned_m[1], -s.pos_ned_m[2])))
+        if why is None:
+            north, east, down = s.pos_ned_m
+            print(f"UAV {uav_id}: {where}; N {north:.1f} E {east:.1f} alt {-down:.1f} m")
+        else:
+            print(f"UAV {uav_id}: {where}; no swarm-frame position: {why}")
     return code
 
 

@@ -4,8 +4,9 @@ three `swarm-agent` processes, no `groundstation up` and no origin set by anyone
 The agents report from their vehicles' first HEARTBEAT on, so `status` shows every UAV
 before there is an origin, and every flight and setting command is acknowledged by every
 agent (exit 0). The origin comes from the ground station: by hand (`origin set`) or taken
-from the lowest-id UAV's home by the first command that needs it; changing it under a
-flying swarm is refused without --force. ArduPilot-flavoured and PX4-flavoured vehicles.
+from the lowest-id UAV's home by the first command that needs it (`start` on the
+ArduPilot-flavoured swarm, `formation set` on the PX4-flavoured one); changing it under a
+flying swarm is refused without --force.
 """
 
 from __future__ import annotations
@@ -92,7 +93,12 @@ def test_status_shows_every_uav_before_any_origin(swarm):
 
 
 def test_fly_with_an_origin_agreed_by_hand_or_by_the_first_command_that_needs_one(swarm):
-    if swarm.autopilot == "px4":  # by hand, from UAV 2's home, before anything flies
+    offsets = resolve_shape("line", N, SPACING_M)
+    if swarm.autopilot == "px4":
+        # the automatic origin taken by `formation set`, then one by hand from UAV 2's home
+        r = gs(swarm, "formation", "set", "line", "--spacing", str(SPACING_M))
+        ok(r, "formation")
+        assert "origin: none was set; took UAV 1's home" in r.stdout, r.stdout
         r = gs(swarm, "origin", "set", "--from-uav", "2")
         ok(r, "origin")
         assert "UAV 2's home" in r.stdout
@@ -113,8 +119,8 @@ def test_fly_with_an_origin_agreed_by_hand_or_by_the_first_command_that_needs_on
     assert (origin["lat_deg"], origin["lon_deg"], origin["alt_m"]) == pytest.approx(
         (picked.lat_deg, picked.lon_deg, picked.alt_amsl_m))
 
-    ok(gs(swarm, "formation", "set", "line", "--spacing", str(SPACING_M)), "formation")
-    offsets = resolve_shape("line", N, SPACING_M)
+    if swarm.autopilot == "ardupilot":
+        ok(gs(swarm, "formation", "set", "line", "--spacing", str(SPACING_M)), "formation")
 
     def formed(st, _):
         return (set(st) == set(IDS) and all(st[i].mode == "formation" for i in IDS)
