@@ -31,31 +31,21 @@ SIGNING_KEY_ENV = "SWARM_SIGNING_KEY"
 _NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 # A comma-separated list of numbers whose first is negative: what argparse mistakes for an option.
 _NEGATIVE_VECTOR = re.compile(rf"-{_NUMBER}(?:,[-+]?{_NUMBER})+")
-_OPTION_NAME = re.compile(r"--?[A-Za-z][A-Za-z0-9_-]*")
-
-
-def join_negative_vectors(argv: Sequence[str]) -> list[str]:
-    """``argv`` with each negative numeric vector that follows an option name joined to it
-    with ``=`` (``--home -35.3,149.1,584`` -> ``--home=-35.3,149.1,584``), which argparse
-    reads as that option's value. Nothing after a ``--`` changes. An option that takes no
-    value still refuses one ("ignored explicit argument"), as it should."""
-    out: list[str] = []
-    for word in argv:
-        if "--" not in out and out and _OPTION_NAME.fullmatch(out[-1]) \
-                and _NEGATIVE_VECTOR.fullmatch(word):
-            out[-1] = f"{out[-1]}={word}"
-        else:
-            out.append(word)
-    return out
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse's parser, taking negative numeric vectors as option values (see above).
-    Subparsers made by ``add_subparsers`` are of this class too."""
+    """argparse's parser, taking negative numeric vectors as values (see above), for options
+    and positionals alike (``origin set -35.36,149.16,584``). Subparsers made by
+    ``add_subparsers`` are of this class too.
 
-    def parse_known_args(self, args=None, namespace=None):
-        argv = sys.argv[1:] if args is None else list(args)
-        return super().parse_known_args(join_negative_vectors(argv), namespace)
+    argparse decides that a word starting with "-" is a value, not an unknown option, by its
+    negative-number pattern; this parser's pattern also matches numeric vectors. As with plain
+    negative numbers, that holds while no option name itself looks like such a number."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        plain = self._negative_number_matcher.pattern
+        self._negative_number_matcher = re.compile(rf"{plain}|^{_NEGATIVE_VECTOR.pattern}$")
 
 
 class _FromEnvironment(str):

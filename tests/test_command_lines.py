@@ -18,7 +18,6 @@ import pytest
 import zenoh
 
 from agent.bus import zconfig
-from agent.command_line import join_negative_vectors
 from groundstation.cli import move_common_options
 from tests import processes
 from tests.agent.swarm_harness import free_tcp_port
@@ -44,22 +43,41 @@ def _run(program: str, *args: str, env: dict[str, str] | None = None) -> subproc
                           timeout=COMMAND_S, env=env or _env())
 
 
-# --- the argv rewrites, as pure functions --------------------------------------------
+# --- the parser and the argv rewrite, as pure functions ------------------------------
+
+
+def _vector_parser():
+    from agent.command_line import ArgumentParser
+
+    p = ArgumentParser(prog="t")
+    p.add_argument("--home")
+    p.add_argument("-o")
+    p.add_argument("--alt", type=float)
+    sub = p.add_subparsers(dest="cmd")
+    origin = sub.add_parser("set")
+    origin.add_argument("where")
+    origin.add_argument("--from")
+    return p
 
 
 @pytest.mark.parametrize("argv, expected", [
-    (["--home", "-35.36,149.16,584"], ["--home=-35.36,149.16,584"]),
-    (["--from", "-60,-30,-10", "--velocity", "-4,2,0"], ["--from=-60,-30,-10", "--velocity=-4,2,0"]),
-    (["-o", "-1.5e-3,2"], ["-o=-1.5e-3,2"]),
-    (["--home=-35.36,149.16,584"], ["--home=-35.36,149.16,584"]),      # the = form as it was
-    (["--alt", "-5"], ["--alt", "-5"]),                                # argparse takes these itself
-    (["--home", "35.36,149.16,584"], ["--home", "35.36,149.16,584"]),
-    (["set", "-0.4,0.39"], ["set", "-0.4,0.39"]),                      # after a value, not an option
-    (["--", "--home", "-1,2"], ["--", "--home", "-1,2"]),              # nothing after --
-    (["--home", "-1,x"], ["--home", "-1,x"]),                          # not numbers: left to argparse
+    (["--home", "-35.36,149.16,584"], {"home": "-35.36,149.16,584"}),
+    (["-o", "-1.5e-3,2"], {"o": "-1.5e-3,2"}),
+    (["--home=-35.36,149.16,584"], {"home": "-35.36,149.16,584"}),     # the = form as it was
+    (["--alt", "-5"], {"alt": -5.0}),                                   # plain argparse takes these
+    (["--home", "35.36,149.16,584"], {"home": "35.36,149.16,584"}),
+    (["set", "-35.36,149.16,584"], {"cmd": "set", "where": "-35.36,149.16,584"}),  # a positional
+    (["set", "x", "--from", "-60,-30,-10"], {"where": "x", "from": "-60,-30,-10"}),  # in a subparser
 ])
-def test_negative_vectors_are_joined_to_their_option(argv, expected):
-    assert join_negative_vectors(argv) == expected
+def test_negative_vectors_are_values(argv, expected):
+    args = vars(_vector_parser().parse_args(argv))
+    assert {k: args[k] for k in expected} == expected
+
+
+@pytest.mark.parametrize("argv", [["--home", "-1,x"], ["--home", "-x"]])
+def test_words_that_are_no_vectors_are_still_options(argv):
+    with pytest.raises(SystemExit):
+        _vector_parser().parse_args(argv)
 
 
 @pytest.mark.parametrize("argv, expected", [

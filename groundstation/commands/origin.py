@@ -20,8 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     s = sub.add_parser("set", help="set the swarm origin; every agent must run it",
                        description="Set the swarm origin; refused while a UAV flies unless --force. "
-                                   "A southern or western LAT,LON,ALT goes after `--` "
-                                   "(groundstation origin set -- -35.36,149.16,584).")
+                                   "(groundstation origin set -35.36,149.16,584).")
     where = s.add_mutually_exclusive_group(required=True)
     where.add_argument("position", nargs="?", metavar="LAT,LON,ALT",
                        help="degrees and metres above mean sea level")

@@ -130,13 +130,13 @@ def test_fly_with_an_origin_agreed_by_hand_or_by_the_first_command_that_needs_on
 
     # a flying swarm keeps its origin: refused, and nothing sent
     before = {i: s.revisions["origin"] for i, s in swarm.reported.items()}
-    lat, lon, alt = HOME
-    r = gs(swarm, "origin", "set", "--", f"{lat + 0.001},{lon},{alt}")
+    lat, lon, alt = HOME  # south: typed as it is
+    r = gs(swarm, "origin", "set", f"{lat + 0.001},{lon},{alt}")
     assert r.returncode == 2, r.stdout + r.stderr
     assert "fly" in r.stderr and "--force" in r.stderr and "running on" not in r.stdout
     assert {i: s.revisions["origin"] for i, s in swarm.reported.items()} == before
     # --force sends it (the same point again here, so the flight goes on undisturbed)
-    r = gs(swarm, "origin", "set", "--force", "--", f"{origin['lat_deg']!r},{origin['lon_deg']!r},"
+    r = gs(swarm, "origin", "set", "--force", f"{origin['lat_deg']!r},{origin['lon_deg']!r},"
                                                    f"{origin['alt_m']!r}")
     ok(r, "origin")
 
@@ -145,7 +145,7 @@ def test_fly_with_an_origin_agreed_by_hand_or_by_the_first_command_that_needs_on
                                      for i in IDS), FLY_TIMEOUT_S, "every UAV landed and disarmed",
                    reported=True)
     # on the ground the origin may move: by hand, south of the field
-    r = gs(swarm, "origin", "set", "--", f"{lat - 0.001!r},{lon!r},{alt!r}")
+    r = gs(swarm, "origin", "set", f"{lat - 0.001!r},{lon!r},{alt!r}")
     ok(r, "origin")
     shifted = swarm.wait_for(lambda st, _: all(
         i in st and st[i].revisions["origin"] > before[i] for i in IDS) and st, 30, "the new origin run")
