@@ -10,6 +10,7 @@
   vehicle state, converts it into the swarm frame, publishes its ``UavState``, and while it
   flies formation runs :class:`agent.loop.ControlStep` and sends the velocity setpoint;
 - carries out flight commands (the ``flight`` setting) aimed at it;
+- carries missions to its vehicle for the ground station (:mod:`agent.mission_service`);
 - publishes ``UavStats`` once a second.
 
 Leaving (a signal or stop()): the vehicle is told to hold (if it was flying formation), the
@@ -43,6 +44,7 @@ from agent.bus.settings import SettingsStore
 from agent.errors import AgentError
 from agent.loop import FLYING_MODES, INTRUDER_EXPIRE_S, ControlStep, Obstacle, adsb_obstacle
 from agent.maths.geodesy import global_to_ned
+from agent.mission_service import MissionService
 from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
 from agent.settings import SettingsApplier
 from agent.stats import DeadlineSchedule, Rolling
@@ -89,6 +91,7 @@ class Agent:
         self.mode = "idle"
         self.vehicle = None
         self.bus: SwarmBus | None = None
+        self.missions: MissionService | None = None
         self._intruders: RecentTracks[str, Obstacle] = RecentTracks(MAX_INTRUDER_TRACKS)
         self._seq = 0
         self._hold_alt_m: float | None = None
@@ -134,6 +137,9 @@ class Agent:
         bus.open()
         try:
             bus.serve_settings(self.store)
+            # before the presence token: whoever sees the UAV finds its mission queryable
+            self.missions = MissionService(self.uav_id, bus, lambda: self.vehicle, loop)
+            self.missions.start()
             bus.on_settings(self._on_setting)
             bus.on_states(self._on_state)
             bus.on_intruders(self._on_intruder, self._on_intruder_clear)

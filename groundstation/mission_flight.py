@@ -4,7 +4,7 @@
 - pause: ArduCopter (4.1 on) pauses in AUTO with MAV_CMD_DO_PAUSE_CONTINUE(0); where that is
   refused, and on PX4, which has no pause inside a mission, the vehicle is switched to its
   hold mode (LOITER, else BRAKE; PX4 AUTO.LOITER), as QGC does. ``mission start`` resumes.
-- clear: MISSION_CLEAR_ALL, then a download to see that nothing is left.
+- clear: MISSION_CLEAR_ALL, then a download to see that nothing is left (``verified_clear``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from agent.vehicle.autopilots import autopilot_for
 from groundstation.errors import GroundStationError
-from groundstation.mission_protocol import clear, download, flown_items
+from agent.vehicle.mission import verified_clear
 from groundstation.vehicle_link import CommandRefused, VehicleLink, VehicleLinkError
 
 READY_WAIT_S = 15.0
@@ -67,10 +67,7 @@ async def pause(link: VehicleLink) -> str:
 
 
 async def clear_mission(link: VehicleLink) -> str:
-    await clear(link)
-    left = flown_items(await download(link), link.is_ardupilot)
-    if left:
-        raise GroundStationError(f"vehicle still holds {len(left)} item(s) after MISSION_CLEAR_ALL")
+    await verified_clear(link)
     return "mission cleared"
 
 

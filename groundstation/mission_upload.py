@@ -19,19 +19,22 @@ from __future__ import annotations
 import asyncio
 import enum
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
-from groundstation.errors import GroundStationError
-from groundstation.mission_protocol import (
-    ITEM_TIMEOUT_S, MissionTransferError, Progress, UploadUnconfirmed, differences, download, flown_items,
-    upload, wire_items,
+from agent.vehicle.errors import VehicleError
+from agent.vehicle.mission import (
+    ITEM_TIMEOUT_S, MissionItem, MissionTransferError, Progress, download_flown, verified_upload, wire_items,
 )
+from groundstation.errors import GroundStationError
 from groundstation.missions import Mission, offset_copy
 from groundstation.vehicle_link import VehicleLink, VehicleLinkError
 
 CONNECT_TIMEOUT_S = 5.0
+
+Home = tuple[float, float, float] | None
+Say = Callable[[str], None]
 
 
 class Outcome(enum.Enum):
@@ -42,7 +45,7 @@ class Outcome(enum.Enum):
 
 @dataclass
 class VehicleResult:
-    url: str
+    url: str  # where the vehicle was reached: its URL, or the agent that carries its missions
     sysid: int | None = None
     outcome: Outcome = Outcome.KEPT_OLD
     items: int = 0
@@ -73,27 +76,64 @@ class OffsetError(GroundStationError, ValueError):
     """No formation offset for a vehicle's UAV id."""
 
 
-Say = Callable[[str], None]
+class MissionTarget(Protocol):
+    """One vehicle whose mission is changed: reached directly (:class:`DirectTarget`) or
+    through its agent (``groundstation.mission_bus.AgentTarget``)."""
+
+    label: str
+    sysid: int | None  # its UAV id, known once connected
+
+    async def connect(self, timeout_s: float) -> None: ...
+
+    async def download(self) -> tuple[list[MissionItem], Home]:
+        """The items it flies and (ArduPilot) its home."""
+
+    async def upload(self, items: list[MissionItem], home: Home, say: Say) -> None:
+        """Install ``items`` (home: ArduPilot's slot 0), read back and compared."""
+
+    async def close(self) -> None: ...
+
+    def hint(self) -> str:
+        """What to add to the error of a target that did not answer (may be empty)."""
 
 
-async def _verified_upload(link: VehicleLink, wire, say: Say, label: str, timeout_s: float) -> None:
-    last_print = [-1]
+class DirectTarget:
+    """A vehicle on a MAVLink link of the ground station's own."""
 
-    def progress(p: Progress) -> None:
-        # every quarter of the way, so that eleven vehicles do not flood the terminal
-        step = max(1, p.total // 4)
-        if p.done == p.total or p.done // step != last_print[0]:
-            last_print[0] = p.done // step
-            say(f"{label}: {p.done}/{p.total} items sent")
+    def __init__(self, url: str, signing_key: bytes | None, item_timeout_s: float = ITEM_TIMEOUT_S) -> None:
+        self.link = VehicleLink(url, signing_key=signing_key)
+        self.label = self.link.url
+        self.sysid: int | None = None
+        self._timeout_s = item_timeout_s
 
-    try:
-        await upload(link, wire, progress, timeout_s=timeout_s)
-    except UploadUnconfirmed:
-        say(f"{label}: no acknowledgement of the last item; reading the mission back to see")
-    back = await download(link, timeout_s=timeout_s)
-    diff = differences(flown_items(wire, link.is_ardupilot), flown_items(back, link.is_ardupilot))
-    if diff:
-        raise MissionTransferError(f"{link.url}: read-back differs: " + "; ".join(diff[:3]))
+    async def connect(self, timeout_s: float) -> None:
+        await self.link.open()
+        await self.link.wait_heartbeat(timeout_s)
+        self.sysid = self.link.sysid
+
+    async def download(self) -> tuple[list[MissionItem], Home]:
+        return await download_flown(self.link, timeout_s=self._timeout_s)
+
+    async def upload(self, items: list[MissionItem], home: Home, say: Say) -> None:
+        last_print = [-1]
+
+        def progress(p: Progress) -> None:
+            # every quarter of the way, so that eleven vehicles do not flood the terminal
+            step = max(1, p.total // 4)
+            if p.done == p.total or p.done // step != last_print[0]:
+                last_print[0] = p.done // step
+                say(f"vehicle {self.sysid}: {p.done}/{p.total} items sent")
+
+        await verified_upload(self.link, wire_items(items, home, self.link.is_ardupilot), on_progress=progress,
+                              say=say, timeout_s=self._timeout_s)
+
+    async def close(self) -> None:
+        await self.link.close()
+
+    def hint(self) -> str:
+        if self.link.peer_signs and not self.link.signing:
+            return " (the vehicle signs its frames: give --signing-key)"
+        return ""
 
 
 async def upload_swarm(
@@ -107,34 +147,45 @@ async def upload_swarm(
     signing_keys: list[bytes | None] | None = None,
     item_timeout_s: float = ITEM_TIMEOUT_S,
 ) -> SwarmUploadReport:
-    """Give every vehicle its offset copy of ``mission`` (row ``sysid - 1`` of the offsets).
+    """Give every vehicle at ``urls`` its offset copy of ``mission`` (row ``sysid - 1`` of the
+    offsets) over the ground station's own links.
 
     ``signing_keys[k]`` signs the link to ``urls[k]`` (None: unsigned).
     """
-    offsets = np.asarray(offsets_ned_m, dtype=float)
-    report = SwarmUploadReport([VehicleResult(url) for url in urls])
     keys = signing_keys or [None] * len(urls)
-    links = [VehicleLink(url, signing_key=key) for url, key in zip(urls, keys)]
-    try:
-        await asyncio.gather(*(link.open() for link in links))
-        say(f"connecting to {len(links)} vehicle(s) ...")
+    targets = [DirectTarget(url, key, item_timeout_s) for url, key in zip(urls, keys)]
+    return await upload_targets(targets, mission, offsets_ned_m, origin, say=say,
+                                connect_timeout_s=connect_timeout_s, all_or_nothing=all_or_nothing)
 
-        async def prepare(link: VehicleLink, res: VehicleResult):
-            await link.wait_heartbeat(connect_timeout_s)
-            res.sysid = link.sysid
-            backup = await download(link, timeout_s=item_timeout_s)
-            say(f"vehicle {link.sysid} ({link.url}): connected, old mission has "
-                f"{len(flown_items(backup, link.is_ardupilot))} item(s)")
+
+async def upload_targets(
+    targets: list[MissionTarget],
+    mission: Mission,
+    offsets_ned_m: np.ndarray,
+    origin,
+    say: Say = print,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    all_or_nothing: bool = True,
+) -> SwarmUploadReport:
+    """Give every target its offset copy of ``mission`` (row ``sysid - 1`` of the offsets)."""
+    offsets = np.asarray(offsets_ned_m, dtype=float)
+    report = SwarmUploadReport([VehicleResult(t.label) for t in targets])
+    try:
+        say(f"connecting to {len(targets)} vehicle(s) ...")
+
+        async def prepare(target: MissionTarget, res: VehicleResult):
+            await target.connect(connect_timeout_s)
+            res.sysid = target.sysid
+            backup = await target.download()
+            say(f"vehicle {target.sysid} ({target.label}): connected, old mission has {len(backup[0])} item(s)")
             return backup
 
-        prepared = await asyncio.gather(*(prepare(l, r) for l, r in zip(links, report.vehicles)),
+        prepared = await asyncio.gather(*(prepare(t, r) for t, r in zip(targets, report.vehicles)),
                                         return_exceptions=True)
-        failures = [(l, r, p) for l, r, p in zip(links, report.vehicles, prepared) if isinstance(p, BaseException)]
-        for link, res, exc in failures:
-            res.error = _describe(exc)  # not worth retrying: --timeout already said how long to wait
-            if link.peer_signs and not link.signing:
-                res.error += " (the vehicle signs its frames: give --signing-key)"
-        sysids = [l.sysid for l in links]
+        failures = [(t, r, p) for t, r, p in zip(targets, report.vehicles, prepared) if isinstance(p, BaseException)]
+        for target, res, exc in failures:
+            res.error = _describe(exc) + target.hint()  # not worth retrying: --timeout said how long to wait
+        sysids = [t.sysid for t in targets]
         if not failures:
             duplicate = {s for s in sysids if sysids.count(s) > 1}
             if duplicate:
@@ -147,17 +198,16 @@ async def upload_swarm(
             say(f"nothing uploaded: {len(failures)} vehicle(s) did not answer")
             return report
         backups = list(prepared)
-
-        copies = [wire_items(offset_copy(mission, offsets[l.sysid - 1], origin), l.is_ardupilot) for l in links]
+        copies = [list(offset_copy(mission, offsets[t.sysid - 1], origin).items) for t in targets]
         done = [0]
 
-        async def install(link: VehicleLink, res: VehicleResult, wire) -> None:
-            await _verified_upload(link, wire, say, f"vehicle {link.sysid}", item_timeout_s)
-            res.outcome, res.items = Outcome.UPLOADED, len(flown_items(wire, link.is_ardupilot))
+        async def install(target: MissionTarget, res: VehicleResult, items) -> None:
+            await target.upload(items, mission.home, say)
+            res.outcome, res.items = Outcome.UPLOADED, len(items)
             done[0] += 1
-            say(f"vehicle {link.sysid}: verified ({done[0]}/{len(links)} vehicles done)")
+            say(f"vehicle {target.sysid}: verified ({done[0]}/{len(targets)} vehicles done)")
 
-        results = await asyncio.gather(*(install(l, r, w) for l, r, w in zip(links, report.vehicles, copies)),
+        results = await asyncio.gather(*(install(t, r, c) for t, r, c in zip(targets, report.vehicles, copies)),
                                        return_exceptions=True)
         failed = [r for r, x in zip(report.vehicles, results) if isinstance(x, BaseException)]
         for res, exc in zip(report.vehicles, results):
@@ -172,10 +222,10 @@ async def upload_swarm(
             say(f"restoring the old mission on {len(to_restore)} vehicle(s)")
 
             async def restore(i: int) -> None:
-                link, res = links[i], report.vehicles[i]
+                target, res = targets[i], report.vehicles[i]
                 try:
-                    await _verified_upload(link, backups[i], say, f"vehicle {link.sysid} (restore)", item_timeout_s)
-                except (GroundStationError, OSError) as exc:
+                    await target.upload(*backups[i], lambda text: say(f"(restore) {text}"))
+                except (GroundStationError, VehicleError, OSError) as exc:
                     res.outcome = Outcome.UNKNOWN
                     res.error = (res.error + "; " if res.error else "") + f"restore failed: {_describe(exc)}"
                     return
@@ -184,10 +234,10 @@ async def upload_swarm(
             await asyncio.gather(*(restore(i) for i in to_restore))
         return report
     finally:
-        await asyncio.gather(*(link.close() for link in links), return_exceptions=True)
+        await asyncio.gather(*(t.close() for t in targets), return_exceptions=True)
 
 
 def _describe(exc: BaseException) -> str:
-    if isinstance(exc, (VehicleLinkError, MissionTransferError)):
+    if isinstance(exc, (VehicleLinkError, MissionTransferError, GroundStationError, VehicleError)):
         return str(exc)
     return f"{type(exc).__name__}: {exc}"

@@ -21,24 +21,20 @@ from __future__ import annotations
 import json
 import math
 import threading
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from agent.maths.geodesy import global_to_ned, ned_to_global
+from agent.vehicle.mission import (
+    FRAME_ALIASES, FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_MISSION, MissionItem, has_location, home_item,
+)
 from groundstation.errors import GroundStationError
 
-# MAV_FRAME values a route can be written in; the *_INT spellings are the same frames
-# (MISSION_ITEM_INT carries integers anyway) and vehicles answer with the plain ones.
-FRAME_GLOBAL = 0  # altitude AMSL
-FRAME_MISSION = 2  # command without a position
-FRAME_GLOBAL_RELATIVE_ALT = 3  # altitude above home
-FRAME_ALIASES = {5: FRAME_GLOBAL, 6: FRAME_GLOBAL_RELATIVE_ALT}
 _TERRAIN_FRAMES = {10, 11}
 SUPPORTED_FRAMES = (FRAME_GLOBAL, FRAME_MISSION, FRAME_GLOBAL_RELATIVE_ALT)
 
-MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_DO_CHANGE_SPEED = 178
 
 # Altitudes beyond these are typing mistakes, not flight plans.
@@ -49,40 +45,6 @@ MAX_ITEMS = 10000
 
 class MissionFileError(GroundStationError, ValueError):
     """A mission file that is malformed, empty or out of range; the message names the place."""
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One item exactly as MISSION_ITEM_INT carries it (``x``/``y``: degrees x 1e7).
-
-    ``where`` says where the item came from ("line 4", "item 2") for error messages and takes
-    no part in comparisons.
-    """
-
-    frame: int
-    command: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    autocontinue: int = 1
-    where: str = field(default="", compare=False)
-
-    @property
-    def has_position(self) -> bool:
-        """True for a command with a location that is given (0, 0 means "where it is now")."""
-        return _has_location(self.command) and (self.x != 0 or self.y != 0)
-
-    @property
-    def lat_deg(self) -> float:
-        return self.x / 1e7
-
-    @property
-    def lon_deg(self) -> float:
-        return self.y / 1e7
 
 
 @dataclass(frozen=True)
@@ -322,11 +284,6 @@ def _cmd_enum():
     return mavlink2.enums["MAV_CMD"]
 
 
-def _has_location(command: int) -> bool:
-    entry = _cmd_enum().get(command)
-    return bool(entry is not None and getattr(entry, "has_location", False))
-
-
 def _checked_item(*, frame, command, params, lat, lon, alt, autocontinue, where) -> MissionItem:
     commands = _cmd_enum()
     if command not in commands or commands[command].name.endswith("ENUM_END"):
@@ -340,7 +297,7 @@ def _checked_item(*, frame, command, params, lat, lon, alt, autocontinue, where)
     for k, value in enumerate(params, start=1):
         if math.isinf(value):
             raise MissionFileError(f"{where}: {name}: param{k} is infinite")
-    if _has_location(command):
+    if has_location(command):
         if frame == FRAME_MISSION:
             raise MissionFileError(f"{where}: {name} has a position but frame 2 (MISSION) has none")
         check_position(lat, lon, alt, f"{where}: {name}")
@@ -419,13 +376,6 @@ def offset_copy(mission: Mission, offset_ned_m, origin) -> Mission:
         lat, lon, _ = ned_to_global(ned, origin)
         items.append(replace(it, x=int(round(float(lat) * 1e7)), y=int(round(float(lon) * 1e7)), z=float(it.z - offset[2])))
     return replace(mission, items=tuple(items))
-
-
-def home_item(home: tuple[float, float, float] | None) -> MissionItem:
-    """Item 0 of an ArduPilot mission or a WPL file: home (0, 0, 0 when unknown)."""
-    lat, lon, alt = home if home is not None else (0.0, 0.0, 0.0)
-    return MissionItem(frame=FRAME_GLOBAL, command=MAV_CMD_NAV_WAYPOINT, param1=0.0, param2=0.0,
-                       param3=0.0, param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(alt))
 
 
 def format_wpl(items: list[MissionItem], home: tuple[float, float, float] | None = None) -> str:

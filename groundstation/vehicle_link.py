@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from agent.vehicle.commands import CommandSender
 from agent.vehicle.errors import CommandError, CommandRejected, LinkUrlError
+from agent.vehicle.inbox import Inbox
 from agent.vehicle.link import MavlinkLink
 from agent.vehicle.urls import parse_url
 from groundstation.errors import GroundStationError
@@ -75,6 +76,7 @@ class VehicleLink:
         except LinkUrlError as exc:
             raise BadVehicleUrl(str(exc)) from exc
         self.url = self._link.url
+        self.source_system = GCS_SYSID
         self._link.add_listener(self._on_msg)
         self.last_statustext = ""  # explains a refused command
         self.peer_signs = False  # the vehicle signs its frames (so it wants ours signed too)
@@ -83,7 +85,7 @@ class VehicleLink:
                                        detail=lambda: self.last_statustext)
         self._on_frame = on_frame
         self._heartbeat_task: asyncio.Task | None = None
-        self._queue: asyncio.Queue = asyncio.Queue(maxsize=4096)
+        self._inbox = Inbox(source=lambda: self.sysid)
         self.sysid: int | None = None
         self.compid: int | None = None
         self.autopilot: int | None = None
@@ -128,31 +130,15 @@ class VehicleLink:
             self.sysid, self.compid, self.autopilot = msg.get_srcSystem(), 1, msg.autopilot
         if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == self.sysid:
             self.last_statustext = str(msg.text).rstrip("\x00")
-        if self._queue.full():
-            self._queue.get_nowait()  # nobody is waiting for old traffic
-        self._queue.put_nowait(msg)
+        self._inbox.put(msg)
 
     async def recv(self, test: Callable[[object], bool], timeout_s: float):
         """The next message from the vehicle for which ``test(msg)`` holds, or None on timeout."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            remaining = deadline - loop.time()
-            if remaining <= 0:
-                return None
-            try:
-                msg = await asyncio.wait_for(self._queue.get(), remaining)
-            except asyncio.TimeoutError:
-                return None
-            if self.sysid is not None and msg.get_srcSystem() != self.sysid:
-                continue
-            if test(msg):
-                return msg
+        return await self._inbox.recv(test, timeout_s)
 
     def drain(self) -> None:
         """Forget what arrived so far (stale answers of an earlier exchange)."""
-        while not self._queue.empty():
-            self._queue.get_nowait()
+        self._inbox.drain()
 
     async def wait_heartbeat(self, timeout_s: float) -> None:
         """Wait until the vehicle's autopilot heartbeat has been seen (sets sysid, autopilot)."""

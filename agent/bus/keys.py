@@ -5,6 +5,7 @@
     swarm/<swarm>/uav/<id>/state     UavState, every control period       (agent <id>)
     swarm/<swarm>/uav/<id>/stats     UavStats, 1 Hz                        (agent <id>)
     swarm/<swarm>/uav/<id>           liveliness token: presence            (agent <id>)
+    swarm/<swarm>/uav/<id>/mission   queryable: MissionRequest -> MissionReply (agent <id> answers)
     swarm/<swarm>/cmd/<kind>         a setting of that kind                (ground station)
     swarm/<swarm>/intruder/<name>    IntruderTrack; a delete clears it     (ground station, sensors)
 
@@ -84,6 +85,11 @@ def stats_key(swarm: str, uav_id: int) -> str:
     return f"{_swarm(swarm)}/uav/{check_uav_id(uav_id)}/stats"
 
 
+def mission_key(swarm: str, uav_id: int) -> str:
+    """The queryable through which agent ``uav_id`` carries missions to its vehicle."""
+    return f"{_swarm(swarm)}/uav/{check_uav_id(uav_id)}/mission"
+
+
 def presence_key(swarm: str, uav_id: int) -> str:
     return f"{_swarm(swarm)}/uav/{check_uav_id(uav_id)}"
 
@@ -130,8 +136,8 @@ def all_swarm(swarm: str) -> str:
 
 @dataclass(frozen=True)
 class ParsedKey:
-    """A concrete key taken apart. ``topic`` is state, stats, presence, cmd or intruder;
-    ``uav_id`` is set for the first three, ``kind`` for cmd, ``name`` for intruder."""
+    """A concrete key taken apart. ``topic`` is state, stats, mission, presence, cmd or
+    intruder; ``uav_id`` is set for the first four, ``kind`` for cmd, ``name`` for intruder."""
 
     swarm: str
     topic: str
@@ -151,7 +157,7 @@ def parse_key(key: str) -> ParsedKey:
         uav_id = _parse_uav_id(rest[0], key)
         if len(rest) == 1:
             return ParsedKey(swarm, "presence", uav_id=uav_id)
-        if rest[1] in ("state", "stats"):
+        if rest[1] in ("state", "stats", "mission"):
             return ParsedKey(swarm, rest[1], uav_id=uav_id)
     elif section == "cmd" and len(rest) == 1:
         return ParsedKey(swarm, "cmd", kind=check_kind(rest[0]))

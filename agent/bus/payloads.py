@@ -332,6 +332,89 @@ class IntruderTrack(_Checked):
     sender: str = spec(DEFAULT_SENDER, name=True)
 
 
+# --- missions carried by an agent (queryable swarm/<s>/uav/<id>/mission) ------------------
+
+#: What a ground station may ask an agent to do with its vehicle's mission. Starting and
+#: pausing the route are flight settings (the agents fly it in formation), not these.
+MISSION_OPS = ("upload", "download", "clear")
+#: Items in one request or reply: about 130 bytes each in JSON, so the biggest stays well
+#: under MAX_PAYLOAD_BYTES.
+MAX_MISSION_ITEMS = 1000
+_INT32 = {"lo": -(2**31), "hi": 2**31 - 1}
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionItemPayload(_Checked):
+    """One mission item as MISSION_ITEM_INT carries it (``x``/``y`` degrees x 1e7 for a
+    position). A parameter None is NaN on the wire to the vehicle (JSON has no NaN), "no
+    value" to PX4 and ArduPilot; every parameter is given."""
+
+    frame: int = spec(lo=0, hi=255)
+    command: int = spec(lo=0, hi=65535)
+    param1: float | None = spec()
+    param2: float | None = spec()
+    param3: float | None = spec()
+    param4: float | None = spec()
+    x: int = spec(**_INT32)
+    y: int = spec(**_INT32)
+    z: float = spec()
+    autocontinue: int = spec(1, lo=0, hi=1)
+
+
+def _check_home(home: tuple[float, ...] | None, path: str) -> None:
+    if home is not None and not (-90.0 <= home[0] <= 90.0 and -180.0 <= home[1] <= 180.0):
+        _fail(path, "latitude must be in [-90, 90] and longitude in [-180, 180]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionRequest(_Checked):
+    """What the ground station asks agent ``id`` to do with its vehicle's mission.
+
+    ``upload``: install ``items`` (what the vehicle flies; ``home`` lat, lon, alt AMSL goes
+    into ArduPilot's slot 0), read back and compare. ``download``: the vehicle's mission.
+    ``clear``: delete it, read back to see it is gone.
+    """
+
+    TYPE: ClassVar[str] = "mission_request"
+    id: int = spec(uav_id=True)
+    op: str = spec(choices=MISSION_OPS)
+    items: tuple[MissionItemPayload, ...] = spec((), max_items=MAX_MISSION_ITEMS)
+    home: tuple[float, ...] | None = spec(None, len=3)
+    sender: str = spec(DEFAULT_SENDER, name=True)
+
+    def _check(self) -> None:
+        if self.op == "upload" and not self.items:
+            _fail("MissionRequest.items", "an upload needs at least one item")
+        if self.op != "upload" and (self.items or self.home is not None):
+            _fail("MissionRequest.items", f"a {self.op} carries no items or home")
+        _check_home(self.home, "MissionRequest.home")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionReply(_Checked):
+    """Agent ``id``'s answer to a MissionRequest.
+
+    ``ok`` with ``verified`` (upload, clear: the read-back matched) and ``count``, the items
+    the vehicle now flies; a download also carries them in ``items`` (and ArduPilot's home).
+    Not ``ok``: ``error`` says why; ``transient`` when trying again may work (no answer
+    from the vehicle), false when it refused.
+    """
+
+    TYPE: ClassVar[str] = "mission_reply"
+    id: int = spec(uav_id=True)
+    op: str = spec(choices=MISSION_OPS)
+    ok: bool
+    verified: bool = False
+    count: int = spec(0, lo=0)
+    items: tuple[MissionItemPayload, ...] = spec((), max_items=MAX_MISSION_ITEMS)
+    home: tuple[float, ...] | None = spec(None, len=3)
+    error: str = spec("", max_len=MAX_TEXT_LEN)
+    transient: bool = False
+
+    def _check(self) -> None:
+        _check_home(self.home, "MissionReply.home")
+
+
 # --- settings (one kind per key swarm/<s>/cmd/<kind>) ------------------------------------
 
 
@@ -511,7 +594,7 @@ Setting = Union[
 ]
 SETTING_TYPES: dict[str, type] = {cls.KIND: cls for cls in typing.get_args(Setting)}
 assert tuple(SETTING_TYPES) == keys.SETTING_KINDS
-Payload = Union[UavState, UavStats, IntruderTrack, Setting]
+Payload = Union[UavState, UavStats, IntruderTrack, Setting, MissionRequest, MissionReply]
 
 
 # --- wire format ------------------------------------------------------------------------
@@ -528,7 +611,7 @@ def _wire(value: Any) -> Any:
 def _type_of(obj: Any) -> str:
     if isinstance(obj, _Setting):
         return obj.KIND
-    if isinstance(obj, UavState | UavStats | IntruderTrack):
+    if isinstance(obj, UavState | UavStats | IntruderTrack | MissionRequest | MissionReply):
         return obj.TYPE
     raise PayloadError(f"not a bus payload: {type(obj).__name__}")
 
@@ -588,8 +671,11 @@ def _as_bytes(payload: Any) -> bytes:
     raise PayloadError(f"payload must be bytes, got {type(payload).__name__}")
 
 
-def decode(key: str, payload: Any) -> Payload:
-    """The validated payload object received on concrete ``key``; PayloadError if anything is wrong."""
+def decode(key: str, payload: Any, expected: type | None = None) -> Payload:
+    """The validated payload object received on concrete ``key``; PayloadError if anything is wrong.
+
+    A key that carries two types (a mission key: requests and replies) needs ``expected``.
+    """
     try:
         parsed = keys.parse_key(str(key))
     except keys.BusKeyError as exc:
@@ -605,16 +691,22 @@ def decode(key: str, payload: Any) -> Payload:
     type_name = msg.pop("type", None)
     sender = msg.pop("sender", None)
     del msg["v"]
-    expected = _expected_type(parsed)
+    if parsed.topic == "mission":
+        if expected not in (MissionRequest, MissionReply):
+            raise PayloadError(f"key {key} carries mission requests and replies only")
+    else:
+        expected = _expected_type(parsed)
     if type_name != (expected.KIND if issubclass(expected, _Setting) else expected.TYPE):
         raise PayloadError(f"payload type {type_name!r} does not belong on key {key}")
     if not isinstance(sender, str):
         raise PayloadError("payload has no sender")
-    if expected in (UavState, UavStats):
+    if expected in (UavState, UavStats, MissionReply):
         if sender != str(parsed.uav_id) or msg.get("id") != parsed.uav_id:
             raise PayloadError(f"sender {sender!r} / id {msg.get('id')!r} does not match key {key}")
     else:
         msg["sender"] = sender
+    if expected is MissionRequest and msg.get("id") != parsed.uav_id:
+        raise PayloadError(f"request for UAV {msg.get('id')!r} does not belong on key {key}")
     obj = _from_fields(expected, msg, expected.__name__)
     if isinstance(obj, IntruderTrack) and obj.name != parsed.name:
         raise PayloadError(f"intruder {obj.name!r} does not match key {key}")
@@ -643,4 +735,6 @@ def key_for(swarm: str, obj: Payload) -> str:
         return keys.intruder_key(swarm, obj.name)
     if isinstance(obj, _Setting):
         return keys.cmd_key(swarm, obj.KIND)
+    if isinstance(obj, MissionRequest | MissionReply):
+        return keys.mission_key(swarm, obj.id)
     raise PayloadError(f"not a bus payload: {type(obj).__name__}")

@@ -250,6 +250,10 @@ class SwarmBus:
                 self.counters.callback_errors += 1
             log.exception("bus callback %r failed", callback)
 
+    def count_bad(self, key: str, exc: Exception) -> None:
+        """Count a payload refused by this bus's user (a query's, say) as a bad payload."""
+        self._bad(key, exc)
+
     def _bad(self, key: str, exc: Exception) -> None:
         with self._lock:
             self.counters.bad_payloads += 1
@@ -361,6 +365,11 @@ class SwarmBus:
             if parsed.topic == "presence" and parsed.uav_id is not None:
                 ids.add(parsed.uav_id)
         return frozenset(ids | self._own_watcher.members())
+
+    def serve_queries(self, key_expr: str, on_query: Callable[[zenoh.Query], None]) -> None:
+        """Answer queries on ``key_expr`` until the bus closes. ``on_query`` runs on a Zenoh
+        thread; the asker's query ends once the Query object is dropped (``query.drop()``)."""
+        self._entities.append(self.session.declare_queryable(key_expr, on_query))
 
     # --- settings distribution ----------------------------------------------------------
 

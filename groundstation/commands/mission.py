@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from groundstation.command_options import (
-    add_bus_options, add_vehicle_options, parse_origin, say, signing_keys, swarm_or_none,
+    add_bus_options, add_vehicle_options, open_bus, parse_origin, say, signing_keys, swarm_or_none,
 )
 
 HELP = "upload a mission file (.plan, QGC WPL 110) as each vehicle's formation copy; download, start, pause, clear"
@@ -48,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     down.add_argument("--id", type=int, required=True, metavar="I", help="UAV id (the vehicle's sysid)")
     add_vehicle_options(down)
     down.add_argument("--out", metavar="FILE", help="write to FILE instead of standard output")
+    add_bus_options(down)
 
     for name, text in (("start", "start (or resume) the mission on every vehicle"),
                        ("pause", "pause the mission: every vehicle holds where it is"),
@@ -82,12 +83,17 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
 
     from agent.maths.shapes import ShapeError, load_shape, resolve_shape, rotate_heading
     from groundstation.errors import GroundStationError
-    from groundstation.mission_upload import Outcome, upload_swarm
+    from groundstation.mission_upload import DirectTarget, Outcome, upload_targets
     from groundstation.missions import mission_speed_mps, offset_copy, route_setting
     from groundstation.swarm_control import SettingRefused, report
-    from groundstation.vehicle_link import vehicle_urls
 
-    urls = [] if args.dry_run and not (args.vehicles or args.count) else vehicle_urls(args.vehicles, args.count)
+    through_agents = _through_agents(args, swarm)
+    if through_agents:
+        ids = sorted(swarm.members)
+        n = max(ids, default=1)
+    else:
+        urls = [] if args.dry_run and not (args.vehicles or args.count) else _vehicle_urls(args)
+        n = max(len(urls), 1)  # UAV ids are 1..N (docs/architecture.md)
     current = swarm.current if swarm is not None else {}
     if args.origin:
         origin = parse_origin(args.origin)
@@ -98,7 +104,6 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         origin = mission.home
     else:
         raise GroundStationError("no swarm origin: give --origin LAT,LON,ALT (the mission has no home either)")
-    n = max(len(urls), 1)  # UAV ids are 1..N (docs/architecture.md)
     if args.formation:
         try:
             if args.formation.lower().endswith((".json", ".csv")):
@@ -137,11 +142,19 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         return 0
     if args.attempts < 1:
         raise GroundStationError("--attempts must be at least 1")
-    keys = signing_keys(args, len(urls))
+    if through_agents:
+        from groundstation.mission_bus import AgentTarget
+
+        def targets():
+            return [AgentTarget(swarm.bus, i) for i in ids]
+    else:
+        keys = signing_keys(args, len(urls))
+
+        def targets():
+            return [DirectTarget(url, key) for url, key in zip(urls, keys)]
     for attempt in range(1, args.attempts + 1):
-        outcome = asyncio.run(upload_swarm(urls, mission, offsets, origin, say=say,
-                                           connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial,
-                                           signing_keys=keys))
+        outcome = asyncio.run(upload_targets(targets(), mission, offsets, origin, say=say,
+                                             connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial))
         if not outcome.worth_retrying or attempt == args.attempts:
             break
         say(f"attempt {attempt} of {args.attempts} failed for want of an answer; trying again")
@@ -152,6 +165,9 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         if v.error:
             line += f": {v.error}"
         print(line)
+    lacking = [str(v.sysid if v.sysid is not None else v.url) for v in outcome.vehicles if v.outcome is not Outcome.UPLOADED]
+    if lacking:
+        print(f"mission: not uploaded to UAV(s) {', '.join(lacking)}")
     if outcome.exit_code != 0 or swarm is None:
         return outcome.exit_code
     applied = swarm.send(route, force=True, timeout_s=args.ack_timeout)  # checked above
@@ -159,6 +175,30 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
 
 
 def _download(args: argparse.Namespace) -> int:
+    from agent.vehicle.errors import VehicleError
+    from groundstation.missions import format_wpl
+
+    try:
+        if args.zenoh and not (args.vehicles or args.count):
+            items, home = asyncio.run(_download_through_agent(args))
+        else:
+            got = asyncio.run(_download_direct(_download_urls(args), args))
+            if got is None:
+                return 1
+            items, home = got
+    except VehicleError as exc:
+        say(f"vehicle {args.id}: download failed: {exc}")
+        return 1
+    text = format_wpl(items, home)
+    if args.out:
+        Path(args.out).write_text(text)
+        say(f"vehicle {args.id}: {len(items)} item(s) written to {args.out}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _download_urls(args: argparse.Namespace) -> list[str]:
     from groundstation.vehicle_link import vehicle_urls
 
     if args.count is not None:
@@ -166,15 +206,12 @@ def _download(args: argparse.Namespace) -> int:
             from groundstation.errors import GroundStationError
 
             raise GroundStationError(f"--id {args.id} is not one of the {args.count} vehicles")
-        urls = [vehicle_urls(None, args.count)[args.id - 1]]
-    else:
-        urls = vehicle_urls(args.vehicles, None)
-    return asyncio.run(_download_async(urls, args))
+        return [vehicle_urls(None, args.count)[args.id - 1]]
+    return _vehicle_urls(args)
 
 
-async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
-    from groundstation.mission_protocol import download, flown_items
-    from groundstation.missions import format_wpl
+async def _download_direct(urls: list[str], args: argparse.Namespace):
+    from agent.vehicle.mission import download_flown
 
     keys = signing_keys(args, max(len(urls), args.id))
     if len(urls) == 1 and args.count is not None:
@@ -182,18 +219,45 @@ async def _download_async(urls: list[str], args: argparse.Namespace) -> int:
     async with _Vehicles(urls, args.timeout, ids=[args.id], signing_keys=keys[: len(urls)]) as vehicles:
         if not vehicles.links:
             say(f"no vehicle with UAV id {args.id} answered")
-            return 1
-        link = vehicles.links[0]
-        wire = await download(link)
-        items = flown_items(wire, link.is_ardupilot)
-        home = wire[0] if link.is_ardupilot and wire else None
-        text = format_wpl(items, (home.lat_deg, home.lon_deg, home.z) if home is not None else None)
-    if args.out:
-        Path(args.out).write_text(text)
-        say(f"vehicle {args.id}: {len(items)} item(s) written to {args.out}")
-    else:
-        sys.stdout.write(text)
-    return 0
+            return None
+        return await download_flown(vehicles.links[0])
+
+
+async def _download_through_agent(args: argparse.Namespace):
+    from agent.bus.payloads import MissionRequest
+    from agent.mission_service import items_from_payload
+    from groundstation.mission_bus import carried
+
+    with open_bus(args) as bus:
+        answer = await carried(bus, MissionRequest(id=_checked_id(args.id), op="download"))
+    return items_from_payload(answer.items), answer.home
+
+
+def _checked_id(uav_id: int) -> int:
+    from agent.bus.keys import BusKeyError, check_uav_id
+    from groundstation.errors import GroundStationError
+
+    try:
+        return check_uav_id(uav_id)
+    except BusKeyError as exc:
+        raise GroundStationError(f"--id: {exc}") from None
+
+
+def _vehicle_urls(args: argparse.Namespace) -> list[str]:
+    """--vehicles or --count; without either, say that --zenoh reaches the vehicles too."""
+    from groundstation.vehicle_link import BadVehicleUrl, vehicle_urls
+
+    try:
+        return vehicle_urls(args.vehicles, args.count)
+    except BadVehicleUrl as exc:
+        if args.vehicles or args.count is not None:
+            raise
+        raise BadVehicleUrl(f"{exc}, or --zenoh ENDPOINT|FILE to reach them through their agents") from None
+
+
+def _through_agents(args: argparse.Namespace, swarm) -> bool:
+    """The bus without a vehicle list: every UAV's agent carries the mission to its vehicle."""
+    return swarm is not None and not (args.vehicles or args.count)
 
 
 class _Vehicles:
@@ -228,7 +292,6 @@ class _Vehicles:
 
 def _flight(args: argparse.Namespace, action: str) -> int:
     from groundstation.errors import GroundStationError
-    from groundstation.vehicle_link import vehicle_urls
 
     ids = None
     if args.ids:
@@ -239,13 +302,42 @@ def _flight(args: argparse.Namespace, action: str) -> int:
     if args.zenoh and action != "clear":
         # the agents fly the route in formation: a MISSION_START would take the vehicles off them
         return _flight_on_bus(args, action, ids)
-    urls = vehicle_urls(args.vehicles, args.count)
-    code = asyncio.run(_flight_async(urls, args.timeout, ids, action, signing_keys(args, len(urls))))
+    if args.zenoh and not (args.vehicles or args.count):
+        code = _clear_through_agents(args, ids)
+    else:
+        urls = _vehicle_urls(args)
+        code = asyncio.run(_flight_async(urls, args.timeout, ids, action, signing_keys(args, len(urls))))
     if args.zenoh:
         from agent.bus.payloads import RouteSetting
 
         code = max(code, _send_to_agents(args, RouteSetting(waypoints_ned_m=(), speed_mps=0.0), "no route"))
     return code
+
+
+def _clear_through_agents(args: argparse.Namespace, ids: list[int] | None) -> int:
+    """Every UAV's (or ``ids``') agent clears its vehicle's mission; 1 naming those that did not."""
+    from agent.bus.payloads import MissionRequest
+    from groundstation.mission_bus import carried
+
+    with swarm_or_none(args) as swarm:
+        swarm.require_members()
+        wanted = sorted(swarm.members if ids is None else set(ids))
+
+        async def clear_all():
+            return await asyncio.gather(*(carried(swarm.bus, MissionRequest(id=_checked_id(i), op="clear"))
+                                          for i in wanted), return_exceptions=True)
+
+        results = asyncio.run(clear_all())
+    failed = []
+    for uav_id, result in zip(wanted, results):
+        if isinstance(result, BaseException):
+            failed.append(uav_id)
+            print(f"vehicle {uav_id} through agent {uav_id}: clear failed: {result}")
+        else:
+            print(f"vehicle {uav_id} through agent {uav_id}: mission cleared (verified)")
+    if failed:
+        print(f"mission: not cleared on UAV(s) {', '.join(map(str, failed))}")
+    return 1 if failed else 0
 
 
 def _flight_on_bus(args: argparse.Namespace, action: str, ids: list[int] | None) -> int:

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from agent.maths.shapes import make_shape
-from groundstation.mission_protocol import differences, flown_items
+from agent.vehicle.mission import MissionItem, differences, flown_items
 from groundstation.mission_upload import Outcome, upload_swarm
-from groundstation.missions import MissionItem, load_mission, offset_copy, parse_mission
+from groundstation.missions import load_mission, offset_copy, parse_mission
 from tests.groundstation.simvehicles import HOME, SimVehicles
 from tests.groundstation.test_mission_files import PLAN_ITEMS, WPL, plan
 
@@ -297,7 +297,7 @@ def test_with_the_bus_the_swarms_formation_is_used_and_the_agents_get_the_route(
 
 
 def test_signed_vehicles_take_missions_only_from_a_key_holder(tmp_path):
-    from groundstation.mission_protocol import download
+    from agent.vehicle.mission import download
     from groundstation.vehicle_link import VehicleLink
 
     key = bytes(range(7, 39))

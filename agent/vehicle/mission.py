@@ -1,4 +1,5 @@
-"""The MAVLink mission protocol, client side, on one :class:`VehicleLink`.
+"""The MAVLink mission protocol, client side: one implementation for the ground station's
+direct links and for an agent carrying a mission to its own vehicle.
 
 Upload: MISSION_COUNT -> (MISSION_REQUEST_INT n -> MISSION_ITEM_INT n)* -> MISSION_ACK.
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> (MISSION_REQUEST_INT n -> MISSION_ITEM_INT n)*
@@ -8,28 +9,86 @@ within a timeout (1.5 s, 5 retries by default) and answers a repeated request ag
 
 Layout on the vehicle: ArduPilot keeps home as item 0 (whatever is uploaded there, a download
 gives its current home back); PX4 holds only the items. :func:`wire_items` and
-:func:`flown_items` convert between a :class:`~groundstation.missions.Mission` and that layout.
+:func:`flown_items` convert between the items flown (plus a home) and that layout.
+
+The functions work on any :class:`MissionLink`: the ground station's
+``groundstation.vehicle_link.VehicleLink``, or :class:`VehicleMissionLink`, the mission
+traffic of an agent's :class:`agent.vehicle.vehicle.Vehicle`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.errors import GroundStationError
-from groundstation.missions import FRAME_ALIASES, Mission, MissionItem, home_item
-from groundstation.vehicle_link import VehicleLink
+from agent.vehicle.errors import VehicleError
+from agent.vehicle.inbox import Inbox
+
+# MAV_FRAME values a route can be written in; the *_INT spellings are the same frames
+# (MISSION_ITEM_INT carries integers anyway) and vehicles answer with the plain ones.
+FRAME_GLOBAL = 0  # altitude AMSL
+FRAME_MISSION = 2  # command without a position
+FRAME_GLOBAL_RELATIVE_ALT = 3  # altitude above home
+FRAME_ALIASES = {5: FRAME_GLOBAL, 6: FRAME_GLOBAL_RELATIVE_ALT}
+MAV_CMD_NAV_WAYPOINT = 16
 
 ITEM_TIMEOUT_S = 1.5
 RETRIES = 5
 MISSION = mavlink2.MAV_MISSION_TYPE_MISSION
 
 
-class MissionTransferError(GroundStationError):
+def has_location(command: int) -> bool:
+    """True for a MAV_CMD whose x, y, z are a position."""
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return bool(entry is not None and getattr(entry, "has_location", False))
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One item exactly as MISSION_ITEM_INT carries it (``x``/``y``: degrees x 1e7).
+
+    ``where`` says where the item came from ("line 4", "item 2") for error messages and takes
+    no part in comparisons.
+    """
+
+    frame: int
+    command: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    autocontinue: int = 1
+    where: str = field(default="", compare=False)
+
+    @property
+    def has_position(self) -> bool:
+        """True for a command with a location that is given (0, 0 means "where it is now")."""
+        return has_location(self.command) and (self.x != 0 or self.y != 0)
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x / 1e7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y / 1e7
+
+
+def home_item(home: tuple[float, float, float] | None) -> MissionItem:
+    """Item 0 of an ArduPilot mission or a WPL file: home (0, 0, 0 when unknown)."""
+    lat, lon, alt = home if home is not None else (0.0, 0.0, 0.0)
+    return MissionItem(frame=FRAME_GLOBAL, command=MAV_CMD_NAV_WAYPOINT, param1=0.0, param2=0.0,
+                       param3=0.0, param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(alt))
+
+
+class MissionTransferError(VehicleError):
     """An upload, download or clear that did not complete.
 
     ``transient`` is True when trying again may work (no answer, a transfer the vehicle gave
@@ -61,13 +120,31 @@ def _result_name(value: int) -> str:
     return entry.name if entry is not None else str(value)
 
 
-def _target(link: VehicleLink) -> tuple[int, int]:
+class MissionLink(Protocol):
+    """What the protocol needs of a link to one vehicle."""
+
+    url: object
+    sysid: int | None  # the vehicle's (None: no heartbeat seen yet)
+    compid: int | None
+    source_system: int  # ours: the vehicle addresses its answers to it
+
+    @property
+    def is_ardupilot(self) -> bool: ...
+
+    def send(self, msg) -> object: ...
+
+    async def recv(self, test: Callable[[object], bool], timeout_s: float): ...
+
+    def drain(self) -> None: ...
+
+
+def _target(link: MissionLink) -> tuple[int, int]:
     if link.sysid is None:
         raise MissionTransferError(f"{link.url}: not connected (no heartbeat seen yet)")
     return link.sysid, link.compid or 1
 
 
-def _item_msg(link: VehicleLink, seq: int, item: MissionItem):
+def _item_msg(link: MissionLink, seq: int, item: MissionItem):
     system, component = _target(link)
     return mavlink2.MAVLink_mission_item_int_message(
         system, component, seq, item.frame, item.command, 0, item.autocontinue,
@@ -89,15 +166,16 @@ def _is(kind: str, **fields):
     return test
 
 
-def _for_us(msg) -> bool:
+def _for(link: MissionLink) -> Callable[[object], bool]:
     # a vehicle answering several clients on one port addresses each answer to its client
-    return getattr(msg, "target_system", 255) in (0, 255)
+    return lambda msg: getattr(msg, "target_system", 0) in (0, link.source_system)
 
 
-async def upload(link: VehicleLink, items: list[MissionItem], on_progress: OnProgress | None = None,
+async def upload(link: MissionLink, items: list[MissionItem], on_progress: OnProgress | None = None,
                  timeout_s: float = ITEM_TIMEOUT_S, retries: int = RETRIES) -> None:
     """Send ``items`` (vehicle layout, see :func:`wire_items`) and wait for the vehicle's ACK."""
     system, component = _target(link)
+    _for_us = _for(link)
     link.drain()
     last = mavlink2.MAVLink_mission_count_message(system, component, len(items), MISSION)
     sent_upto = -1
@@ -135,9 +213,10 @@ async def upload(link: VehicleLink, items: list[MissionItem], on_progress: OnPro
                 on_progress(Progress(seq + 1, len(items)))
 
 
-async def download(link: VehicleLink, timeout_s: float = ITEM_TIMEOUT_S, retries: int = RETRIES) -> list[MissionItem]:
+async def download(link: MissionLink, timeout_s: float = ITEM_TIMEOUT_S, retries: int = RETRIES) -> list[MissionItem]:
     """The vehicle's mission, in its own layout (ArduPilot: home first)."""
     system, component = _target(link)
+    _for_us = _for(link)
     link.drain()
 
     async def ask(request, test, what: str):
@@ -159,9 +238,10 @@ async def download(link: VehicleLink, timeout_s: float = ITEM_TIMEOUT_S, retries
     return items
 
 
-async def clear(link: VehicleLink, timeout_s: float = ITEM_TIMEOUT_S, retries: int = RETRIES) -> None:
+async def clear(link: MissionLink, timeout_s: float = ITEM_TIMEOUT_S, retries: int = RETRIES) -> None:
     """MISSION_CLEAR_ALL, acknowledged."""
     system, component = _target(link)
+    _for_us = _for(link)
     link.drain()
     for _ in range(retries + 1):
         link.send(mavlink2.MAVLink_mission_clear_all_message(system, component, MISSION))
@@ -178,9 +258,10 @@ async def clear(link: VehicleLink, timeout_s: float = ITEM_TIMEOUT_S, retries: i
 # layout and comparison
 
 
-def wire_items(mission: Mission, ardupilot: bool) -> list[MissionItem]:
-    """The items as the vehicle stores them: ArduPilot wants home in slot 0."""
-    return ([home_item(mission.home)] if ardupilot else []) + list(mission.items)
+def wire_items(items, home: tuple[float, float, float] | None, ardupilot: bool) -> list[MissionItem]:
+    """The items flown (and home, lat, lon, alt AMSL) as the vehicle stores them: ArduPilot
+    wants home in slot 0."""
+    return ([home_item(home)] if ardupilot else []) + list(items)
 
 
 def flown_items(wire: list[MissionItem], ardupilot: bool) -> list[MissionItem]:
@@ -205,3 +286,80 @@ def differences(expected: list[MissionItem], actual: list[MissionItem]) -> list[
         for k in exact + close:
             found.append(f"item {n}: {k} is {getattr(a, k)!r}, expected {getattr(e, k)!r}")
     return found
+
+
+async def verified_upload(link: MissionLink, wire: list[MissionItem], *,
+                          on_progress: OnProgress | None = None,
+                          say: Callable[[str], None] | None = None,
+                          timeout_s: float = ITEM_TIMEOUT_S) -> None:
+    """Upload ``wire`` (vehicle layout), read it back and compare; MissionTransferError if the
+    vehicle does not hold exactly what was sent."""
+    try:
+        await upload(link, wire, on_progress, timeout_s=timeout_s)
+    except UploadUnconfirmed:
+        if say is not None:
+            say(f"{link.url}: no acknowledgement of the last item; reading the mission back to see")
+    back = await download(link, timeout_s=timeout_s)
+    diff = differences(flown_items(wire, link.is_ardupilot), flown_items(back, link.is_ardupilot))
+    if diff:
+        raise MissionTransferError(f"{link.url}: read-back differs: " + "; ".join(diff[:3]))
+
+
+async def download_flown(link: MissionLink, timeout_s: float = ITEM_TIMEOUT_S
+                         ) -> tuple[list[MissionItem], tuple[float, float, float] | None]:
+    """What the vehicle flies, and its home (ArduPilot's slot 0; None for PX4)."""
+    wire = await download(link, timeout_s=timeout_s)
+    home = (wire[0].lat_deg, wire[0].lon_deg, wire[0].z) if link.is_ardupilot and wire else None
+    return flown_items(wire, link.is_ardupilot), home
+
+
+async def verified_clear(link: MissionLink, timeout_s: float = ITEM_TIMEOUT_S) -> None:
+    """MISSION_CLEAR_ALL, then a download to see that nothing is left."""
+    await clear(link, timeout_s=timeout_s)
+    left = flown_items(await download(link, timeout_s=timeout_s), link.is_ardupilot)
+    if left:
+        raise MissionTransferError(f"{link.url}: vehicle still holds {len(left)} item(s) after MISSION_CLEAR_ALL",
+                                   transient=False)
+
+
+MISSION_REPLIES = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM_INT")
+
+
+class VehicleMissionLink:
+    """An agent's :class:`~agent.vehicle.vehicle.Vehicle` as a :class:`MissionLink`: its
+    mission answers go to an inbox while the rest of its traffic flows on; ``close()``
+    stops that. The vehicle must be connected (its sysid known)."""
+
+    def __init__(self, vehicle) -> None:
+        self._vehicle = vehicle
+        self.url = vehicle.link.url
+        self.sysid = vehicle.sysid
+        self.compid = vehicle.compid
+        self.source_system = vehicle.link.mav.srcSystem
+        self._inbox = Inbox(source=lambda: vehicle.sysid)
+        self._removers = [vehicle.link.add_handler(t, self._inbox.put) for t in MISSION_REPLIES]
+
+    @property
+    def is_ardupilot(self) -> bool:
+        autopilot = self._vehicle.autopilot
+        return autopilot is not None and autopilot.mav_autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def send(self, msg) -> object:
+        return self._vehicle.link.send(msg)
+
+    async def recv(self, test, timeout_s: float):
+        return await self._inbox.recv(test, timeout_s)
+
+    def drain(self) -> None:
+        self._inbox.drain()
+
+    def close(self) -> None:
+        for remove in self._removers:
+            remove()
+        self._removers = []
+
+    def __enter__(self) -> "VehicleMissionLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
