@@ -240,9 +240,15 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
                            [bus_keys.state_key(s, uav_id), bus_keys.stats_key(s, uav_id)]))
         rules.append(_rule(f"{user}-presence", "ingress", ["liveliness_token"],
                            [bus_keys.presence_key(s, uav_id)]))
+        # it carries missions to its own vehicle: it hears the ground station's queries on
+        # its own mission key and may answer there only (the ground station may query any)
+        mission = bus_keys.mission_key(s, uav_id)
+        rules.append(_rule(f"{user}-mission", "ingress", ["declare_queryable", "reply"], [mission]))
+        rules.append(_rule(f"{user}-mission-out", "egress", ["query"], [mission]))
         subjects.append(_subject(user, spec.mtls))
         policies.append({"id": user, "subjects": [user],
-                         "rules": [own, f"{user}-presence", *shared_agent_rules]})
+                         "rules": [own, f"{user}-presence", f"{user}-mission", f"{user}-mission-out",
+                                   *shared_agent_rules]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

@@ -14,7 +14,8 @@ import time
 import pytest
 import zenoh
 
-from agent.bus.payloads import FlightSetting
+from agent.bus.keys import mission_key
+from agent.bus.payloads import FlightSetting, MissionReply, MissionRequest, decode, encode
 from agent.bus.session import BusError, SwarmBus
 from agent.bus.settings import SettingsStore
 from groundstation.keys import agent_user
@@ -229,3 +230,43 @@ def test_a_password_with_another_agents_certificate_grants_nothing(layout, buses
             forge(honest, state(1, seq=n))
             assert seen.wait_for(lambda got: any(s.seq == n for s in got))
     assert all(s.id == 1 and s.seq < 1000 for s in seen.items)
+
+
+def _answer_missions(bus: SwarmBus, uav_id: int, count: int, asked: list) -> None:
+    """Answer every mission query on UAV ``uav_id``'s key with a download of ``count`` items."""
+    key = mission_key(SWARM, uav_id)
+
+    def on_query(query) -> None:
+        asked.append(uav_id)
+        reply = MissionReply(id=uav_id, op="download", ok=True, count=count)
+        query.reply(key, encode(reply))
+        query.drop()
+
+    bus.serve_queries(key, on_query)
+
+
+def _missions(bus: SwarmBus, uav_id: int, timeout_s: float = 10.0) -> list[int]:
+    key = mission_key(SWARM, uav_id)
+    replies = bus.session.get(key, payload=encode(MissionRequest(id=uav_id, op="download")),
+                              target=zenoh.QueryTarget.ALL, timeout=timeout_s)
+    return [decode(key, r.ok.payload, MissionReply).count for r in replies if r.ok is not None]
+
+
+def test_each_agent_answers_mission_queries_on_its_own_key_only_and_only_the_ground_station_asks(buses):
+    gs, agent, rogue, other = buses["groundstation"], buses["uav-1"], buses["uav-2"], buses["uav-3"]
+    asked: list = []
+    _answer_missions(agent, 1, count=4, asked=asked)
+    _answer_missions(rogue, 1, count=99, asked=asked)  # a forged answer for UAV 1's vehicle
+    _answer_missions(rogue, 2, count=7, asked=asked)
+    # declarations of one session reach the router in order: once the tokens are seen, the
+    # queryables have been declared there too
+    agent.declare_presence(1)
+    rogue.declare_presence(2)
+    assert gs.watch_presence().wait_present({1, 2}, timeout_s=10)
+    assert _missions(gs, 1) == [4]  # the rogue's queryable on UAV 1's key never heard it
+    assert _missions(gs, 2) == [7]
+    assert asked.count(1) == 1 and asked.count(2) == 1
+    # another agent may not ask UAV 1's agent to touch its vehicle's mission
+    assert _missions(other, 1, timeout_s=3.0) == []
+    assert _missions(gs, 1) == [4]  # asked after the refused one, and answered
+    assert asked.count(1) == 2
