@@ -295,7 +295,7 @@ services:
         condition: service_started
   groundstation:
     <<: *image
-    command: ["groundstation", "up", "--attach", "--vehicles", "11", "--scenario", "demo", "--json", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--runs-dir", "/runs", "--secrets", "/secrets"]
+    command: ["groundstation", "up", "--attach", "--secrets", "/secrets", "--scenario", "demo", "--json", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--runs-dir", "/runs", "--record-vehicles", "udpout://vehicle-1:14560,udpout://vehicle-2:14560,udpout://vehicle-3:14560,udpout://vehicle-4:14560,udpout://vehicle-5:14560,udpout://vehicle-6:14560,udpout://vehicle-7:14560,udpout://vehicle-8:14560,udpout://vehicle-9:14560,udpout://vehicle-10:14560,udpout://vehicle-11:14560"]
     networks: [swarm]
     restart: "no"
     volumes: ["./runs:/runs", "./secrets/groundstation:/secrets/groundstation:ro", "./secrets/ca.pem:/secrets/ca.pem:ro", "./secrets/mavlink:/secrets/mavlink:ro", "./secrets/swarm.json:/secrets/swarm.json:ro"]

@@ -46,6 +46,45 @@ SETTINGS_TIMEOUT_WALL_S = 30.0
 RESEND_WALL_S = 2.0
 
 
+# A swarm found on the bus counts as complete once its members (ids 1..N) have not changed
+# for this long (wall seconds): presence tokens of one swarm arrive within milliseconds.
+SETTLE_WALL_S = 1.0
+
+
+def find_uavs(bus: SwarmBus, expected: int | None, timeout_wall_s: float) -> int:
+    """How many UAVs fly on ``bus``, from their presence tokens: N when UAVs 1..N are present.
+
+    With ``expected``, until UAVs 1..expected are; without, until some are, with ids 1..N,
+    and none has joined for SETTLE_WALL_S. GroundStationError after ``timeout_wall_s``,
+    saying what was found.
+    """
+    from groundstation.errors import GroundStationError
+
+    watcher = bus.watch_presence()
+    deadline = time.monotonic() + timeout_wall_s
+
+    def contiguous(members: frozenset[int]) -> bool:
+        return bool(members) and members == frozenset(range(1, max(members) + 1))
+
+    while True:
+        members = watcher.members()
+        remaining = deadline - time.monotonic()
+        if expected is not None and set(range(1, expected + 1)) <= members:
+            return expected
+        if remaining <= 0:
+            break
+        changed = watcher.wait_for(lambda m, seen=members: m != seen, min(SETTLE_WALL_S, remaining))
+        if expected is None and not changed and contiguous(members):
+            return max(members)
+    where = f"swarm {bus.swarm!r}"
+    if not members:
+        raise GroundStationError(f"no UAV on {where} after {timeout_wall_s:g} s (no agent's presence "
+                                 "token): is the swarm running, and are --zenoh and --swarm its?")
+    want = set(range(1, (expected or max(members)) + 1))
+    raise GroundStationError(f"UAVs {sorted(members)} on {where}: a formation needs UAVs 1..{max(want)}, "
+                             f"UAV(s) {sorted(want - members)} missing after {timeout_wall_s:g} s")
+
+
 class Every:
     """Calls ``action`` when at least ``period_s`` wall seconds passed since the last call;
     returns False so it can sit in front of a predicate with ``or``."""

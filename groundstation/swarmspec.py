@@ -214,30 +214,33 @@ def groundstation_secrets(secrets: SecretsLayout) -> tuple[Path, ...]:
 RECORDER_READY = r"^recording \d+ vehicle"
 
 
-def recorder_service(n: int, net: Addressing, *, out_dir: str, swarm: str,
+def recorder_service(vehicle_urls: Sequence[str], zenoh: str, *, out_dir: str, swarm: str,
                      origin: tuple[float, float, float], speedup: str,
                      secrets: SecretsLayout | None = None) -> Service:
-    """The ground station's recorder: a .tlog per vehicle and the swarm log of the bus."""
+    """The ground station's recorder: a .tlog per vehicle (URLs in UAV id order) and the
+    swarm log of the bus ``zenoh``."""
     secure = () if secrets is None else ("--signing-key", str(secrets.root))
     return Service(
         "recorder", "recorder",
-        ("groundstation", "record", "--out", out_dir,
-         "--vehicles", ",".join(net.vehicle_url(i) for i in range(1, n + 1)),
-         "--zenoh", net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
-         "--swarm", swarm, "--origin", ",".join(repr(c) for c in origin), "--speedup", speedup,
-         *secure),
+        ("groundstation", "record", "--out", out_dir, "--vehicles", ",".join(vehicle_urls),
+         # "--origin=": a southern or western origin would be read as an option
+         "--zenoh", zenoh, "--swarm", swarm, "--origin=" + ",".join(repr(c) for c in origin),
+         "--speedup", speedup, *secure),
         RECORDER_READY)
 
 
 def groundstation_service(n: int, net: Addressing, *, scenario: str, swarm: str,
                           speedup: str, secrets: SecretsLayout | None = None) -> Service:
-    """The ground station's container: ``up --attach`` flies the scenario against the
-    services compose started, and prints the JSON summary."""
-    secure = () if secrets is None else ("--secrets", str(secrets.root))
+    """The ground station's container: ``up --attach`` flies the scenario on the swarm it
+    finds on the bus, as on any running swarm, recording the vehicles compose started, and
+    prints the JSON summary."""
+    # on the secured bus, --secrets gives the ground station's Zenoh config and signing keys
+    bus = ("--zenoh", net.zenoh_endpoint) if secrets is None else ("--secrets", str(secrets.root))
     return Service(
         "groundstation", "groundstation",
-        ("groundstation", "up", "--attach", "--vehicles", str(n), "--scenario", scenario,
-         "--json", "--swarm", swarm, "--speedup", speedup, "--runs-dir", "/runs", *secure),
+        ("groundstation", "up", "--attach", *bus, "--scenario", scenario,
+         "--json", "--swarm", swarm, "--speedup", speedup, "--runs-dir", "/runs",
+         "--record-vehicles", ",".join(net.vehicle_url(i) for i in range(1, n + 1))),
         depends_on=tuple(f"agent-{i}" for i in range(1, n + 1)),
         secrets=() if secrets is None else groundstation_secrets(secrets))
 

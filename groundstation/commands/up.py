@@ -6,8 +6,13 @@ either shows the live status table until Ctrl-C / SIGTERM / ``--duration``, or f
 ``--scenario`` and prints its summary. Leaving, it stops every process it started. A process
 that dies unexpectedly is restarted (like compose's restart policy) and counted.
 
-``--attach`` is the ground station of docker/compose.yaml: the swarm's services are other
-containers, reached by service name; only the ground station's own part runs here.
+``--attach --zenoh ENDPOINT|FILE`` flies a scenario (default ``demo``) on a swarm that is
+already running anywhere (started by hand, on real autopilots, or by compose): nothing is
+started but the ground station's part. The UAVs are found on the bus, their number from
+their presence tokens (ids 1..N), not from ``--vehicles``. Its summary's separations are the
+bus's, unless ``--record-vehicles URL,...`` names the vehicles' MAVLink too: then they are
+recorded and the summary and figures come from their own telemetry, as natively.
+docker/compose.yaml's ground station is this path.
 
 ``--secure`` runs the swarm on the secured bus (TLS with client certificates, user/password,
 router access control) with signed MAVLink links, from the secrets of ``--secrets DIR`` or,
@@ -36,6 +41,7 @@ if TYPE_CHECKING:
 
 HELP = "start a local swarm (vehicles, agents, Zenoh router) with a live status; or fly a scenario"
 
+DEFAULT_VEHICLES = 11
 READY_TIMEOUT_S = 60.0
 MAX_RESTARTS = 3
 STATUS_PERIOD_S = 1.0
@@ -44,8 +50,9 @@ PLOT_TIMEOUT_S = 120.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--vehicles", type=int, default=11, metavar="N",
-                        help="swarm size (default 11)")
+    parser.add_argument("--vehicles", type=int, metavar="N",
+                        help=f"swarm size (default {DEFAULT_VEHICLES}); with --attach: wait for UAVs "
+                             "1..N (default: as many as are present)")
     parser.add_argument("--scenario", metavar="NAME|FILE",
                         help="fly this scenario (a shipped name such as 'demo', or a file) and exit")
     parser.add_argument("--duration", type=float, metavar="S",
@@ -65,7 +72,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pick free loopback ports instead of the default ones "
                              "(14560+10*i for vehicles, 7447 for Zenoh)")
     parser.add_argument("--attach", action="store_true",
-                        help="do not start the swarm: it runs as docker compose services")
+                        help="do not start a swarm: fly --scenario (default demo) on the one "
+                             "running on the bus of --zenoh")
+    parser.add_argument("--zenoh", metavar="FILE|ENDPOINT",
+                        help="with --attach: the running swarm's Zenoh router, or a Zenoh config "
+                             "file (default with --secrets: its ground-station config)")
+    parser.add_argument("--record-vehicles", metavar="URL,...",
+                        help="with --attach: also record these vehicles' MAVLink (UAV id order), "
+                             "for separations and figures from their own telemetry")
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
                         help=f"how long each process may take to be ready (default "
                              f"{READY_TIMEOUT_S:.0f} s)")
@@ -81,8 +95,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _check_args(args: argparse.Namespace) -> None:
     from groundstation.errors import GroundStationError
 
-    if not 1 <= args.vehicles <= 254:
+    if args.vehicles is not None and not 1 <= args.vehicles <= 254:
         raise GroundStationError(f"--vehicles must be 1..254, got {args.vehicles}")
+    if not args.attach and (args.zenoh or args.record_vehicles):
+        raise GroundStationError("--zenoh and --record-vehicles go with --attach (without it, up "
+                                 "starts its own swarm and bus)")
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
         raise GroundStationError(f"--speedup must be in (0, 100], got {args.speedup}")
     if args.link_loss is not None and not 0.0 <= args.link_loss <= 1.0:
@@ -94,6 +111,9 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.attach and args.secure and not args.secrets:
         raise GroundStationError("--attach --secure: give --secrets DIR, the swarm's secrets "
                                  "(compose mounts them at /secrets)")
+    if args.attach and not (args.zenoh or args.secrets):
+        raise GroundStationError("--attach: give --zenoh ENDPOINT|FILE, the running swarm's Zenoh "
+                                 "router or a Zenoh config file")
 
 
 def free_ports(count: int, kind: int) -> list[int]:
@@ -124,13 +144,13 @@ def run(args: argparse.Namespace) -> int:
 
     started_s = time.monotonic()
     _check_args(args)
-    n = args.vehicles
     scenario = load_scenario(args.scenario) if args.scenario else load_scenario("demo")
+    if args.attach:
+        return _attach(args, scenario, started_s)
+    n = args.vehicles or DEFAULT_VEHICLES
     origin = (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
     speedup = f"{args.speedup:g}"
-    if args.attach:
-        net = swarmspec.Addressing.compose(n)
-    elif args.free_ports:
+    if args.free_ports:
         net = swarmspec.Addressing.native(tuple(free_ports(n, socket.SOCK_DGRAM)),
                                           free_ports(1, socket.SOCK_STREAM)[0])
     else:
@@ -138,12 +158,12 @@ def run(args: argparse.Namespace) -> int:
                                           swarmspec.ZENOH_PORT)
     secrets = None
     if args.secrets:
-        secrets, net = _given_secrets(Path(args.secrets), args, net)
+        secrets, net = _given_secrets(Path(args.secrets), args, net, n)
     run_dir = make_run_dir(Path(args.runs_dir), scenario.name if args.scenario else "swarm")
     log = sys.stderr
     print(f"run folder {run_dir}", file=log, flush=True)
     if args.secure and secrets is None:
-        secrets = _new_secrets(run_dir / "secrets", args, net)
+        secrets = _new_secrets(run_dir / "secrets", args, net, n)
     if secrets is not None:
         print(f"secure bus: give ground-station commands --zenoh {secrets.groundstation_config}"
               f" (and --signing-key {secrets.root} for vehicle links)", file=log, flush=True)
@@ -153,23 +173,20 @@ def run(args: argparse.Namespace) -> int:
         with ExitStack() as stack:
             sup = stack.enter_context(Supervisor(run_dir))
             t0 = time.monotonic()
-            if not args.attach:
-                services = swarmspec.swarm_services(
-                    n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
-                    speedup=speedup, secrets=secrets)
-                for role in ("router", "vehicle", "agent"):
-                    sup.start_all([s.process() for s in services if s.role == role],
-                                  args.ready_timeout)
-                    print(f"{role} processes ready", file=log, flush=True)
-            recorder = sup.start(swarmspec.recorder_service(
-                n, net, out_dir=str(run_dir / "recording"), swarm=args.swarm,
-                origin=origin, speedup=speedup, secrets=secrets).process())
-            sup.wait_ready([recorder], args.ready_timeout)
+            services = swarmspec.swarm_services(
+                n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
+                speedup=speedup, secrets=secrets)
+            for role in ("router", "vehicle", "agent"):
+                sup.start_all([s.process() for s in services if s.role == role],
+                              args.ready_timeout)
+                print(f"{role} processes ready", file=log, flush=True)
+            zenoh = net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config)
+            recorder = _start_recorder(
+                sup, args, [net.vehicle_url(i) for i in range(1, n + 1)], zenoh, run_dir,
+                origin, secrets)
             print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
                   f"logs in {sup.log_dir}", file=log, flush=True)
-            bus = stack.enter_context(SwarmBus(
-                net.zenoh_endpoint if secrets is None else str(secrets.groundstation_config),
-                args.swarm))
+            bus = stack.enter_context(SwarmBus(zenoh, args.swarm))
             SettingsKeeper(bus).start()  # before the first setting is published
             watchdog = _Watchdog(sup, log, {c.name for c in sup.children} - {recorder.name})
             if args.scenario:
@@ -179,19 +196,72 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _new_secrets(out_dir: Path, args: argparse.Namespace, net: Addressing) -> SecretsLayout:
+def _start_recorder(sup, args, vehicle_urls: list[str], zenoh: str, run_dir: Path, origin,
+                    secrets: SecretsLayout | None):
+    """The recorder of the vehicles' MAVLink and the bus, started and ready."""
+    from groundstation import swarmspec
+
+    recorder = sup.start(swarmspec.recorder_service(
+        vehicle_urls, zenoh, out_dir=str(run_dir / "recording"), swarm=args.swarm,
+        origin=origin, speedup=f"{args.speedup:g}", secrets=secrets).process())
+    sup.wait_ready([recorder], args.ready_timeout)
+    return recorder
+
+
+def _attach(args: argparse.Namespace, scenario, started_s: float) -> int:
+    """Fly ``scenario`` on the swarm running on the bus of ``--zenoh`` (see the module's doc)."""
+    from agent.bus.session import BusError, SwarmBus
+    from agent.errors import AgentError
+    from groundstation.errors import GroundStationError
+    from groundstation.launcher import Supervisor, make_run_dir
+    from groundstation.scenario_run import find_uavs
+    from groundstation.settings_keeper import SettingsKeeper
+    from groundstation.vehicle_link import vehicle_urls
+
+    secrets = _given_secrets(Path(args.secrets), args, None, args.vehicles)[0] if args.secrets else None
+    zenoh = args.zenoh or str(secrets.groundstation_config)
+    record = vehicle_urls(args.record_vehicles, None) if args.record_vehicles else None
+    log = sys.stderr
+    previous = signal.signal(signal.SIGTERM, _sigterm)
+    try:
+        with ExitStack() as stack:
+            try:
+                bus = stack.enter_context(SwarmBus(zenoh, args.swarm))
+            except (BusError, AgentError) as exc:
+                raise GroundStationError(f"--zenoh {zenoh}: {exc}") from None
+            n = find_uavs(bus, args.vehicles, args.ready_timeout)
+            if record is not None and len(record) != n:
+                raise GroundStationError(f"--record-vehicles names {len(record)} vehicle(s), "
+                                         f"the swarm has {n} UAVs")
+            print(f"attached to swarm {args.swarm!r} on {zenoh}: UAVs 1..{n} present",
+                  file=log, flush=True)
+            run_dir = make_run_dir(Path(args.runs_dir), scenario.name)
+            print(f"run folder {run_dir}", file=log, flush=True)
+            sup = stack.enter_context(Supervisor(run_dir))
+            recorder = None
+            if record is not None:
+                origin = (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
+                recorder = _start_recorder(sup, args, record, zenoh, run_dir, origin, secrets)
+            SettingsKeeper(bus).start()  # before the first setting is published
+            return _fly(args, scenario, bus, n, run_dir, _Watchdog(sup, log, set()), recorder,
+                        started_s)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _new_secrets(out_dir: Path, args: argparse.Namespace, net: Addressing, n: int) -> SecretsLayout:
     """Secrets for this run's swarm, its router listening where ``net`` says."""
     from groundstation.keys import Endpoint, SwarmSecretsSpec, init_secrets
 
     layout = init_secrets(out_dir, SwarmSecretsSpec(
-        vehicles=args.vehicles, swarm=args.swarm,
+        vehicles=n, swarm=args.swarm,
         listen=Endpoint(net.listen_host, net.zenoh_port)))
     print(f"secrets made in {layout.root}", file=sys.stderr, flush=True)
     return layout
 
 
-def _given_secrets(root: Path, args: argparse.Namespace,
-                   net: Addressing) -> tuple[SecretsLayout, Addressing]:
+def _given_secrets(root: Path, args: argparse.Namespace, net: Addressing | None,
+                   vehicles: int | None) -> tuple[SecretsLayout, Addressing | None]:
     """The secrets of ``--secrets DIR`` and the addressing they fix (the router's port),
     after checking they were made for this swarm and for paths seen here."""
     from groundstation.errors import GroundStationError
@@ -212,15 +282,15 @@ def _given_secrets(root: Path, args: argparse.Namespace,
     if swarm != args.swarm:
         raise GroundStationError(f"--secrets {root} are for swarm {swarm!r}, not "
                                  f"{args.swarm!r} (give --swarm {swarm})")
-    if not set(range(1, args.vehicles + 1)) <= uav_ids:
+    if vehicles is not None and not set(range(1, vehicles + 1)) <= uav_ids:
         raise GroundStationError(f"--secrets {root} hold keys for UAVs {sorted(uav_ids)}, not "
-                                 f"for 1..{args.vehicles}")
+                                 f"for 1..{vehicles}")
     if not ca_seen.is_file():
         raise GroundStationError(
             f"--secrets {root}: its configs name {ca_seen}, which is not here (made with "
             "another --config-root, e.g. for containers?)")
-    if args.attach:
-        return layout, net
+    if net is None:  # attached: the swarm's router is where --zenoh says
+        return layout, None
     return layout, dataclasses.replace(net, zenoh_port=listen.port)
 
 
@@ -259,12 +329,15 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s: float) 
     summary = flight.run()
     summary["restarts"] = dict(watchdog.restarts)
     summary["run_dir"] = str(run_dir.resolve())
-    # the recording is complete once its recorder has stopped; the figures come from it
-    watchdog.sup.stop_child(recorder)
-    summary["recording"] = str((run_dir / "recording").resolve())
-    _vehicle_separations(summary, run_dir / "recording", scenario)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))  # kept if plots fail
-    summary["figures"] = _figures(run_dir)
+    summary["recording"] = None
+    summary["figures"] = []
+    if recorder is not None:
+        # the recording is complete once its recorder has stopped; the figures come from it
+        watchdog.sup.stop_child(recorder)
+        summary["recording"] = str((run_dir / "recording").resolve())
+        _vehicle_separations(summary, run_dir / "recording", scenario)
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))  # kept if plots fail
+        summary["figures"] = _figures(run_dir)
     # from `up` to here; stopping the processes takes a few seconds more
     summary["wall_time_s"] = round(time.monotonic() - started_s, 1)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -71,6 +71,10 @@ def test_compose_file_structure():
             assert svc["restart"] == "unless-stopped" and svc["healthcheck"]["test"][0] == "CMD"
     gs = services["groundstation"]["command"]
     assert gs[:3] == ["groundstation", "up", "--attach"] and "demo" in gs and "--json" in gs
+    # the path of any running swarm: found on the bus, its size from presence
+    assert gs[gs.index("--zenoh") + 1] == "tcp/router:7447" and "--vehicles" not in gs
+    recorded = gs[gs.index("--record-vehicles") + 1].split(",")
+    assert recorded == [f"udpout://vehicle-{i}:14560" for i in range(1, 12)]
     assert doc["networks"]["swarm"]["internal"] is True
 
 
