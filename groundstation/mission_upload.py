@@ -1,5 +1,7 @@
 """Uploading the formation's mission to a swarm: one offset copy per vehicle, verified.
 
+Each vehicle is a :class:`MissionTarget`: reached over a link of the ground station's own
+(:class:`DirectTarget`) or through its agent on the bus (``groundstation.mission_bus``).
 For every vehicle, in parallel:
 
 1. connect and learn its sysid (= UAV id, which picks its formation offset) and autopilot;

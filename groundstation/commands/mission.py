@@ -1,5 +1,9 @@
 """`groundstation mission upload|download|start|pause|clear`: missions over MAVLink (and the bus).
 
+Vehicles are reached over the ground station's own MAVLink links (--vehicles, --count) or,
+with --zenoh and neither, through the swarm: each UAV's agent carries the mission to its
+vehicle over its own link and reports the read-back (agent.mission_service).
+
 Exit codes: 0 done on every vehicle; 1 some vehicle did not take the change (for an upload:
 each of them kept, or was given back, its old mission); 2 bad input (nothing was sent);
 3 some vehicle's mission is unknown (an upload failed and so did restoring its old mission).
