@@ -2,7 +2,7 @@
 
     python bench/bench_mission_upload.py [--vehicles 11] [--items 100] [--rounds 3]
 
-Starts one ``simvehicle --count N`` on free loopback ports, then times ``upload_swarm``
+Starts one ``simvehicle --count N`` on free loopback ports, then times ``upload_targets``
 (backup download, upload, read-back of every vehicle's offset copy) and prints the figures.
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.maths.shapes import make_shape  # noqa: E402
-from groundstation.mission_upload import upload_swarm  # noqa: E402
+from groundstation.mission_upload import direct_targets, upload_targets  # noqa: E402
 from groundstation.missions import parse_mission  # noqa: E402
 from tests.groundstation.simvehicles import HOME, SimVehicles  # noqa: E402
 
@@ -42,7 +42,7 @@ def main() -> int:
         times = []
         for _ in range(args.rounds):
             start = time.perf_counter()
-            report = asyncio.run(upload_swarm(sv.urls, mission, offsets, HOME, say=lambda _text: None))
+            report = asyncio.run(upload_targets(direct_targets(sv.urls), mission, offsets, HOME, say=lambda _text: None))
             times.append(time.perf_counter() - start)
             assert report.exit_code == 0, [v.error for v in report.vehicles]
     # the first round's backup is empty (fresh vehicles); the later ones download a full mission

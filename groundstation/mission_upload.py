@@ -138,26 +138,12 @@ class DirectTarget:
         return ""
 
 
-async def upload_swarm(
-    urls: list[str],
-    mission: Mission,
-    offsets_ned_m: np.ndarray,
-    origin,
-    say: Say = print,
-    connect_timeout_s: float = CONNECT_TIMEOUT_S,
-    all_or_nothing: bool = True,
-    signing_keys: list[bytes | None] | None = None,
-    item_timeout_s: float = ITEM_TIMEOUT_S,
-) -> SwarmUploadReport:
-    """Give every vehicle at ``urls`` its offset copy of ``mission`` (row ``sysid - 1`` of the
-    offsets) over the ground station's own links.
-
-    ``signing_keys[k]`` signs the link to ``urls[k]`` (None: unsigned).
-    """
+def direct_targets(urls: list[str], signing_keys: list[bytes | None] | None = None,
+                   item_timeout_s: float = ITEM_TIMEOUT_S) -> list[DirectTarget]:
+    """The vehicles at ``urls`` over links of the ground station's own; ``signing_keys[k]``
+    signs the link to ``urls[k]`` (None: unsigned)."""
     keys = signing_keys or [None] * len(urls)
-    targets = [DirectTarget(url, key, item_timeout_s) for url, key in zip(urls, keys)]
-    return await upload_targets(targets, mission, offsets_ned_m, origin, say=say,
-                                connect_timeout_s=connect_timeout_s, all_or_nothing=all_or_nothing)
+    return [DirectTarget(url, key, item_timeout_s) for url, key in zip(urls, keys)]
 
 
 async def upload_targets(

@@ -87,7 +87,7 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
 
     from agent.maths.shapes import ShapeError, load_shape, resolve_shape, rotate_heading
     from groundstation.errors import GroundStationError
-    from groundstation.mission_upload import DirectTarget, Outcome, upload_targets
+    from groundstation.mission_upload import Outcome, direct_targets, upload_targets
     from groundstation.missions import mission_speed_mps, offset_copy, route_setting
     from groundstation.swarm_control import SettingRefused, report
 
@@ -155,7 +155,7 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         keys = signing_keys(args, len(urls))
 
         def targets():
-            return [DirectTarget(url, key) for url, key in zip(urls, keys)]
+            return direct_targets(urls, keys)
     for attempt in range(1, args.attempts + 1):
         outcome = asyncio.run(upload_targets(targets(), mission, offsets, origin, say=say,
                                              connect_timeout_s=args.timeout, all_or_nothing=not args.keep_partial))

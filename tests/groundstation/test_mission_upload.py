@@ -18,7 +18,7 @@ import pytest
 
 from agent.maths.shapes import make_shape
 from agent.vehicle.mission import MissionItem, differences, flown_items
-from groundstation.mission_upload import Outcome, upload_swarm
+from groundstation.mission_upload import Outcome, direct_targets, upload_targets
 from groundstation.missions import load_mission, offset_copy, parse_mission
 from tests.groundstation.simvehicles import HOME, SimVehicles
 from tests.groundstation.test_mission_files import PLAN_ITEMS, WPL, plan
@@ -107,8 +107,8 @@ def test_mission_file_reaches_every_vehicle_as_its_offset_copy(swarm, tmp_path, 
 
 def _upload_ok(path, urls) -> None:
     """The mission a test starts from, in a line 6 m apart (in-process: the CLI is tested above)."""
-    report = asyncio.run(upload_swarm(urls, load_mission(path), make_shape("line", len(urls), 6.0), HOME,
-                                      say=lambda _text: None))
+    report = asyncio.run(upload_targets(direct_targets(urls), load_mission(path),
+                                        make_shape("line", len(urls), 6.0), HOME, say=lambda _text: None))
     assert report.exit_code == 0, [v.error for v in report.vehicles]
 
 
@@ -207,7 +207,7 @@ def test_a_vehicle_failing_mid_upload_gives_every_vehicle_its_old_mission_back(s
             px4.pause()  # PX4-like vehicle 3 freezes in the middle of its upload
 
     new = parse_mission(_long_wpl(40))
-    report = asyncio.run(upload_swarm(urls, new, make_shape("v", 3, 8.0), HOME, say=say, item_timeout_s=0.5))
+    report = asyncio.run(upload_targets(direct_targets(urls, item_timeout_s=0.5), new, make_shape("v", 3, 8.0), HOME, say=say))
     px4.resume()
     outcomes = {v.sysid: v.outcome for v in report.vehicles}
     assert outcomes[1] is Outcome.KEPT_OLD and outcomes[2] is Outcome.KEPT_OLD
