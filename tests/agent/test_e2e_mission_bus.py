@@ -1,6 +1,7 @@
 """Missions through the swarm: a hand-built swarm (router, one simvehicle process with three
-vehicles, one swarm-agent each, no `up`), and `groundstation mission ... --zenoh` with no
-vehicle list, so each agent carries the mission protocol to its own vehicle.
+vehicles, one swarm-agent each, no `up`; ArduPilot-flavoured, then PX4-flavoured), and
+`groundstation mission ... --zenoh` with no vehicle list, so each agent carries the mission
+protocol to its own vehicle.
 
 What the vehicles hold is read back with MAVSDK over their own MAVLink ports: an independent
 implementation of the mission protocol, not the code under test.
@@ -40,9 +41,10 @@ ROUTE = [
 SPACING_M = 6.0
 
 
-@pytest.fixture(scope="module")
-def swarm(tmp_path_factory):
-    s = Swarm(N, tmp_path_factory.mktemp("mission-bus"), speedup=SPEEDUP, name="missions")
+@pytest.fixture(scope="module", params=["ardupilot", "px4"])
+def swarm(request, tmp_path_factory):
+    s = Swarm(N, tmp_path_factory.mktemp("mission-bus"), speedup=SPEEDUP, name="missions",
+              autopilot=request.param)
     try:
         s.start()
         # until agents report before an origin exists (issue 12), acknowledgements need one
@@ -59,8 +61,9 @@ def gs(swarm: Swarm, *args: str) -> subprocess.CompletedProcess:
 
 
 def held(swarm: Swarm) -> dict:
-    """UAV id -> the items its vehicle flies, downloaded by MAVSDK (ArduPilot layout)."""
-    return flown([swarm.urls[i] for i in sorted(swarm.urls)], set(swarm.urls))
+    """UAV id -> the items its vehicle flies, downloaded by MAVSDK (ArduPilot: home first)."""
+    return flown([swarm.urls[i] for i in sorted(swarm.urls)],
+                 set(swarm.urls) if swarm.autopilot == "ardupilot" else set())
 
 
 def expected(text: str) -> dict:
