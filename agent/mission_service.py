@@ -10,7 +10,7 @@ the ground station uses too (:mod:`agent.vehicle.mission`), and answered with a
 
 Guards: a request that fails validation is refused with an error reply and counted in the
 bus's bad payloads; one operation at a time (another one meanwhile is refused as busy, so a
-flood queues nothing); each runs as its own asyncio task, bounded by OP_TIMEOUT_S, beside the
+flood queues nothing beyond MAX_WAITING hand-overs to the loop); each runs as its own asyncio task, bounded by OP_TIMEOUT_S, beside the
 control loop, which it never waits for.
 """
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import threading
 from typing import Callable
 
 from agent.bus import keys
@@ -32,6 +33,8 @@ log = logging.getLogger(__name__)
 
 #: Wall seconds one operation may take (a 1000-item upload over a slow telemetry radio fits).
 OP_TIMEOUT_S = 60.0
+#: Requests handed to the loop and not yet taken: beyond this a flood is answered busy at once.
+MAX_WAITING = 8
 
 
 def items_to_payload(items) -> tuple[MissionItemPayload, ...]:
@@ -64,6 +67,8 @@ class MissionService:
         self._vehicle = vehicle
         self._loop = loop
         self._busy = False
+        self._waiting = 0  # handed to the loop, not yet begun (guarded by _lock)
+        self._lock = threading.Lock()
         self._tasks: set[asyncio.Task] = set()
         self.served = 0
         self.refused = 0
@@ -83,6 +88,13 @@ class MissionService:
             self._bus.count_bad(self.key, exc)
             _answer(query, self.key, None, f"refused: {exc}")
             return
+        with self._lock:
+            full = self._waiting >= MAX_WAITING
+            if not full:
+                self._waiting += 1
+        if full:
+            _answer(query, self.key, self._failed(request, "busy: another mission operation is running", True))
+            return
         try:
             self._loop.call_soon_threadsafe(self._begin, query, request)
         except RuntimeError:  # the agent's loop has closed: it is leaving
@@ -91,6 +103,8 @@ class MissionService:
     # --- on the agent's loop --------------------------------------------------------------
 
     def _begin(self, query, request: MissionRequest) -> None:
+        with self._lock:
+            self._waiting -= 1
         if self._busy:
             _answer(query, self.key, self._failed(request, "busy: another mission operation is running", True))
             return
@@ -124,7 +138,7 @@ class MissionService:
     async def _carry(self, request: MissionRequest) -> MissionReply:
         vehicle = self._vehicle()
         if vehicle is None or not vehicle.state.link_alive:
-            raise MissionTransferError(f"UAV {self.uav_id}: its vehicle is not connected to the agent")
+            raise MissionTransferError("its vehicle is not connected to the agent")
         with VehicleMissionLink(vehicle) as link:
             ardupilot = link.is_ardupilot
             if request.op == "upload":

@@ -10,8 +10,11 @@ implementation of the mission protocol, not the code under test.
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
+import threading
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -21,7 +24,8 @@ from agent.bus.payloads import FlightSetting, MissionReply, MissionRequest, deco
 from agent.maths.shapes import make_shape
 from agent.vehicle.mission import differences
 from groundstation.missions import offset_copy, parse_mission
-from tests.agent.swarm_harness import HOME, Swarm
+from tests import processes
+from tests.agent.swarm_harness import HOME, Swarm, _read_ready
 from tests.groundstation.test_mission_files import plan, simple
 from tests.groundstation.test_mission_upload import flown
 
@@ -161,3 +165,52 @@ def test_hostile_mission_queries_are_refused_and_counted_while_the_uav_flies(swa
     swarm.wait_for(lambda st, _: st[1].seq > seq_before + 20 and -st[1].pos_ned_m[2] > 4.0 and st[1].armed,
                    30, "UAV 1 still flying")
     swarm.publish(FlightSetting(action="land"))
+
+
+def test_an_agent_without_its_vehicle_fails_the_upload_naming_it_and_nothing_changes(swarm, tmp_path):
+    """UAV 4's agent is on the bus, its vehicle is not there: exit 1, every vehicle keeps its
+    mission (all or nothing)."""
+    before = held(swarm)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        nobody = f"udpout://127.0.0.1:{s.getsockname()[1]}"
+    with open(tmp_path / "agent-4.log", "w") as log:
+        agent = subprocess.Popen([str(Path(sys.executable).with_name("swarm-agent")), "--id", "4", "--vehicle", nobody,
+                                  "--zenoh", swarm.endpoint, "--swarm", swarm.name, "--speedup", str(SPEEDUP)],
+                                 stdout=subprocess.PIPE, stderr=log, text=True)
+    try:
+        _read_ready(agent, r"swarm-agent 4 ready", 1, 120, "agent 4")
+        path = tmp_path / "route.plan"
+        path.write_text(json.dumps(plan(ROUTE, home=HOME)))
+        done = gs(swarm, "mission", "upload", str(path), "--formation", "line", "--attempts", "1")
+        assert done.returncode == 1, done.stdout + done.stderr
+        assert "vehicle 4 through agent 4: kept old mission: UAV 4: its vehicle is not connected" in done.stdout
+        assert "mission: not uploaded to UAV(s) 1, 2, 3, 4" in done.stdout
+        assert "route:" not in done.stdout  # the agents' route is left as it was too
+    finally:
+        processes.stop(agent)
+        agent.stdout.close()
+    after = held(swarm)
+    assert all(differences(before[i], after[i]) == [] for i in before)
+
+
+def test_a_flood_of_requests_is_each_answered_done_or_busy_and_the_agent_lives(swarm):
+    key = keys.mission_key(swarm.name, 2)
+    finished = threading.Semaphore(0)
+    answers: list = []
+
+    def on_reply(reply) -> None:
+        answers.append(reply)
+
+    floods = 40
+    for _ in range(floods):
+        swarm.bus.session.get(key, zenoh.handlers.Callback(on_reply, finished.release),
+                              payload=encode(MissionRequest(id=2, op="download")), timeout=60.0)
+    for _ in range(floods):
+        assert finished.acquire(timeout=90)
+    assert len(answers) == floods  # every query answered, none left waiting
+    replies = [decode(key, a.ok.payload, MissionReply) for a in answers]
+    done = [r for r in replies if r.ok]
+    assert done and all(r.op == "download" for r in done)
+    assert all(r.error.startswith("busy: ") and r.transient for r in replies if not r.ok)
+    assert swarm.agents[2].poll() is None
