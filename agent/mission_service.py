@@ -10,8 +10,8 @@ the ground station uses too (:mod:`agent.vehicle.mission`), and answered with a
 
 Guards: a request that fails validation is refused with an error reply and counted in the
 bus's bad payloads; one operation at a time (another one meanwhile is refused as busy, so a
-flood queues nothing beyond MAX_WAITING hand-overs to the loop); each runs as its own asyncio task, bounded by OP_TIMEOUT_S, beside the
-control loop, which it never waits for.
+flood queues nothing beyond MAX_WAITING hand-overs to the loop); each runs as its own
+asyncio task, bounded by OP_TIMEOUT_S, beside the control loop, which it never waits for.
 """
 
 from __future__ import annotations

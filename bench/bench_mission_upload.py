@@ -42,7 +42,8 @@ def main() -> int:
         times = []
         for _ in range(args.rounds):
             start = time.perf_counter()
-            report = asyncio.run(upload_targets(direct_targets(sv.urls), mission, offsets, HOME, say=lambda _text: None))
+            report = asyncio.run(upload_targets(direct_targets(sv.urls), mission, offsets, HOME,
+                                                say=lambda _text: None))
             times.append(time.perf_counter() - start)
             assert report.exit_code == 0, [v.error for v in report.vehicles]
     # the first round's backup is empty (fresh vehicles); the later ones download a full mission

@@ -169,7 +169,8 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         if v.error:
             line += f": {v.error}"
         print(line)
-    lacking = [str(v.sysid if v.sysid is not None else v.url) for v in outcome.vehicles if v.outcome is not Outcome.UPLOADED]
+    lacking = [str(v.sysid if v.sysid is not None else v.url)
+               for v in outcome.vehicles if v.outcome is not Outcome.UPLOADED]
     if lacking:
         print(f"mission: not uploaded to UAV(s) {', '.join(lacking)}")
     if outcome.exit_code != 0 or swarm is None:

@@ -207,7 +207,8 @@ def test_a_vehicle_failing_mid_upload_gives_every_vehicle_its_old_mission_back(s
             px4.pause()  # PX4-like vehicle 3 freezes in the middle of its upload
 
     new = parse_mission(_long_wpl(40))
-    report = asyncio.run(upload_targets(direct_targets(urls, item_timeout_s=0.5), new, make_shape("v", 3, 8.0), HOME, say=say))
+    report = asyncio.run(upload_targets(direct_targets(urls, item_timeout_s=0.5), new, make_shape("v", 3, 8.0),
+                                        HOME, say=say))
     px4.resume()
     outcomes = {v.sysid: v.outcome for v in report.vehicles}
     assert outcomes[1] is Outcome.KEPT_OLD and outcomes[2] is Outcome.KEPT_OLD
