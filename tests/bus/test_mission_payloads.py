@@ -16,7 +16,7 @@ from agent.bus.payloads import (
 )
 from agent.mission_service import items_from_payload, items_to_payload
 from agent.vehicle.mission import MissionItem, differences
-from tests.security.test_fuzz_payloads import _nearby, json_values
+from tests.security.test_fuzz_payloads import mutate_fields
 
 SWARM = "s"
 KEY = keys.mission_key(SWARM, 2)
@@ -84,17 +84,7 @@ ITEM_SEED = SEED["items"][0]
 
 @st.composite
 def mutated_requests(draw) -> bytes:
-    message, item = dict(SEED), dict(ITEM_SEED)
-    for _ in range(draw(st.integers(0, 3))):
-        target = draw(st.sampled_from([message, item]))
-        name = draw(st.sampled_from(sorted(target) + ["extra"]))
-        action = draw(st.sampled_from(["nearby", "nearby", "replace", "delete"]))
-        if action == "delete":
-            target.pop(name, None)
-        elif action == "nearby" and name in target:
-            target[name] = draw(_nearby(target[name]))
-        else:
-            target[name] = draw(json_values)
+    message, item = mutate_fields(draw, SEED), mutate_fields(draw, ITEM_SEED)
     message["items"] = [item] if "items" in message else draw(st.sampled_from([[], [item, item]]))
     return json.dumps(message).encode()  # allow_nan: NaN and Infinity tokens reach decode
 

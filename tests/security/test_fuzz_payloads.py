@@ -62,9 +62,8 @@ def _nearby(value):
     return st.sampled_from([value, "", value * 40, value.upper()])
 
 
-@st.composite
-def mutated_messages(draw) -> tuple[str, bytes]:
-    key, message = draw(st.sampled_from(SEED_MESSAGES))
+def mutate_fields(draw, message: dict) -> dict:
+    """``message`` with up to two fields changed, replaced, deleted or added."""
     message = dict(message)
     for _ in range(draw(st.integers(0, 2))):
         field = draw(st.sampled_from(sorted(message) + ["extra"]))
@@ -75,6 +74,13 @@ def mutated_messages(draw) -> tuple[str, bytes]:
             message[field] = draw(_nearby(message[field]))
         else:
             message[field] = draw(json_values)
+    return message
+
+
+@st.composite
+def mutated_messages(draw) -> tuple[str, bytes]:
+    key, message = draw(st.sampled_from(SEED_MESSAGES))
+    message = mutate_fields(draw, message)
     if draw(st.integers(0, 9)) == 0:  # now and then, the right body on the wrong key
         key = draw(st.sampled_from([*VALID_KEYS, "swarm/fuzz/uav/0/state", "swarm/x/cmd/nope"]))
     return key, json.dumps(message).encode()  # allow_nan: NaN and Infinity tokens reach decode
