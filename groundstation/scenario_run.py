@@ -85,6 +85,28 @@ def find_uavs(bus: SwarmBus, expected: int | None, timeout_wall_s: float) -> int
                              f"UAV(s) {sorted(want - members)} missing after {timeout_wall_s:g} s")
 
 
+def swarm_speedup(bus: SwarmBus, timeout_wall_s: float) -> float:
+    """The speedup the agents on ``bus`` run at: their control period is sigma / speedup
+    (``UavStats.period_s``), sigma the swarm's gains (or the default). GroundStationError
+    if no agent reports within ``timeout_wall_s``."""
+    from groundstation.errors import GroundStationError
+
+    periods: list[float] = []
+    reported = threading.Event()
+
+    def on_stats(stats: pl.UavStats, _recv_s: float) -> None:
+        periods.append(stats.period_s)
+        reported.set()
+
+    bus.on_stats(on_stats)
+    gains = bus.fetch_settings().get("gains")
+    sigma_s = gains.sigma_s if gains is not None else DEFAULT_SIGMA_S
+    if not reported.wait(timeout_wall_s):
+        raise GroundStationError(f"no agent on swarm {bus.swarm!r} reported its stats within "
+                                 f"{timeout_wall_s:g} s: cannot tell its speedup")
+    return round(sigma_s / periods[0], 6)
+
+
 class Every:
     """Calls ``action`` when at least ``period_s`` wall seconds passed since the last call;
     returns False so it can sit in front of a predicate with ``or``."""

@@ -9,7 +9,8 @@ that dies unexpectedly is restarted (like compose's restart policy) and counted.
 ``--attach --zenoh ENDPOINT|FILE`` flies a scenario (default ``demo``) on a swarm that is
 already running anywhere (started by hand, on real autopilots, or by compose): nothing is
 started but the ground station's part. The UAVs are found on the bus, their number from
-their presence tokens (ids 1..N), not from ``--vehicles``. Its summary's separations are the
+their presence tokens (ids 1..N), not from ``--vehicles``, and their speedup from their
+control period. Its summary's separations are the
 bus's, unless ``--record-vehicles URL,...`` names the vehicles' MAVLink too: then they are
 recorded and the summary and figures come from their own telemetry, as natively.
 docker/compose.yaml's ground station is this path.
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
 HELP = "start a local swarm (vehicles, agents, Zenoh router) with a live status; or fly a scenario"
 
 DEFAULT_VEHICLES = 11
+SPEEDUP_TOLERANCE = 0.01  # a given --speedup and the agents' may differ by float rounding only
 READY_TIMEOUT_S = 60.0
 MAX_RESTARTS = 3
 STATUS_PERIOD_S = 1.0
@@ -59,9 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="without --scenario: stop after S seconds (default: until Ctrl-C)")
     parser.add_argument("--json", action="store_true",
                         help="print the scenario's summary as JSON on stdout (progress on stderr)")
-    parser.add_argument("--speedup", type=float, default=1.0, metavar="F",
+    parser.add_argument("--speedup", type=float, metavar="F",
                         help="simulated seconds per wall second, the same for every process "
-                             "(default 1)")
+                             "(default 1; with --attach: the agents', from their control period)")
     parser.add_argument("--link-loss", type=float, metavar="P",
                         help="override the scenario's per-link loss probability (0..1)")
     parser.add_argument("--swarm", default="default", metavar="NAME",
@@ -100,7 +102,7 @@ def _check_args(args: argparse.Namespace) -> None:
     if not args.attach and (args.zenoh or args.record_vehicles):
         raise GroundStationError("--zenoh and --record-vehicles go with --attach (without it, up "
                                  "starts its own swarm and bus)")
-    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
+    if args.speedup is not None and not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
         raise GroundStationError(f"--speedup must be in (0, 100], got {args.speedup}")
     if args.link_loss is not None and not 0.0 <= args.link_loss <= 1.0:
         raise GroundStationError(f"--link-loss must be in [0, 1], got {args.link_loss}")
@@ -148,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
     if args.attach:
         return _attach(args, scenario, started_s)
     n = args.vehicles or DEFAULT_VEHICLES
+    if args.speedup is None:
+        args.speedup = 1.0
     origin = (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
     speedup = f"{args.speedup:g}"
     if args.free_ports:
@@ -214,7 +218,7 @@ def _attach(args: argparse.Namespace, scenario, started_s: float) -> int:
     from agent.errors import AgentError
     from groundstation.errors import GroundStationError
     from groundstation.launcher import Supervisor, make_run_dir
-    from groundstation.scenario_run import find_uavs
+    from groundstation.scenario_run import find_uavs, swarm_speedup
     from groundstation.settings_keeper import SettingsKeeper
     from groundstation.vehicle_link import vehicle_urls
 
@@ -230,11 +234,18 @@ def _attach(args: argparse.Namespace, scenario, started_s: float) -> int:
             except (BusError, AgentError) as exc:
                 raise GroundStationError(f"--zenoh {zenoh}: {exc}") from None
             n = find_uavs(bus, args.vehicles, args.ready_timeout)
+            running = swarm_speedup(bus, args.ready_timeout)
+            if args.speedup is None:
+                args.speedup = running
+            elif not math.isclose(args.speedup, running, rel_tol=SPEEDUP_TOLERANCE):
+                raise GroundStationError(f"--speedup {args.speedup:g}: the agents run at speedup "
+                                         f"{running:g} (their control period); give --speedup "
+                                         f"{running:g} or leave it out")
             if record is not None and len(record) != n:
                 raise GroundStationError(f"--record-vehicles names {len(record)} vehicle(s), "
                                          f"the swarm has {n} UAVs")
-            print(f"attached to swarm {args.swarm!r} on {zenoh}: UAVs 1..{n} present",
-                  file=log, flush=True)
+            print(f"attached to swarm {args.swarm!r} on {zenoh}: UAVs 1..{n} present, "
+                  f"speedup {args.speedup:g}", file=log, flush=True)
             run_dir = make_run_dir(Path(args.runs_dir), scenario.name)
             print(f"run folder {run_dir}", file=log, flush=True)
             sup = stack.enter_context(Supervisor(run_dir))

@@ -59,12 +59,14 @@ def up(*args: str, timeout_s: float = UP_TIMEOUT_S) -> subprocess.CompletedProce
 
 
 def test_a_scenario_flies_on_a_hand_built_swarm_found_on_the_bus(swarm, tmp_path):
+    # no --speedup: the ground station takes the agents' from their control period
     done = up("--zenoh", swarm.endpoint, "--swarm", swarm.name, "--scenario", scenario(tmp_path / "s.json"),
-              "--speedup", str(SPEEDUP), "--runs-dir", str(tmp_path / "runs"), "--json",
+              "--runs-dir", str(tmp_path / "runs"), "--json",
               "--record-vehicles", ",".join(swarm.urls[i] for i in range(1, N + 1)))
     assert done.returncode == 0, done.stderr[-5000:]
-    assert f"attached to swarm 'attached' on {swarm.endpoint}: UAVs 1..3 present" in done.stderr
+    assert f"attached to swarm 'attached' on {swarm.endpoint}: UAVs 1..3 present, speedup 4" in done.stderr
     summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["speedup"] == SPEEDUP
     print({k: summary[k] for k in ("formation_time_s", "reform_time_s", "min_separation_m",
                                    "bus_min_separation_m", "flight_wall_time_s")})
     assert summary["vehicles"] == N and summary["scenario"] == "attached"
@@ -74,6 +76,14 @@ def test_a_scenario_flies_on_a_hand_built_swarm_found_on_the_bus(swarm, tmp_path
     assert summary["recording"] and summary["figures"]
     # nothing of the swarm was started or stopped by the ground station
     assert all(p.poll() is None for p in swarm.agents.values()) and swarm.vehicles.poll() is None
+
+
+def test_attach_refuses_a_speedup_other_than_the_swarms(swarm, tmp_path):
+    done = up("--zenoh", swarm.endpoint, "--swarm", swarm.name, "--speedup", "2",
+              "--runs-dir", str(tmp_path / "runs"), timeout_s=120)
+    assert done.returncode == 2
+    assert "--speedup 2: the agents run at speedup 4" in done.stderr, done.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 def test_attach_to_a_swarm_with_nobody_on_it_says_so(swarm, tmp_path):
