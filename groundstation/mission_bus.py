@@ -48,7 +48,7 @@ async def ask(bus: SwarmBus, request: MissionRequest, timeout_s: float = ASK_TIM
         raise MissionTransferError(f"{who} did not answer on {key} within {timeout_s:g} s")
     reply = replies[0]
     if reply.ok is None:
-        raise MissionTransferError(f"{who}: {bytes(reply.err.payload.to_bytes()).decode(errors='replace')}",
+        raise MissionTransferError(f"{who}: {reply.err.payload.to_bytes().decode(errors='replace')}",
                                    transient=False)
     try:
         answer = decode(key, reply.ok.payload, MissionReply)
