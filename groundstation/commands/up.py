@@ -10,10 +10,9 @@ that dies unexpectedly is restarted (like compose's restart policy) and counted.
 already running anywhere (started by hand, on real autopilots, or by compose): nothing is
 started but the ground station's part. The UAVs are found on the bus, their number from
 their presence tokens (ids 1..N), not from ``--vehicles``, and their speedup from their
-control period. Its summary's separations are the
-bus's, unless ``--record-vehicles URL,...`` names the vehicles' MAVLink too: then they are
-recorded and the summary and figures come from their own telemetry, as natively.
-docker/compose.yaml's ground station is this path.
+control period. Its summary's separations are the bus's, unless ``--record-vehicles URL,...``
+names the vehicles' MAVLink too: then they are recorded and the summary and figures come from
+their own telemetry, as natively. docker/compose.yaml's ground station is this path.
 
 ``--secure`` runs the swarm on the secured bus (TLS with client certificates, user/password,
 router access control) with signed MAVLink links, from the secrets of ``--secrets DIR`` or,
