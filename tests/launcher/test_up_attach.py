@@ -78,6 +78,17 @@ def test_a_scenario_flies_on_a_hand_built_swarm_found_on_the_bus(swarm, tmp_path
     assert all(p.poll() is None for p in swarm.agents.values()) and swarm.vehicles.poll() is None
 
 
+def test_without_the_vehicles_links_the_summary_is_the_buss(swarm, tmp_path):
+    # flown again from where the first flight landed; --vehicles 3: wait for UAVs 1..3
+    done = up("--zenoh", swarm.endpoint, "--swarm", swarm.name, "--scenario", scenario(tmp_path / "s.json"),
+              "--vehicles", str(N), "--runs-dir", str(tmp_path / "runs"), "--json")
+    assert done.returncode == 0, done.stderr[-5000:]
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["ok"] and summary["landed"] and summary["collisions"] == 0
+    assert summary["recording"] is None and summary["figures"] == []
+    assert "bus_min_separation_m" not in summary  # the separations are the bus's own
+
+
 def test_attach_refuses_a_speedup_other_than_the_swarms(swarm, tmp_path):
     done = up("--zenoh", swarm.endpoint, "--swarm", swarm.name, "--speedup", "2",
               "--runs-dir", str(tmp_path / "runs"), timeout_s=120)
