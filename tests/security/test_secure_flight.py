@@ -11,6 +11,7 @@ ground station's own next formation is then flown, so the channel is not simply 
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import threading
@@ -111,8 +112,10 @@ def _wait_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:
     assert seen == [True], f"no {text!r} within {timeout_s} s (rc={proc.poll()})"
 
 
-@pytest.fixture
-def flying_swarm(layout, router, tmp_path):
+@contextlib.contextmanager
+def signed_swarm(layout, tmp_path):
+    """Three signed simvehicles 5 m apart east of HOME and their agents, all ready; the
+    vehicles (in UAV id order). Every process is stopped by its handle on leaving."""
     vehicles, agents = [], []
     try:
         for uav_id in IDS:
@@ -125,6 +128,20 @@ def flying_swarm(layout, router, tmp_path):
             agents = [_spawn_agent(layout, i, v.url, log) for i, v in zip(IDS, vehicles)]
         for proc in agents:
             _wait_line(proc, "ready", 120)
+        yield vehicles
+    finally:
+        for proc in agents:
+            proc.terminate()
+        for proc in agents:
+            processes.stop(proc, timeout_s=30)
+            proc.stdout.close()
+        for vehicle in vehicles:
+            vehicle.stop()
+
+
+@pytest.fixture
+def flying_swarm(layout, router, tmp_path):
+    with signed_swarm(layout, tmp_path):
         with SwarmBus(str(layout.groundstation_config), swarm=SWARM) as gs:
             view = SwarmView(gs)
             gs.publish(OriginSetting(lat_deg=HOME[0], lon_deg=HOME[1], alt_m=HOME[2]))
@@ -140,14 +157,6 @@ def flying_swarm(layout, router, tmp_path):
             gs.publish(FlightSetting(action="start"))
             view.wait_formed(WIDE_V3, "the wide V")
             yield gs, view, formation
-    finally:
-        for proc in agents:
-            proc.terminate()
-        for proc in agents:
-            processes.stop(proc, timeout_s=30)
-            proc.stdout.close()
-        for vehicle in vehicles:
-            vehicle.stop()
 
 
 def test_a_stolen_agent_credential_cannot_change_the_flight(layout, flying_swarm):

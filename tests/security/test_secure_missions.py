@@ -13,21 +13,17 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from agent.bus import keys
 from agent.bus.payloads import MissionRequest, OriginSetting, encode
 from agent.bus.session import SwarmBus
-from agent.maths.geodesy import ned_to_global
 from agent.maths.shapes import make_shape
 from agent.vehicle.mission import differences
 from groundstation.missions import offset_copy, parse_mission
-from tests import processes
 from tests.groundstation.test_mission_files import plan, simple
 from tests.security.conftest import SWARM, VEHICLES
-from tests.security.mav_clients import SimVehicleProcess
-from tests.security.test_secure_flight import HOME, SPEEDUP, _spawn_agent, _wait_line
+from tests.security.test_secure_flight import HOME, signed_swarm
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
@@ -39,29 +35,11 @@ ROUTE = [simple(1, 16, 3, [0, 0, 0, None, LAT + 0.0003, LON, 10]),
 
 @pytest.fixture
 def secure_swarm(layout, router, tmp_path):
-    vehicles, agents = [], []
-    try:
-        for uav_id in IDS:
-            home = ned_to_global(np.array([0.0, 5.0 * (uav_id - 1), 0.0]), HOME)
-            vehicles.append(SimVehicleProcess(
-                "--sysid", str(uav_id), f"--home={home[0]:.8f},{home[1]:.8f},{HOME[2]}",
-                "--speedup", str(SPEEDUP), "--signing-key", str(layout.signing_key(uav_id))))
-        with open(tmp_path / "agents.log", "w") as log:
-            agents = [_spawn_agent(layout, i, v.url, log) for i, v in zip(IDS, vehicles)]
-        for proc in agents:
-            _wait_line(proc, "ready", 120)
+    with signed_swarm(layout, tmp_path) as vehicles:
         with SwarmBus(str(layout.groundstation_config), swarm=SWARM) as gs:
             # until agents report before an origin exists (issue 12), acknowledgements need one
             gs.publish(OriginSetting(lat_deg=LAT, lon_deg=LON, alt_m=ALT))
         yield vehicles
-    finally:
-        for proc in agents:
-            proc.terminate()
-        for proc in agents:
-            processes.stop(proc, timeout_s=30)
-            proc.stdout.close()
-        for vehicle in vehicles:
-            vehicle.stop()
 
 
 def gs_cli(*args: str) -> subprocess.CompletedProcess:
