@@ -18,8 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 from agent.bus.keys import DEFAULT_SWARM, check_name
 from agent.errors import AgentError
