@@ -24,6 +24,8 @@ from agent.maths import metrics
 from agent.maths.shapes import resolve_shape
 from groundstation.status_table import NO_ORIGIN
 from tests.agent.swarm_harness import HOME, Swarm
+from tests.agent.test_e2e_mission_bus import ROUTE
+from tests.groundstation.test_mission_files import plan
 
 pytestmark = pytest.mark.e2e
 
@@ -155,3 +157,13 @@ def test_fly_with_an_origin_agreed_by_hand_or_by_the_first_command_that_needs_on
     r = gs(swarm, "origin", "show")
     assert r.returncode == 0 and f"running on {N}/{N} UAVs" in r.stdout, r.stdout + r.stderr
     assert np.isclose(float(r.stdout.split()[1].split(",")[0]), lat - 0.001)
+
+    # a mission with no vehicle list: every agent carries it to its own vehicle (on the ground:
+    # its route, also sent, would lead the formation off at once)
+    path = Path(tempfile.mkdtemp(prefix="hand-route-")) / "route.plan"
+    path.write_text(json.dumps(plan(ROUTE, home=HOME)))
+    r = gs(swarm, "mission", "upload", str(path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    for uav_id in IDS:
+        assert f"vehicle {uav_id} through agent {uav_id}: uploaded ({len(ROUTE)} items, verified)" in r.stdout
+    assert f"running on {N}/{N} UAVs" in r.stdout, r.stdout
