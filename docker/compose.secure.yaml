@@ -7,29 +7,21 @@
 #
 #   groundstation keys init secrets --vehicles 11 --config-root /secrets \
 #       --listen 0.0.0.0:7447 --connect router:7447
-#   docker/make-wheelhouse.sh && docker compose -f compose.secure.yaml up
+#   ./build.sh && docker compose -f compose.secure.yaml up
 #
 # Each container mounts read-only only the secrets it needs; ca.key stays on the host.
 #
-# builds the one image all services run (the first time), then flies the demo scenario with 11 UAVs and prints the ground station's JSON summary; figures
-# and the recording land in ./runs; the ground station then exits and the swarm keeps running
-# until Ctrl-C or `docker compose down`. SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
-# Offline (no registry, no package index): docker/make-base-image.sh, then
-# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose -f compose.secure.yaml up.
+# ./build.sh makes the image all services run (OFFLINE=1 ./build.sh where no registry or
+# package index can be reached). `up` then flies the demo scenario with 11 UAVs and prints
+# the ground station's JSON summary; figures and the recording land in ./runs; the ground
+# station then exits and the swarm keeps running until Ctrl-C or `docker compose down`.
+# SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
 
 version: "2.4"
 
-x-image: &image
-  image: "swarm-stack:latest"
-  build:
-    context: .
-    args:
-      BASE_IMAGE: "${BASE_IMAGE:-python:3.11-slim-bookworm}"
-      OFFLINE: "${OFFLINE:-0}"
-
 services:
   router:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["groundstation", "router", "--config", "/secrets/router/router.json5"]
     networks: [swarm]
     restart: unless-stopped
@@ -41,73 +33,73 @@ services:
       retries: 6
       start_period: 30s
   vehicle-1:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.545594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2", "--signing-key", "/secrets/mavlink/uav-1.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-1.key:/secrets/mavlink/uav-1.key:ro"]
   vehicle-2:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5456604,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3", "--signing-key", "/secrets/mavlink/uav-2.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-2.key:/secrets/mavlink/uav-2.key:ro"]
   vehicle-3:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5455276,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4", "--signing-key", "/secrets/mavlink/uav-3.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-3.key:/secrets/mavlink/uav-3.key:ro"]
   vehicle-4:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457267,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5", "--signing-key", "/secrets/mavlink/uav-4.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-4.key:/secrets/mavlink/uav-4.key:ro"]
   vehicle-5:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5454613,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6", "--signing-key", "/secrets/mavlink/uav-5.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-5.key:/secrets/mavlink/uav-5.key:ro"]
   vehicle-6:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457931,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7", "--signing-key", "/secrets/mavlink/uav-6.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-6.key:/secrets/mavlink/uav-6.key:ro"]
   vehicle-7:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453949,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8", "--signing-key", "/secrets/mavlink/uav-7.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-7.key:/secrets/mavlink/uav-7.key:ro"]
   vehicle-8:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5458594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9", "--signing-key", "/secrets/mavlink/uav-8.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-8.key:/secrets/mavlink/uav-8.key:ro"]
   vehicle-9:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453286,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10", "--signing-key", "/secrets/mavlink/uav-9.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-9.key:/secrets/mavlink/uav-9.key:ro"]
   vehicle-10:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5459258,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11", "--signing-key", "/secrets/mavlink/uav-10.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-10.key:/secrets/mavlink/uav-10.key:ro"]
   vehicle-11:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5452622,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12", "--signing-key", "/secrets/mavlink/uav-11.key"]
     networks: [swarm]
     restart: unless-stopped
     volumes: ["./secrets/mavlink/uav-11.key:/secrets/mavlink/uav-11.key:ro"]
   agent-1:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "1", "--vehicle", "udpout://vehicle-1:14560", "--zenoh", "/secrets/uav-1/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-1.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -124,7 +116,7 @@ services:
       vehicle-1:
         condition: service_started
   agent-2:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "2", "--vehicle", "udpout://vehicle-2:14560", "--zenoh", "/secrets/uav-2/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-2.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -141,7 +133,7 @@ services:
       vehicle-2:
         condition: service_started
   agent-3:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "3", "--vehicle", "udpout://vehicle-3:14560", "--zenoh", "/secrets/uav-3/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-3.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -158,7 +150,7 @@ services:
       vehicle-3:
         condition: service_started
   agent-4:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "4", "--vehicle", "udpout://vehicle-4:14560", "--zenoh", "/secrets/uav-4/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-4.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -175,7 +167,7 @@ services:
       vehicle-4:
         condition: service_started
   agent-5:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "5", "--vehicle", "udpout://vehicle-5:14560", "--zenoh", "/secrets/uav-5/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-5.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -192,7 +184,7 @@ services:
       vehicle-5:
         condition: service_started
   agent-6:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "6", "--vehicle", "udpout://vehicle-6:14560", "--zenoh", "/secrets/uav-6/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-6.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -209,7 +201,7 @@ services:
       vehicle-6:
         condition: service_started
   agent-7:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "7", "--vehicle", "udpout://vehicle-7:14560", "--zenoh", "/secrets/uav-7/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-7.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -226,7 +218,7 @@ services:
       vehicle-7:
         condition: service_started
   agent-8:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "8", "--vehicle", "udpout://vehicle-8:14560", "--zenoh", "/secrets/uav-8/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-8.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -243,7 +235,7 @@ services:
       vehicle-8:
         condition: service_started
   agent-9:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "9", "--vehicle", "udpout://vehicle-9:14560", "--zenoh", "/secrets/uav-9/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-9.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -260,7 +252,7 @@ services:
       vehicle-9:
         condition: service_started
   agent-10:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "10", "--vehicle", "udpout://vehicle-10:14560", "--zenoh", "/secrets/uav-10/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-10.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -277,7 +269,7 @@ services:
       vehicle-10:
         condition: service_started
   agent-11:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "11", "--vehicle", "udpout://vehicle-11:14560", "--zenoh", "/secrets/uav-11/zenoh.json5", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--signing-key", "/secrets/mavlink/uav-11.key"]
     networks: [swarm]
     restart: unless-stopped
@@ -294,7 +286,7 @@ services:
       vehicle-11:
         condition: service_started
   groundstation:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["groundstation", "up", "--attach", "--vehicles", "11", "--scenario", "demo", "--json", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--runs-dir", "/runs", "--secrets", "/secrets"]
     networks: [swarm]
     restart: "no"

@@ -2,29 +2,25 @@
 # groundstation/swarmspec.py, the description the native launcher uses too; a test checks
 # this file is up to date. Do not edit by hand.
 #
-#   docker/make-wheelhouse.sh && docker compose up      (from docker/)
+#   ./build.sh && docker compose up      (from docker/)
 #
-# builds the one image all services run (the first time), then flies the demo scenario with 11 UAVs and prints the ground station's JSON summary; figures
-# and the recording land in ./runs; the ground station then exits and the swarm keeps running
-# until Ctrl-C or `docker compose down`. SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
-# Offline (no registry, no package index): docker/make-base-image.sh, then
-# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose up.
+# ./build.sh makes the image all services run (OFFLINE=1 ./build.sh where no registry or
+# package index can be reached). `up` then flies the demo scenario with 11 UAVs and prints
+# the ground station's JSON summary; figures and the recording land in ./runs; the ground
+# station then exits and the swarm keeps running until Ctrl-C or `docker compose down`.
+# SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
+# The router and the vehicles are published on the host's loopback only, on the ports a native
+# swarm uses (SWARM_ROUTER_PORT, SWARM_VEHICLE_<I>_PORT change them), so `groundstation` on
+# the host reaches this swarm as it reaches one started by `groundstation up`.
 
 version: "2.4"
 
-x-image: &image
-  image: "swarm-stack:latest"
-  build:
-    context: .
-    args:
-      BASE_IMAGE: "${BASE_IMAGE:-python:3.11-slim-bookworm}"
-      OFFLINE: "${OFFLINE:-0}"
-
 services:
   router:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["groundstation", "router", "--listen", "tcp/0.0.0.0:7447"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_ROUTER_PORT:-7447}:7447"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "tcp", "127.0.0.1:7447"]
@@ -33,9 +29,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-1:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "0", "--sysid", "1", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.545594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "2"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_1_PORT:-14560}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -44,9 +41,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-2:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "1", "--sysid", "2", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5456604,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "3"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_2_PORT:-14570}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -55,9 +53,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-3:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "2", "--sysid", "3", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5455276,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "4"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_3_PORT:-14580}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -66,9 +65,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-4:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "3", "--sysid", "4", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457267,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "5"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_4_PORT:-14590}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -77,9 +77,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-5:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "4", "--sysid", "5", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5454613,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "6"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_5_PORT:-14600}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -88,9 +89,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-6:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "5", "--sysid", "6", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5457931,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "7"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_6_PORT:-14610}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -99,9 +101,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-7:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "6", "--sysid", "7", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453949,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "8"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_7_PORT:-14620}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -110,9 +113,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-8:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "7", "--sysid", "8", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5458594,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "9"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_8_PORT:-14630}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -121,9 +125,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-9:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "8", "--sysid", "9", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5453286,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "10"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_9_PORT:-14640}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -132,9 +137,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-10:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "9", "--sysid", "10", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5459258,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "11"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_10_PORT:-14650}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -143,9 +149,10 @@ services:
       retries: 6
       start_period: 30s
   vehicle-11:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["simvehicle", "--instance", "10", "--sysid", "11", "--listen", "udpin://0.0.0.0:14560", "--home=47.3976522,8.5452622,488.0", "--speedup", "${SWARM_SPEEDUP:-1}", "--seed", "12"]
-    networks: [swarm]
+    networks: [swarm, host-access]
+    ports: ["127.0.0.1:${SWARM_VEHICLE_11_PORT:-14660}:14560/udp"]
     restart: unless-stopped
     healthcheck:
       test: ["CMD", "python", "-m", "groundstation.probe", "mavlink", "udpout://127.0.0.1:14560"]
@@ -154,7 +161,7 @@ services:
       retries: 6
       start_period: 30s
   agent-1:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "1", "--vehicle", "udpout://vehicle-1:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -170,7 +177,7 @@ services:
       vehicle-1:
         condition: service_healthy
   agent-2:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "2", "--vehicle", "udpout://vehicle-2:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -186,7 +193,7 @@ services:
       vehicle-2:
         condition: service_healthy
   agent-3:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "3", "--vehicle", "udpout://vehicle-3:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -202,7 +209,7 @@ services:
       vehicle-3:
         condition: service_healthy
   agent-4:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "4", "--vehicle", "udpout://vehicle-4:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -218,7 +225,7 @@ services:
       vehicle-4:
         condition: service_healthy
   agent-5:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "5", "--vehicle", "udpout://vehicle-5:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -234,7 +241,7 @@ services:
       vehicle-5:
         condition: service_healthy
   agent-6:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "6", "--vehicle", "udpout://vehicle-6:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -250,7 +257,7 @@ services:
       vehicle-6:
         condition: service_healthy
   agent-7:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "7", "--vehicle", "udpout://vehicle-7:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -266,7 +273,7 @@ services:
       vehicle-7:
         condition: service_healthy
   agent-8:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "8", "--vehicle", "udpout://vehicle-8:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -282,7 +289,7 @@ services:
       vehicle-8:
         condition: service_healthy
   agent-9:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "9", "--vehicle", "udpout://vehicle-9:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -298,7 +305,7 @@ services:
       vehicle-9:
         condition: service_healthy
   agent-10:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "10", "--vehicle", "udpout://vehicle-10:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -314,7 +321,7 @@ services:
       vehicle-10:
         condition: service_healthy
   agent-11:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["swarm-agent", "--id", "11", "--vehicle", "udpout://vehicle-11:14560", "--zenoh", "tcp/router:7447", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}"]
     networks: [swarm]
     restart: unless-stopped
@@ -330,7 +337,7 @@ services:
       vehicle-11:
         condition: service_healthy
   groundstation:
-    <<: *image
+    image: "swarm-stack:latest"
     command: ["groundstation", "up", "--attach", "--vehicles", "11", "--scenario", "demo", "--json", "--swarm", "default", "--speedup", "${SWARM_SPEEDUP:-1}", "--runs-dir", "/runs"]
     networks: [swarm]
     restart: "no"
@@ -363,3 +370,7 @@ networks:
   swarm:
     # the swarm talks only inside this network: no route out of it
     internal: true
+  host-access:
+    # only for the ports published on the host's loopback: no NAT out of it
+    driver_opts:
+      com.docker.network.bridge.enable_ip_masquerade: "false"

@@ -250,20 +250,25 @@ COMPOSE_HEADER = """\
 # this file is up to date. Do not edit by hand.
 #
 {usage}#
-# builds the one image all services run (the first time), then flies the demo scenario with {n} UAVs and prints the ground station's JSON summary; figures
-# and the recording land in ./runs; the ground station then exits and the swarm keeps running
-# until Ctrl-C or `docker compose down`. SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
-# Offline (no registry, no package index): docker/make-base-image.sh, then
-# BASE_IMAGE=swarm-stack-base:bookworm OFFLINE=1 docker compose{compose_file} up.
+# ./build.sh makes the image all services run (OFFLINE=1 ./build.sh where no registry or
+# package index can be reached). `up` then flies the demo scenario with {n} UAVs and prints
+# the ground station's JSON summary; figures and the recording land in ./runs; the ground
+# station then exits and the swarm keeps running until Ctrl-C or `docker compose down`.
+# SWARM_SPEEDUP=2 docker compose up runs it 2x faster.
+{reach}"""
+PLAIN_USAGE = "#   ./build.sh && docker compose up      (from docker/)\n"
+PLAIN_REACH = """\
+# The router and the vehicles are published on the host's loopback only, on the ports a native
+# swarm uses (SWARM_ROUTER_PORT, SWARM_VEHICLE_<I>_PORT change them), so `groundstation` on
+# the host reaches this swarm as it reaches one started by `groundstation up`.
 """
-PLAIN_USAGE = "#   docker/make-wheelhouse.sh && docker compose up      (from docker/)\n"
 SECURE_USAGE = """\
 # The swarm on the secured bus (TLS with client certificates, user/password, router access
 # control) and signed MAVLink links. Make the secrets first, once (from docker/):
 #
 #   groundstation keys init secrets --vehicles {n} --config-root /secrets \\
 #       --listen 0.0.0.0:7447 --connect router:7447
-#   docker/make-wheelhouse.sh && docker compose -f compose.secure.yaml up
+#   ./build.sh && docker compose -f compose.secure.yaml up
 #
 # Each container mounts read-only only the secrets it needs; ca.key stays on the host.
 """
@@ -290,6 +295,20 @@ def compose_services(n: int, scenario, *, swarm: str = DEFAULT_SWARM,
                                   speedup=COMPOSE_SPEEDUP, secrets=secrets)]
 
 
+# the plain swarm's router and vehicles, published on the host's loopback (render_compose)
+HOST_NETWORK = "host-access"
+
+
+def published_ports(n: int) -> dict[str, str]:
+    """Service name -> the port it publishes on 127.0.0.1: the native swarm's defaults
+    (docs/architecture.md), each changeable by an environment variable."""
+    ports = {"router": f"127.0.0.1:${{SWARM_ROUTER_PORT:-{ZENOH_PORT}}}:{ZENOH_PORT}"}
+    for uav_id, port in enumerate(default_vehicle_ports(n), start=1):
+        ports[f"vehicle-{uav_id}"] = (f"127.0.0.1:${{SWARM_VEHICLE_{uav_id}_PORT:-{port}}}:"
+                                      f"{VEHICLE_BASE_PORT}/udp")
+    return ports
+
+
 def _mount(path: Path) -> str:
     """A read-only bind mount of one of the secrets: docker/secrets/X at /secrets/X."""
     relative = path.relative_to(COMPOSE_SECRETS_ROOT).as_posix()
@@ -298,24 +317,23 @@ def _mount(path: Path) -> str:
 
 def render_compose(services: list[Service], n: int, *, secure: bool = False) -> str:
     """docker/compose.yaml (or, ``secure``, compose.secure.yaml) for these services: one
-    image, one internal network."""
+    image (docker/build.sh builds it: a build by compose would leave its build stage behind),
+    one internal network; the plain swarm's router and vehicles also on HOST_NETWORK, only
+    for their ports published on the host's loopback."""
     healthy = {s.name for s in services if s.healthcheck}
+    published = {} if secure else published_ports(n)
     header = COMPOSE_HEADER.format(
         n=n, flag=" --secure" if secure else "", file=compose_file_name(secure),
         usage=SECURE_USAGE.format(n=n) if secure else PLAIN_USAGE,
-        compose_file=f" -f {compose_file_name(secure)}" if secure else "")
-    lines = [header, 'version: "2.4"', "",
-             "x-image: &image",
-             "  image: " + _q(COMPOSE_IMAGE),
-             "  build:",
-             "    context: .",
-             "    args:",
-             "      BASE_IMAGE: " + _q("${BASE_IMAGE:-python:3.11-slim-bookworm}"),
-             "      OFFLINE: " + _q("${OFFLINE:-0}"),
-             "", "services:"]
+        reach="" if secure else PLAIN_REACH)
+    lines = [header, 'version: "2.4"', "", "services:"]
     for s in services:
-        lines += [f"  {s.name}:", "    <<: *image", "    command: " + _flow(s.argv),
-                  "    networks: [swarm]"]
+        lines += [f"  {s.name}:", "    image: " + _q(COMPOSE_IMAGE), "    command: " + _flow(s.argv)]
+        if s.name in published:
+            lines += [f"    networks: [swarm, {HOST_NETWORK}]",
+                      "    ports: " + _flow((published[s.name],))]
+        else:
+            lines.append("    networks: [swarm]")
         volumes = [_mount(p) for p in s.secrets]
         if s.role == "groundstation":
             volumes.insert(0, "./runs:/runs")
@@ -335,7 +353,13 @@ def render_compose(services: list[Service], n: int, *, secure: bool = False) -> 
                 cond = "service_healthy" if dep in healthy else "service_started"
                 lines += [f"      {dep}:", f"        condition: {cond}"]
     lines += ["", "networks:", "  swarm:",
-              "    # the swarm talks only inside this network: no route out of it", "    internal: true", ""]
+              "    # the swarm talks only inside this network: no route out of it", "    internal: true"]
+    if published:
+        lines += [f"  {HOST_NETWORK}:",
+                  "    # only for the ports published on the host's loopback: no NAT out of it",
+                  "    driver_opts:",
+                  "      com.docker.network.bridge.enable_ip_masquerade: " + _q("false")]
+    lines.append("")
     return "\n".join(lines)
 
 

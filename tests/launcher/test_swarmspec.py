@@ -66,12 +66,20 @@ def test_compose_file_structure():
         assert cmd[cmd.index("--vehicle") + 1] == f"udpout://vehicle-{i}:14560"
         assert services[f"agent-{i}"]["depends_on"][f"vehicle-{i}"]["condition"] == "service_healthy"
     for name, svc in services.items():
-        assert svc["image"] == "swarm-stack:latest" and svc["networks"] == ["swarm"]
+        assert svc["image"] == "swarm-stack:latest" and "build" not in svc  # docker/build.sh builds
+        # only the router and the vehicles are reachable from the host, on its loopback only
+        if name == "router" or name.startswith("vehicle-"):
+            assert svc["networks"] == ["swarm", "host-access"]
+            assert len(svc["ports"]) == 1 and svc["ports"][0].startswith("127.0.0.1:")
+        else:
+            assert svc["networks"] == ["swarm"] and "ports" not in svc
         if name != "groundstation":
             assert svc["restart"] == "unless-stopped" and svc["healthcheck"]["test"][0] == "CMD"
     gs = services["groundstation"]["command"]
     assert gs[:3] == ["groundstation", "up", "--attach"] and "demo" in gs and "--json" in gs
     assert doc["networks"]["swarm"]["internal"] is True
+    assert doc["networks"]["host-access"]["driver_opts"] == {
+        "com.docker.network.bridge.enable_ip_masquerade": "false"}
 
 
 def test_homes_line_up_in_the_order_of_the_formation_slots():
