@@ -1,5 +1,9 @@
 """`groundstation intruder inject|clear`: a moving obstacle for the swarm to avoid.
 
+``--toward-swarm`` aims a straight track at the swarm's current centre, and ``--relative``
+takes ``--from`` or a file's points as metres from it (groundstation.placement), for an
+operator who means "at the swarm" wherever it has flown to.
+
 The track goes on the bus (``swarm/<s>/intruder/<name>``, what every agent senses) and, with
 ``--vehicles``/``--count``, to the vehicles as ADSB_VEHICLE, as traffic an ADS-B receiver on
 board would report. It is played in simulated time (``--speedup``, the run's factor) and
@@ -23,9 +27,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src = i.add_mutually_exclusive_group(required=True)
     src.add_argument("--from", dest="start", metavar="N,E[,D]", help="start, swarm-frame metres")
     src.add_argument("--file", metavar="TRACK", help="scripted track: .json or .csv of t_s,north,east[,down]")
+    src.add_argument("--toward-swarm", action="store_true",
+                     help="a straight track through the swarm's current centre (its UAVs' states on the bus)")
     i.add_argument("--velocity", metavar="VN,VE[,VD]", help="straight track's velocity, m/s (negative values: --velocity=-5,0)")
-    i.add_argument("--duration", type=float, default=30.0, metavar="S",
-                   help="straight track's length in simulated seconds (default 30)")
+    i.add_argument("--relative", action="store_true",
+                   help="--from and the --file points are metres from the swarm's current centre, not from its origin")
+    i.add_argument("--from-distance", type=float, default=60.0, metavar="M",
+                   help="--toward-swarm: start this far from the centre (default 60)")
+    i.add_argument("--bearing", type=float, default=0.0, metavar="DEG",
+                   help="--toward-swarm: compass bearing of the start seen from the centre (default 0: from the north)")
+    i.add_argument("--speed", type=float, default=4.0, metavar="M/S", help="--toward-swarm: speed (default 4)")
+    i.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="straight track's length in simulated seconds (default 30; --toward-swarm: "
+                        "to the centre and as far beyond)")
     i.add_argument("--radius", type=float, default=None, metavar="M", help="obstacle radius (default 1)")
     i.add_argument("--name", default=None, help=f"track name (default {DEFAULT_NAME!r})")
     i.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="updates per second (default 10)")
@@ -39,20 +53,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _track(args: argparse.Namespace):
+    """The track as given (about the origin; about the point 0 when it is to be placed
+    relative to the swarm, see _placed), its name and radius."""
     from groundstation.intruders import StraightTrack, TrackError, load_track, parse_vector
+    from groundstation.placement import track_toward
 
+    if args.velocity and not args.start:
+        raise TrackError("--velocity goes with --from")
+    radius_m = args.radius if args.radius is not None else 1.0
     if args.file:
-        if args.velocity:
-            raise TrackError("--velocity goes with --from, not with --file")
         track, meta = load_track(args.file)
         return track, args.name or meta.get("name", DEFAULT_NAME), args.radius or meta.get("radius_m", 1.0)
+    if args.toward_swarm:
+        track = track_toward(distance_m=args.from_distance, speed_mps=args.speed,
+                             bearing_deg=args.bearing, duration_s=args.duration)
+        return track, args.name or DEFAULT_NAME, radius_m
     if not args.velocity:
         raise TrackError("--from needs --velocity VN,VE[,VD]")
-    if not args.duration > 0:
+    duration_s = 30.0 if args.duration is None else args.duration
+    if not duration_s > 0:
         raise TrackError("--duration must be positive")
     track = StraightTrack(parse_vector(args.start, "--from"), parse_vector(args.velocity, "--velocity"),
-                          args.duration)
-    return track, args.name or DEFAULT_NAME, args.radius if args.radius is not None else 1.0
+                          duration_s)
+    return track, args.name or DEFAULT_NAME, radius_m
+
+
+def _placed(args: argparse.Namespace, track, swarm):
+    """With --toward-swarm or --relative: the track moved to the swarm's current centre."""
+    if not (args.toward_swarm or args.relative):
+        return track
+    from groundstation.placement import current_centre, moved
+
+    centre = current_centre(swarm)
+    print("intruder: the swarm's centre is at N,E,D " + ", ".join(f"{c:.1f}" for c in centre) + " m",
+          flush=True)
+    return moved(track, centre)
 
 
 async def _play(bus, track, name, radius_m, args, links, origin) -> int:
@@ -128,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
     except pl.PayloadError as exc:
         raise TrackError(f"intruder: {exc}") from None
     with swarm_control(args) as swarm:
+        track = _placed(args, track, swarm)
         where = f" and {args.vehicles or args.count} vehicle(s) as ADS-B" if (args.vehicles or args.count) else ""
         print(f"intruder {name}: playing {track.duration_s:g} s of track to the bus{where}", flush=True)
         updates = asyncio.run(_inject(args, swarm, track, name, radius_m))

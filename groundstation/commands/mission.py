@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--spacing", type=float, default=DEFAULT_SPACING_M, metavar="M", help="spacing of a named shape (m)")
     up.add_argument("--heading", type=float, default=0.0, metavar="DEG", help="heading the shape's nose points to")
     up.add_argument("--origin", metavar="LAT,LON,ALT", help="swarm origin (default: the bus's origin, else the mission's home)")
+    up.add_argument("--relative", action="store_true",
+                    help="move the route so it starts at the swarm's current centre (needs --zenoh)")
     up.add_argument("--speed", type=float, metavar="M/S", help="route speed for the agents (default: the mission's DO_CHANGE_SPEED, else 5)")
     up.add_argument("--keep-partial", action="store_true",
                     help="if some vehicles fail, keep the new mission on those that took it (default: give every vehicle its old one back)")
@@ -116,6 +118,8 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         offsets = np.zeros((1, 2))
     else:
         raise GroundStationError("no formation offsets: give --formation SHAPE|FILE (or --zenoh to use the swarm's)")
+    if args.relative:
+        mission = _from_swarm(mission, swarm, offsets, origin)
     speed = args.speed if args.speed is not None else (mission_speed_mps(mission) or 5.0)
     if not speed > 0:
         raise GroundStationError(f"--speed must be a positive number of m/s, got {speed}")
@@ -156,6 +160,19 @@ def _upload_with(args: argparse.Namespace, mission, swarm) -> int:
         return outcome.exit_code
     applied = swarm.send(route, force=True, timeout_s=args.ack_timeout)  # checked above
     return report(applied, f"{len(route.waypoints_ned_m)} waypoints at {speed:g} m/s")
+
+
+def _from_swarm(mission, swarm, offsets, origin):
+    """--relative: the mission moved to start where the swarm's formation is now
+    (groundstation.placement)."""
+    from groundstation.errors import GroundStationError
+    from groundstation.placement import current_reference, mission_from
+
+    if swarm is None:
+        raise GroundStationError("--relative needs the swarm's position: give --zenoh ENDPOINT")
+    start = current_reference(swarm, offsets)
+    say(f"{mission.source}: moved to start where the swarm is, N {start[0]:+.1f} E {start[1]:+.1f} m")
+    return mission_from(mission, start, origin)
 
 
 def _download(args: argparse.Namespace) -> int:
