@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Installs and starts a Docker engine on a fresh CI machine (Debian), as RUNTIME-NOTES describes:
-# docker.io + docker-compose + debootstrap from apt, dockerd in the background, and a
-# `docker compose` CLI plugin that execs Debian's docker-compose 1.29.
+# Installs and starts a Docker engine on a fresh Debian machine (CI, or a user's; README.md,
+# "Docker"): docker.io + docker-compose + debootstrap from apt, dockerd in the background, and
+# a `docker compose` CLI plugin that execs Debian's docker-compose 1.29 (Debian ships no
+# compose plugin). debootstrap is for docker/make-base-image.sh, the base image of an offline
+# build where no registry can be reached. Needs root.
 # Idempotent: an engine that already answers `docker info` is left alone.
-# Usage: .ci/docker-engine.sh [LOG_DIR]   (dockerd's log goes to LOG_DIR/dockerd.log)
+# Usage: .ci/docker-engine.sh [LOG_DIR]   (dockerd's log and pid: LOG_DIR/dockerd.log, .pid)
 set -euo pipefail
 
 log_dir=${1:-${TMPDIR:-/tmp}/swarm-stack-dockerd}
