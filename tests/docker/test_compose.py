@@ -1,25 +1,30 @@
-"""The 11-UAV swarm in Docker, for real: build the image from a locally made base image and
-wheelhouse (no registry, no package index), `docker compose up`, read the ground station's
-summary, `down`. Skips, saying why, where no Docker engine runs (.ci/docker-engine.sh starts
-one); slow: one image build and one compose run.
+"""The 11-UAV swarm in Docker, for real, as the README's Docker section has a user run it:
+`OFFLINE=1 docker/build.sh` (a locally made base image and wheelhouse: no registry, no package
+index; nothing untagged left), `docker compose up`, the ground station's summary, then the
+host's `groundstation status` and the README's by-hand commands through the ports compose
+publishes on loopback, and `down`. Skips, saying why, where no Docker engine runs
+(.ci/docker-engine.sh starts one); slow: one image build and one compose run.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import shutil
+import socket
 import subprocess
 import uuid
 from pathlib import Path
 
 import pytest
 
+from tests.docker.readme_commands import Watch, check_flight, run_by_hand
+
 pytestmark = [pytest.mark.docker, pytest.mark.e2e, pytest.mark.timeout(1500)]
 
 REPO = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO / "docker"
-BASE_IMAGE = "swarm-stack-base:bookworm"
 IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
 # What `docker compose up` runs by default (SWARM_SPEEDUP unset): the claims are tested as a
 # user meets them, with the most slack for 23 containers on two cores.
@@ -47,40 +52,85 @@ def sh(*argv: str, timeout_s: float, env: dict | None = None, cwd: Path = DOCKER
 
 
 @pytest.fixture(scope="module")
-def image():
+def engine():
     problem = _engine_problem()
     if problem:
         pytest.skip(problem)
+
+
+@pytest.fixture(scope="module")
+def image(engine):
     if shutil.which("debootstrap") is None:
         pytest.skip("no debootstrap to make a base image (.ci/docker-engine.sh installs it)")
-    sh(str(DOCKER_DIR / "make-base-image.sh"), BASE_IMAGE, timeout_s=600)
-    sh(str(DOCKER_DIR / "make-wheelhouse.sh"), timeout_s=600)
-    # one build, offline: the compose services all run this image
-    sh("docker", "build", "--build-arg", f"BASE_IMAGE={BASE_IMAGE}", "--build-arg", "OFFLINE=1",
-       "-t", IMAGE, ".", timeout_s=900)
+    before = _untagged()
+    # one build, offline, as the README has it: the compose services all run this image
+    sh("./build.sh", env={"OFFLINE": "1"}, timeout_s=1500)
+    # neither the build stage nor an image this build replaced is left untagged
+    assert _untagged() <= before, "the build left an untagged image behind"
     return IMAGE
 
 
-def test_compose_flies_the_demo(image):
+def _untagged() -> set[str]:
+    return set(sh("docker", "images", "-q", "--no-trunc", "--filter", "dangling=true",
+                  timeout_s=60).stdout.split())
+
+
+def test_build_names_the_offline_path_when_the_base_cannot_be_pulled(engine):
+    done = subprocess.run(["./build.sh"], cwd=DOCKER_DIR, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "BASE_IMAGE": "swarm-stack-no-registry.invalid/python:3.11"})
+    assert done.returncode == 1
+    assert "cannot pull the base image swarm-stack-no-registry.invalid/python:3.11" in done.stderr
+    assert "OFFLINE=1 ./build.sh" in done.stderr  # as the user started it
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_compose_flies_the_demo_and_the_readme_by_hand(image):
+    from agent.bus.session import SwarmBus
+
     project = f"swarmtest{uuid.uuid4().hex[:8]}"
-    env = {"SWARM_SPEEDUP": SPEEDUP, "COMPOSE_PROJECT_NAME": project}
+    # never the default ports (other swarms run on this machine): the published ones moved
+    router_port = _free_port(socket.SOCK_STREAM)
+    vehicle_ports = [_free_port(socket.SOCK_DGRAM) for _ in range(11)]
+    env = {"SWARM_SPEEDUP": SPEEDUP, "COMPOSE_PROJECT_NAME": project,
+           "SWARM_ROUTER_PORT": str(router_port),
+           **{f"SWARM_VEHICLE_{i}_PORT": str(p) for i, p in enumerate(vehicle_ports, start=1)}}
+    zenoh = f"tcp/127.0.0.1:{router_port}"
+    vehicles = [f"udpout://127.0.0.1:{p}" for p in vehicle_ports]
     compose = ("docker", "compose", "-p", project)
+    bus = None
     try:
-        sh(*compose, "up", "-d", "--no-build", timeout_s=600, env=env)
+        sh(*compose, "up", "-d", timeout_s=600, env=env)
         gs = f"{project}_groundstation_1"
         waited = sh("docker", "wait", gs, timeout_s=900)
         logs = subprocess.run(["docker", "logs", gs], capture_output=True, text=True, timeout=60)
         json_lines = [line for line in logs.stdout.splitlines() if line.startswith("{")]
         assert json_lines, f"no summary from the ground station:\n{logs.stdout}\n{logs.stderr[-5000:]}"
         summary = json.loads(json_lines[-1])
-        assert waited.stdout.strip() == "0", (
-            f"ground station exited {waited.stdout}: {summary}\n{logs.stderr[-5000:]}")
         ps = sh(*compose, "ps", "--services", "--filter", "status=running", timeout_s=60, env=env)
         running = set(ps.stdout.split())
+        # the host's ground station reaches the swarm through the router published on loopback
+        status = sh(sys.executable, "-m", "groundstation.cli", "status", "--json", "--zenoh", zenoh,
+                    timeout_s=120)
+        assert len(json.loads(status.stdout)["uavs"]) == 11, status.stdout
+        # and the README's form for a host without the stack: a container on the swarm's network
+        sh(*compose, "run", "--rm", "groundstation", "groundstation", "status", "--zenoh",
+           "tcp/router:7447", timeout_s=300, env=env)
+        bus = SwarmBus(zenoh, "default").open()
+        watch = Watch(bus)
+        records = run_by_hand(zenoh, vehicles, watch)
     finally:
+        if bus is not None:
+            bus.close()
         subprocess.run([*compose, "down", "--volumes", "--remove-orphans", "--timeout", "5"],
                        cwd=DOCKER_DIR, env={**os.environ, **env}, capture_output=True,
                        timeout=300)
+    assert waited.stdout.strip() == "0", (
+        f"ground station exited {waited.stdout}: {summary}\n{logs.stderr[-5000:]}")
     # all the swarm's services were still up when the flight ended (none crash-looped away)
     assert {f"vehicle-{i}" for i in range(1, 12)} <= running
     assert {f"agent-{i}" for i in range(1, 12)} <= running and "router" in running
@@ -92,6 +142,7 @@ def test_compose_flies_the_demo(image):
     assert summary["min_intruder_distance_m"] >= summary["collision_distance_m"]
     assert summary["run_dir"].startswith("/runs/")
     assert summary["ok"]
+    check_flight(records, watch)
     left = subprocess.run(["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={project}"],
                           capture_output=True, text=True)
     assert left.stdout.strip() == "", "compose down left containers running"

@@ -30,9 +30,9 @@ def gs(*args: str) -> subprocess.CompletedProcess:
 class LiveSwarm:
     """`groundstation up --vehicles 3` on free ports, until closed (SIGTERM: it stops its children)."""
 
-    def __init__(self, tmp_path) -> None:
+    def __init__(self, tmp_path, speedup: str = SPEEDUP) -> None:
         self.runs = tmp_path / "runs"
-        self.proc = subprocess.Popen([*GS, "up", "--vehicles", "3", "--free-ports", "--speedup", SPEEDUP,
+        self.proc = subprocess.Popen([*GS, "up", "--vehicles", "3", "--free-ports", "--speedup", speedup,
                                       "--runs-dir", str(self.runs)],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self._ready = threading.Event()

@@ -1,0 +1,115 @@
+"""The README's by-hand block, as the tests run it against a live swarm.
+
+The block is read from README.md itself, so the commands a user copies are the ones tested.
+Tests never use the default ports: each command is pointed at the test's swarm (its ``--zenoh``
+endpoint, its vehicles' URLs for ``--count N``) and is otherwise run as written, from the
+repository's root (the examples/ paths are relative to it).
+"""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+BY_HAND = "Flying a swarm by hand"
+COMMAND_TIMEOUT_S = 300.0
+
+
+def by_hand_commands(readme: Path = REPO / "README.md") -> list[list[str]]:
+    """The ground-station commands of the by-hand block, after the line that starts the swarm."""
+    text = readme.read_text()
+    block = text[text.index(BY_HAND):].split("```", 2)[1]
+    commands = []
+    for line in block.splitlines():
+        line = line.split("#", 1)[0].strip().rstrip("&").strip()
+        if line.startswith("groundstation ") and shlex.split(line)[1] != "up":
+            commands.append(shlex.split(line))
+    return commands
+
+
+def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str]) -> list[str]:
+    """``argv`` aimed at the test's swarm instead of the default ports."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--zenoh":
+            out += ["--zenoh", zenoh]
+            i += 2
+        elif argv[i] == "--count":
+            out += ["--vehicles", ",".join(vehicle_urls)]
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    if "--zenoh" not in out:
+        out += ["--zenoh", zenoh]
+    return out
+
+
+class Watch:
+    """Every state on the bus while the commands run: which UAVs avoided, the closest pair."""
+
+    def __init__(self, bus) -> None:
+        self._lock = threading.Lock()
+        self.latest: dict[int, object] = {}
+        self.avoiding: set[int] = set()
+        self.min_separation_m = float("inf")
+        self.closest: tuple = ()  # (pair of UAV ids, their modes, the command running then)
+        self.command = ""
+        bus.on_states(self._on_state)
+
+    def _on_state(self, state, _recv_s) -> None:
+        with self._lock:
+            self.latest[state.id] = state
+            if state.mode == "avoid":
+                self.avoiding.add(state.id)
+            airborne = [s for s in self.latest.values() if s.armed and -s.pos_ned_m[2] > 1.0]
+            if len(airborne) > 1:
+                pos = np.array([s.pos_ned_m for s in airborne])
+                d = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(len(pos)) * 1e9
+                if d.min() < self.min_separation_m:
+                    a, b = np.unravel_index(np.argmin(d), d.shape)
+                    self.min_separation_m = float(d.min())
+                    self.closest = ((airborne[a].id, airborne[b].id),
+                                    (airborne[a].mode, airborne[b].mode), self.command)
+
+    def take_avoiding(self) -> set[int]:
+        with self._lock:
+            seen, self.avoiding = self.avoiding, set()
+            return seen
+
+
+def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch) -> list[dict]:
+    """Runs every by-hand command against the swarm; each must exit 0. One record per command:
+    its argv, wall seconds and the UAVs seen avoiding while it ran."""
+    records = []
+    watch.take_avoiding()
+    for argv in by_hand_commands():
+        cmd = for_swarm(argv, zenoh, vehicle_urls)
+        watch.command = " ".join(argv)
+        t0 = time.monotonic()
+        done = subprocess.run([sys.executable, "-m", "groundstation.cli", *cmd[1:]], cwd=REPO,
+                              capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+        assert done.returncode == 0, (f"README command {' '.join(argv)} exited {done.returncode}:\n"
+                                      f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+        records.append({"argv": argv, "wall_s": round(time.monotonic() - t0, 1),
+                        "avoiding": sorted(watch.take_avoiding())})
+        print(f"{' '.join(argv)}: {records[-1]['wall_s']} s, avoiding {records[-1]['avoiding']}")
+    return records
+
+
+def check_flight(records: list[dict], watch: Watch, collision_distance_m: float = 1.0) -> None:
+    """What the block's commands mean, seen on the bus: the intruder aimed at the swarm is
+    avoided, and no two UAVs came within the collision distance."""
+    toward = [r for r in records if "--toward-swarm" in r["argv"]]
+    assert toward and all(r["avoiding"] for r in toward), f"no UAV avoided the intruder: {records}"
+    print(f"closest approach {watch.min_separation_m:.2f} m: UAVs, modes, command {watch.closest}")
+    assert watch.min_separation_m >= collision_distance_m, (
+        f"two UAVs came within {watch.min_separation_m:.2f} m: {watch.closest}")
