@@ -34,8 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--from and the --file points are metres from the swarm's current centre, not from its origin")
     i.add_argument("--from-distance", type=float, default=60.0, metavar="M",
                    help="--toward-swarm: start this far from the centre (default 60)")
-    i.add_argument("--bearing", type=float, default=0.0, metavar="DEG",
-                   help="--toward-swarm: compass bearing of the start seen from the centre (default 0: from the north)")
+    i.add_argument("--bearing", type=float, default=270.0, metavar="DEG",
+                   help="--toward-swarm: compass bearing of the start seen from the centre "
+                        "(default 270: from the west, across a V that points north)")
     i.add_argument("--speed", type=float, default=4.0, metavar="M/S", help="--toward-swarm: speed (default 4)")
     i.add_argument("--duration", type=float, default=None, metavar="S",
                    help="straight track's length in simulated seconds (default 30; --toward-swarm: "

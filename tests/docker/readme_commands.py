@@ -17,9 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.maths.metrics import formation_error
+
 REPO = Path(__file__).resolve().parents[2]
 BY_HAND = "Flying a swarm by hand"
 COMMAND_TIMEOUT_S = 300.0
+FORMED_ERROR_M = 1.0  # the demo scenario's formed_error_m
+FORM_TIMEOUT_S = 180.0  # the demo forms in 20-25 s; a loaded machine is slower
 
 
 def by_hand_commands(readme: Path = REPO / "README.md") -> list[list[str]]:
@@ -80,18 +84,36 @@ class Watch:
                     self.closest = ((airborne[a].id, airborne[b].id),
                                     (airborne[a].mode, airborne[b].mode), self.command)
 
+    def wait_formed(self, bus, error_m: float = FORMED_ERROR_M, timeout_s: float = FORM_TIMEOUT_S) -> float:
+        """Wait until the airborne UAVs fly the swarm's formation within ``error_m`` (what the
+        README has the user see in `status` before sending an intruder); seconds waited."""
+        offsets = np.array(bus.fetch_settings()["formation"].offsets_ned_m, dtype=float)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            with self._lock:
+                flying = [s for s in self.latest.values() if s.armed and s.id <= len(offsets)]
+                pos = np.array([s.pos_ned_m[: offsets.shape[1]] for s in flying])
+                ids = [s.id - 1 for s in flying]
+            if len(flying) == len(offsets) and formation_error(pos, offsets[ids]) < error_m:
+                return time.monotonic() - t0
+            time.sleep(0.2)  # the poll of a condition the bus callbacks update
+        raise AssertionError(f"the swarm did not form within {timeout_s:g} s")
+
     def take_avoiding(self) -> set[int]:
         with self._lock:
             seen, self.avoiding = self.avoiding, set()
             return seen
 
 
-def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch) -> list[dict]:
-    """Runs every by-hand command against the swarm; each must exit 0. One record per command:
-    its argv, wall seconds and the UAVs seen avoiding while it ran."""
+def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[dict]:
+    """Runs every by-hand command against the swarm; each must exit 0. An intruder goes to a
+    formed swarm, as the README has the user wait for. One record per command: its argv,
+    wall seconds and the UAVs seen avoiding while it ran."""
     records = []
     watch.take_avoiding()
     for argv in by_hand_commands():
+        if argv[1] == "intruder":
+            print(f"formed after {watch.wait_formed(bus):.1f} s of waiting")
         cmd = for_swarm(argv, zenoh, vehicle_urls)
         watch.command = " ".join(argv)
         t0 = time.monotonic()

@@ -122,7 +122,7 @@ def test_compose_flies_the_demo_and_the_readme_by_hand(image):
            "tcp/router:7447", timeout_s=300, env=env)
         bus = SwarmBus(zenoh, "default").open()
         watch = Watch(bus)
-        records = run_by_hand(zenoh, vehicles, watch)
+        records = run_by_hand(zenoh, vehicles, watch, bus)
     finally:
         if bus is not None:
             bus.close()

@@ -21,7 +21,7 @@ def test_the_readme_by_hand_block_flies_a_native_swarm(tmp_path):
         swarm.wait_ready(180)
         bus = SwarmBus(swarm.zenoh, "default").open()
         watch = Watch(bus)
-        records = run_by_hand(swarm.zenoh, swarm.vehicle_urls, watch)
+        records = run_by_hand(swarm.zenoh, swarm.vehicle_urls, watch, bus)
     finally:
         if bus is not None:
             bus.close()
