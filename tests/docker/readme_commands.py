@@ -124,6 +124,7 @@ def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[
         records.append({"argv": argv, "wall_s": round(time.monotonic() - t0, 1),
                         "avoiding": sorted(watch.take_avoiding())})
         print(f"{' '.join(argv)}: {records[-1]['wall_s']} s, avoiding {records[-1]['avoiding']}")
+    print(f"closest approach {watch.min_separation_m:.2f} m: UAVs, modes, command {watch.closest}")
     return records
 
 
@@ -132,6 +133,5 @@ def check_flight(records: list[dict], watch: Watch, collision_distance_m: float 
     avoided, and no two UAVs came within the collision distance."""
     toward = [r for r in records if "--toward-swarm" in r["argv"]]
     assert toward and all(r["avoiding"] for r in toward), f"no UAV avoided the intruder: {records}"
-    print(f"closest approach {watch.min_separation_m:.2f} m: UAVs, modes, command {watch.closest}")
     assert watch.min_separation_m >= collision_distance_m, (
         f"two UAVs came within {watch.min_separation_m:.2f} m: {watch.closest}")
