@@ -22,19 +22,22 @@ from agent.maths.metrics import formation_error
 REPO = Path(__file__).resolve().parents[2]
 BY_HAND = "Flying a swarm by hand"
 COMMAND_TIMEOUT_S = 300.0
+WAIT_FORMED = "until the formation error is under 1 m"  # a by-hand comment: the user waits
 FORMED_ERROR_M = 1.0  # the demo scenario's formed_error_m
 FORM_TIMEOUT_S = 180.0  # the demo forms in 20-25 s; a loaded machine is slower
 
 
-def by_hand_commands(readme: Path = REPO / "README.md") -> list[list[str]]:
-    """The ground-station commands of the by-hand block, after the line that starts the swarm."""
+def by_hand_commands(readme: Path = REPO / "README.md") -> list[tuple[list[str], bool]]:
+    """The ground-station commands of the by-hand block, after the line that starts the swarm;
+    each with whether its comment has the user wait for the formation to form (WAIT_FORMED)."""
     text = readme.read_text()
     block = text[text.index(BY_HAND):].split("```", 2)[1]
     commands = []
     for line in block.splitlines():
-        line = line.split("#", 1)[0].strip().rstrip("&").strip()
+        line, _, comment = line.partition("#")
+        line = line.strip().rstrip("&").strip()
         if line.startswith("groundstation ") and shlex.split(line)[1] != "up":
-            commands.append(shlex.split(line))
+            commands.append((shlex.split(line), WAIT_FORMED in comment))
     return commands
 
 
@@ -106,14 +109,12 @@ class Watch:
 
 
 def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[dict]:
-    """Runs every by-hand command against the swarm; each must exit 0. An intruder goes to a
-    formed swarm, as the README has the user wait for. One record per command: its argv,
-    wall seconds and the UAVs seen avoiding while it ran."""
+    """Runs every by-hand command against the swarm; each must exit 0; where the README has the
+    user wait for the formation, the test waits for it on the bus. One record per command: its
+    argv, wall seconds and the UAVs seen avoiding while it ran."""
     records = []
     watch.take_avoiding()
-    for argv in by_hand_commands():
-        if argv[1] == "intruder":
-            print(f"formed after {watch.wait_formed(bus):.1f} s of waiting")
+    for argv, wait_formed in by_hand_commands():
         cmd = for_swarm(argv, zenoh, vehicle_urls)
         watch.command = " ".join(argv)
         t0 = time.monotonic()
@@ -121,6 +122,8 @@ def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[
                               capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
         assert done.returncode == 0, (f"README command {' '.join(argv)} exited {done.returncode}:\n"
                                       f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+        if wait_formed:
+            print(f"formed after {watch.wait_formed(bus):.1f} s of waiting")
         records.append({"argv": argv, "wall_s": round(time.monotonic() - t0, 1),
                         "avoiding": sorted(watch.take_avoiding())})
         print(f"{' '.join(argv)}: {records[-1]['wall_s']} s, avoiding {records[-1]['avoiding']}")
