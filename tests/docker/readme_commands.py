@@ -1,0 +1,140 @@
+"""The README's by-hand block, as the tests run it against a live swarm.
+
+The block is read from README.md itself, so the commands a user copies are the ones tested.
+Tests never use the default ports: each command is pointed at the test's swarm (its ``--zenoh``
+endpoint, its vehicles' URLs for ``--count N``) and is otherwise run as written, from the
+repository's root (the examples/ paths are relative to it).
+"""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.maths.metrics import formation_error
+
+REPO = Path(__file__).resolve().parents[2]
+BY_HAND = "Flying a swarm by hand"
+COMMAND_TIMEOUT_S = 300.0
+WAIT_FORMED = "until the formation error is under 1 m"  # a by-hand comment: the user waits
+FORMED_ERROR_M = 1.0  # the demo scenario's formed_error_m
+FORM_TIMEOUT_S = 180.0  # the demo forms in 20-25 s; a loaded machine is slower
+
+
+def by_hand_commands(readme: Path = REPO / "README.md") -> list[tuple[list[str], bool]]:
+    """The ground-station commands of the by-hand block, after the line that starts the swarm;
+    each with whether its comment has the user wait for the formation to form (WAIT_FORMED)."""
+    text = readme.read_text()
+    block = text[text.index(BY_HAND):].split("```", 2)[1]
+    commands = []
+    for line in block.splitlines():
+        line, _, comment = line.partition("#")
+        line = line.strip().rstrip("&").strip()
+        if line.startswith("groundstation ") and shlex.split(line)[1] != "up":
+            commands.append((shlex.split(line), WAIT_FORMED in comment))
+    return commands
+
+
+def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str]) -> list[str]:
+    """``argv`` aimed at the test's swarm instead of the default ports."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--zenoh":
+            out += ["--zenoh", zenoh]
+            i += 2
+        elif argv[i] == "--count":
+            out += ["--vehicles", ",".join(vehicle_urls)]
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    if "--zenoh" not in out:
+        out += ["--zenoh", zenoh]
+    return out
+
+
+class Watch:
+    """Every state on the bus while the commands run: which UAVs avoided, the closest pair."""
+
+    def __init__(self, bus) -> None:
+        self._lock = threading.Lock()
+        self.latest: dict[int, object] = {}
+        self.avoiding: set[int] = set()
+        self.min_separation_m = float("inf")
+        self.closest: tuple = ()  # (pair of UAV ids, their modes, the command running then)
+        self.command = ""
+        bus.on_states(self._on_state)
+
+    def _on_state(self, state, _recv_s) -> None:
+        with self._lock:
+            self.latest[state.id] = state
+            if state.mode == "avoid":
+                self.avoiding.add(state.id)
+            airborne = [s for s in self.latest.values() if s.armed and -s.pos_ned_m[2] > 1.0]
+            if len(airborne) > 1:
+                pos = np.array([s.pos_ned_m for s in airborne])
+                d = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(len(pos)) * 1e9
+                if d.min() < self.min_separation_m:
+                    a, b = np.unravel_index(np.argmin(d), d.shape)
+                    self.min_separation_m = float(d.min())
+                    self.closest = ((airborne[a].id, airborne[b].id),
+                                    (airborne[a].mode, airborne[b].mode), self.command)
+
+    def wait_formed(self, bus, error_m: float = FORMED_ERROR_M, timeout_s: float = FORM_TIMEOUT_S) -> float:
+        """Wait until the airborne UAVs fly the swarm's formation within ``error_m`` (what the
+        README has the user see in `status` before sending an intruder); seconds waited."""
+        offsets = np.array(bus.fetch_settings()["formation"].offsets_ned_m, dtype=float)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            with self._lock:
+                flying = [s for s in self.latest.values() if s.armed and s.id <= len(offsets)]
+                pos = np.array([s.pos_ned_m[: offsets.shape[1]] for s in flying])
+                ids = [s.id - 1 for s in flying]
+            if len(flying) == len(offsets) and formation_error(pos, offsets[ids]) < error_m:
+                return time.monotonic() - t0
+            time.sleep(0.2)  # the poll of a condition the bus callbacks update
+        raise AssertionError(f"the swarm did not form within {timeout_s:g} s")
+
+    def take_avoiding(self) -> set[int]:
+        with self._lock:
+            seen, self.avoiding = self.avoiding, set()
+            return seen
+
+
+def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[dict]:
+    """Runs every by-hand command against the swarm; each must exit 0; where the README has the
+    user wait for the formation, the test waits for it on the bus. One record per command: its
+    argv, wall seconds and the UAVs seen avoiding while it ran."""
+    records = []
+    watch.take_avoiding()
+    for argv, wait_formed in by_hand_commands():
+        cmd = for_swarm(argv, zenoh, vehicle_urls)
+        watch.command = " ".join(argv)
+        t0 = time.monotonic()
+        done = subprocess.run([sys.executable, "-m", "groundstation.cli", *cmd[1:]], cwd=REPO,
+                              capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+        assert done.returncode == 0, (f"README command {' '.join(argv)} exited {done.returncode}:\n"
+                                      f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+        if wait_formed:
+            print(f"formed after {watch.wait_formed(bus):.1f} s of waiting")
+        records.append({"argv": argv, "wall_s": round(time.monotonic() - t0, 1),
+                        "avoiding": sorted(watch.take_avoiding())})
+        print(f"{' '.join(argv)}: {records[-1]['wall_s']} s, avoiding {records[-1]['avoiding']}")
+    print(f"closest approach {watch.min_separation_m:.2f} m: UAVs, modes, command {watch.closest}")
+    return records
+
+
+def check_flight(records: list[dict], watch: Watch, collision_distance_m: float = 1.0) -> None:
+    """What the block's commands mean, seen on the bus: the intruder aimed at the swarm is
+    avoided, and no two UAVs came within the collision distance."""
+    toward = [r for r in records if "--toward-swarm" in r["argv"]]
+    assert toward and all(r["avoiding"] for r in toward), f"no UAV avoided the intruder: {records}"
+    assert watch.min_separation_m >= collision_distance_m, (
+        f"two UAVs came within {watch.min_separation_m:.2f} m: {watch.closest}")
