@@ -61,31 +61,23 @@ def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str]) -> list[str]
 
 
 class Watch:
-    """Every state on the bus while the commands run: which UAVs avoided, the closest pair."""
+    """Every state on the bus while the commands run: which UAVs avoided, and the newest state
+    of each (for the formation waits). Separations are not taken from here but from the
+    vehicles themselves (tests.faults.vehicle_watch)."""
 
     def __init__(self, bus) -> None:
         self._lock = threading.Lock()
         self.latest: dict[int, object] = {}
         self.avoiding: set[int] = set()
-        self.min_separation_m = float("inf")
-        self.closest: tuple = ()  # (pair of UAV ids, their modes, the command running then)
-        self.command = ""
         bus.on_states(self._on_state)
 
     def _on_state(self, state, _recv_s) -> None:
+        if state.pos_ned_m is None:  # no swarm frame yet: nothing to place
+            return
         with self._lock:
             self.latest[state.id] = state
             if state.mode == "avoid":
                 self.avoiding.add(state.id)
-            airborne = [s for s in self.latest.values() if s.armed and -s.pos_ned_m[2] > 1.0]
-            if len(airborne) > 1:
-                pos = np.array([s.pos_ned_m for s in airborne])
-                d = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(len(pos)) * 1e9
-                if d.min() < self.min_separation_m:
-                    a, b = np.unravel_index(np.argmin(d), d.shape)
-                    self.min_separation_m = float(d.min())
-                    self.closest = ((airborne[a].id, airborne[b].id),
-                                    (airborne[a].mode, airborne[b].mode), self.command)
 
     def wait_formed(self, bus, error_m: float = FORMED_ERROR_M, timeout_s: float = FORM_TIMEOUT_S) -> float:
         """Wait until the airborne UAVs fly the swarm's formation within ``error_m`` (what the
@@ -111,13 +103,12 @@ class Watch:
 def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[dict]:
     """Runs every by-hand command against the swarm; each must exit 0; where the README has the
     user wait for the formation, the test waits for it on the bus. One record per command: its
-    argv, wall seconds and the UAVs seen avoiding while it ran."""
+    argv, its wall-clock start and end (time.time()) and the UAVs seen avoiding while it ran."""
     records = []
     watch.take_avoiding()
     for argv, wait_formed in by_hand_commands():
         cmd = for_swarm(argv, zenoh, vehicle_urls)
-        watch.command = " ".join(argv)
-        t0 = time.monotonic()
+        t0, started_s = time.monotonic(), time.time()
         done = subprocess.run([sys.executable, "-m", "groundstation.cli", *cmd[1:]], cwd=REPO,
                               capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
         assert done.returncode == 0, (f"README command {' '.join(argv)} exited {done.returncode}:\n"
@@ -125,16 +116,30 @@ def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[
         if wait_formed:
             print(f"formed after {watch.wait_formed(bus):.1f} s of waiting")
         records.append({"argv": argv, "wall_s": round(time.monotonic() - t0, 1),
+                        "start_s": started_s, "end_s": time.time(),
                         "avoiding": sorted(watch.take_avoiding())})
         print(f"{' '.join(argv)}: {records[-1]['wall_s']} s, avoiding {records[-1]['avoiding']}")
-    print(f"closest approach {watch.min_separation_m:.2f} m: UAVs, modes, command {watch.closest}")
     return records
 
 
-def check_flight(records: list[dict], watch: Watch, collision_distance_m: float = 1.0) -> None:
-    """What the block's commands mean, seen on the bus: the intruder aimed at the swarm is
-    avoided, and no two UAVs came within the collision distance."""
+def closest_approach(records: list[dict], vehicles) -> tuple[float, str]:
+    """The vehicles' own closest approach (metres, by their GLOBAL_POSITION_INT) over the
+    block's commands, and a line saying which UAVs and during which command."""
+    d, a, b, t, samples = vehicles.min_separation_since(records[0]["start_s"])
+    during = next((" ".join(r["argv"]) for r in records if r["start_s"] <= t <= r["end_s"]), "?")
+    return d, f"closest approach {d:.2f} m by the vehicles, UAVs {a} and {b}, during `{during}` ({samples} samples)"
+
+
+def check_avoided(records: list[dict]) -> None:
+    """The intruder aimed at the swarm is avoided: some UAV avoided while it flew."""
     toward = [r for r in records if "--toward-swarm" in r["argv"]]
     assert toward and all(r["avoiding"] for r in toward), f"no UAV avoided the intruder: {records}"
-    assert watch.min_separation_m >= collision_distance_m, (
-        f"two UAVs came within {watch.min_separation_m:.2f} m: {watch.closest}")
+
+
+def check_flight(records: list[dict], vehicles, collision_distance_m: float = 1.0) -> None:
+    """What the block's commands mean: the intruder aimed at the swarm is avoided, and no two
+    vehicles came within the collision distance (by their own positions)."""
+    check_avoided(records)
+    d, line = closest_approach(records, vehicles)
+    print(line)
+    assert d >= collision_distance_m, line
