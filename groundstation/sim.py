@@ -11,6 +11,11 @@ Scenarios (Section IV):
 - ``switching`` (IV-B): the same over an Assumption-1 schedule (T = 4 slots, kappa = 2).
 - ``intruder`` (IV-C): the swarm flies north in formation; an obstacle crosses its path from
   east to west; UAVs within c switch to avoidance, then re-form.
+
+With ``SimConfig.shield`` set, every step's command passes through the safety shield
+(agent.maths.shield) after Algorithm 1, as on every agent; ``shield=None`` flies (17) alone,
+the paper's behaviour. The shield predicts one period ahead under model (1) (x(t+1) is
+already decided) and none under "commanded" (x(t+1) depends on the command).
 """
 
 from __future__ import annotations
@@ -28,10 +33,12 @@ from agent.maths import metrics
 from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
+from agent.maths.shield import ShieldParams, shield
 from agent.maths.links import LinkProfile, masked_adjacency
 from agent.maths.stability import MODELS, laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
 from agent.maths.topology import validate_adjacency
+from agent.settings import DEFAULT_LIMITS
 from groundstation.errors import GroundStationError
 
 SCENARIOS = ("fixed", "switching", "intruder")
@@ -95,6 +102,7 @@ class SimConfig:
     # "paper": x(t+1) = x(t) + sigma v(t), model (1); "commanded": x(t+1) = x(t) + sigma v(t+1),
     # what a vehicle flying each velocity setpoint for a period does (agent.maths.stability)
     model: str = "paper"
+    shield: ShieldParams | None = None  # None: Algorithm 1's command flies as it is
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -131,6 +139,9 @@ class SimResult:
     links_up_fraction: np.ndarray  # (T,) share of W's links up at each slot
     collision_pairs: int  # distinct UAV-UAV pairs that ever came within collision_distance_m
     intruder_collisions: int  # distinct UAV-intruder pairs that ever touched
+    shield_active: np.ndarray  # (T+1, N) bool: the shield changed that UAV's command (last: none)
+    shield_infeasible: np.ndarray  # (T+1, N) bool: ... and could not meet its constraints: braked
+    safety_pairs: int  # distinct UAV-UAV pairs that ever came within the shield's safety distance
 
     def converged_step(self) -> int | None:
         """First step after which the formation error stays below the tolerance."""
@@ -167,6 +178,11 @@ class SimResult:
             "intruder_collisions": int(self.intruder_collisions),
             "max_aggregation": float(np.max(self.aggregation)),
             "avoiding_steps": int(np.count_nonzero(self.avoid.any(axis=1))),
+            "shield": "on" if cfg.shield is not None else "off",
+            "safety_distance_m": float(cfg.shield.safety_distance_m) if cfg.shield is not None else None,
+            "pairs_below_safety_distance": int(self.safety_pairs) if cfg.shield is not None else None,
+            "shield_interventions": int(np.count_nonzero(self.shield_active)),
+            "shield_infeasible_steps": int(np.count_nonzero(self.shield_infeasible.any(axis=1))),
             "mean_links_up": float(np.mean(self.links_up_fraction)) if len(self.links_up_fraction) else 1.0,
         }
 
@@ -205,6 +221,13 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
     idist = np.full(steps + 1, np.inf)
     links_up = np.empty(steps)
     close_codes: list[np.ndarray] = []  # i * n + j of each pair closer than the collision distance
+    safety_codes: list[np.ndarray] = []  # ... closer than the shield's safety distance
+    shield_active = np.zeros((steps + 1, n), dtype=bool)
+    shield_infeasible = np.zeros((steps + 1, n), dtype=bool)
+    shield_params = config.shield
+    if shield_params is not None and shield_params.latency_s is None:
+        shield_params = replace(shield_params, latency_s=config.sigma if config.model == "paper" else 0.0)
+    shield_limits = config.limits if config.limits is not None else DEFAULT_LIMITS
     hit_intruder = np.zeros((n, m), dtype=bool)
     avoid = np.zeros(n, dtype=bool)
 
@@ -217,6 +240,9 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         sep[t] = metrics.min_separation(x)
         pairs = metrics.close_pairs(x, config.collision_distance_m)
         close_codes.append(pairs[:, 0] * n + pairs[:, 1])
+        if shield_params is not None:
+            pairs = metrics.close_pairs(x, shield_params.safety_distance_m)
+            safety_codes.append(pairs[:, 0] * n + pairs[:, 1])
         if m:
             surface = np.linalg.norm(x[:, None, :] - obstacles.pos_m[None], axis=2) - obstacles.radius_m
             idist[t] = surface.min()
@@ -234,8 +260,13 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
                             config.limits, config.sigma, rng)
         avoid = step.avoid
         avoid_log[t] = avoid
-        x = x + config.sigma * (v if config.model == "paper" else step.v_cmd)
-        v = step.v_cmd
+        v_cmd = step.v_cmd
+        if shield_params is not None:
+            safe = shield(x, v, v_cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m,
+                          shield_params, shield_limits, config.sigma)
+            v_cmd, shield_active[t], shield_infeasible[t] = safe.v_cmd, safe.intervened, safe.infeasible
+        x = x + config.sigma * (v if config.model == "paper" else v_cmd)
+        v = v_cmd
     record(steps, _intruder_state(config.intruders, steps * config.sigma, dim))
 
     return SimResult(
@@ -245,6 +276,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         min_intruder_distance=idist, links_up_fraction=links_up,
         collision_pairs=len(np.unique(np.concatenate(close_codes))),
         intruder_collisions=int(np.count_nonzero(hit_intruder)),
+        shield_active=shield_active, shield_infeasible=shield_infeasible,
+        safety_pairs=len(np.unique(np.concatenate(safety_codes))) if safety_codes else 0,
     )
 
 
@@ -282,7 +315,8 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
                  steps: int, seed: int, links: LinkProfile | None = None,
                  avoidance: AvoidanceParams | None = None, limits: VehicleLimits | None = None,
                  intruder: IntruderScenario = IntruderScenario(),
-                 tolerance_m: float = DEFAULT_TOLERANCE_M, model: str = "paper") -> SimConfig:
+                 tolerance_m: float = DEFAULT_TOLERANCE_M, model: str = "paper",
+                 shield: ShieldParams | None = None) -> SimConfig:
     """A SimConfig for one of the paper's scenarios (see the module docstring)."""
     offsets = np.asarray(offsets, dtype=float)
     n, dim = offsets.shape
@@ -294,7 +328,8 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
             links = replace(links, schedule="assumption1", interval_slots=4, kappa_slots=2)
         return SimConfig(offsets=offsets, w=w, x0=x0, v0=v0, sigma=sigma, gains=gains,
                          steps=steps, seed=seed, links=links, avoidance=avoidance,
-                         limits=limits, tolerance_m=tolerance_m, scenario=scenario, model=model)
+                         limits=limits, tolerance_m=tolerance_m, scenario=scenario, model=model,
+                         shield=shield)
     if scenario == "intruder":
         heading = np.zeros(dim)
         heading[0] = 1.0
@@ -314,7 +349,7 @@ def build_config(scenario: str, offsets: np.ndarray, w: np.ndarray, sigma: float
                          limits=limits, intruders=(body,), tolerance_m=tolerance_m,
                          body_radius_m=avoidance.body_radius_m,
                          collision_distance_m=2 * avoidance.body_radius_m, scenario=scenario,
-                         model=model)
+                         model=model, shield=shield)
     raise SimError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
 
 

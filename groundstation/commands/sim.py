@@ -62,6 +62,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="external safe distance c in m (default 12)")
     parser.add_argument("--c0", type=float, default=None, dest="c0_m",
                         help="internal safe distance c0 in m (default 2.5)")
+    parser.add_argument("--shield", choices=("on", "off"), default="on",
+                        help="the safety shield after Algorithm 1 (agent.maths.shield); off flies the "
+                             "paper's controllers alone, as in its figures (default on)")
+    parser.add_argument("--safety-distance", type=float, default=None, dest="safety_distance_m",
+                        help="UAV-UAV centre distance the shield keeps, in m (default: the collision "
+                             "distance, twice the UAV body radius: 1)")
     parser.add_argument("--out", default=None, help="directory for run.npz, metrics.csv, summary.json and PNG figures")
 
 
@@ -123,6 +129,7 @@ def run(args) -> int:
     from agent.maths.algorithm1 import Gains
     from agent.maths.avoidance import AvoidanceParams
     from agent.maths.links import LinkProfile, link_mask
+    from agent.maths.shield import ShieldParams
     from groundstation.sim import SCENARIO_DEFAULTS, IntruderScenario, build_config, run_lockstep, write_run
 
     defaults = SCENARIO_DEFAULTS[args.scenario]
@@ -148,8 +155,13 @@ def run(args) -> int:
             base = AvoidanceParams()
             avoidance = replace(base, c_m=base.c_m if args.c_m is None else args.c_m,
                                 c0_m=base.c0_m if args.c0_m is None else args.c0_m)
+        shield = None
+        if args.shield == "on":
+            safety = args.safety_distance_m
+            shield = ShieldParams(safety_distance_m=2 * AvoidanceParams().body_radius_m if safety is None else safety)
         config = build_config(args.scenario, offsets, w, sigma, Gains(k1, k2), steps, args.seed,
                               links=links, avoidance=avoidance, tolerance_m=args.tolerance, model=args.model,
+                              shield=shield,
                               intruder=IntruderScenario(intruder_speed_mps=args.intruder_speed,
                                                         intruder_radius_m=args.intruder_radius))
         result = run_lockstep(config)

@@ -1,0 +1,319 @@
+"""A distributed safety shield after Algorithm 1: safety barrier certificates for double
+integrators with bounded acceleration (Wang, Ames and Egerstedt, "Safety barrier certificates
+for collisions-free multirobot systems", IEEE T-RO 2017), in their decentralised form.
+
+The barrier (T-RO eq. 13, homogeneous case) for UAVs i, j with dp = p_i - p_j, dv = v_i - v_j,
+d = ||dp||, safety distance Ds and the total braking acceleration A the pair has:
+
+    h_ij = sqrt(2 A (d - Ds)) + dp.dv / d        (A = 2 a_max for two UAVs: sqrt(4 a_max (d - Ds)))
+
+h >= 0 says the closing speed -dp.dv/d can still be braked to zero before d reaches Ds. The
+paper keeps h >= 0 with the continuous-time condition dh/dt >= -gamma h^3, i.e. the linear
+constraint on the accelerations du = u_i - u_j
+
+    -dp.du <= gamma h^3 d - (dv.dp)^2 / d^2 + ||dv||^2 + A dv.dp / sqrt(2 A (d - Ds)),
+
+and splits it in halves: -dp.u_i <= b/2 for i, dp.u_j <= b/2 for j. An intruder brakes for
+no one: A = a_max and the UAV takes the whole right-hand side.
+
+Latency and lag (why the sampled-data form here, not the continuous one): a command chosen at
+step t is flown from t + 1 on (model (1): x(t+1) = x(t) + sigma v(t), so x(t+1) is already
+decided), and a vehicle's velocity loop follows a setpoint with a lag. With sigma = 0.5 s
+the continuous condition checked at the samples does not bound what happens between them.
+So the barrier is evaluated at the predicted state one period ahead, p^ = p + latency v (the
+exact next position for model (1); latency 0 for the "commanded" model, whose next position
+depends on the command), and its square root is replaced by the largest closing speed that
+can still be braked when the vehicles react only after T = sigma + lag:
+
+    s_max(D) = A (sqrt(T^2 + 2 D / A) - T),  D = d^ - Ds   (so T s + s^2 / (2 A) = D),
+    s_max(D) = D / T for D < 0                             (open the gap back within T)
+
+(s_max -> sqrt(2 A D) as T -> 0: the paper's barrier). With the decision the next velocity
+command w (v(t+1)), the constraint is h(t+1) >= 0, i.e. linear in w:
+
+    e.(w_i - w_j) >= -s_max(D),  e = dp^ / d^.
+
+Braking distances over periods sum below T s + s^2/(2A) (a right Riemann sum of the
+deceleration ramp), so from any state with h >= 0 full braking along e keeps d^ >= Ds and
+keeps the next h >= 0: the constraint set is recursively feasible for a pair. Decentralised
+split, as in the paper: with h' = s_max + e.(v_i - v_j) (the barrier if both held their
+velocity), UAV i takes e.(w_i - v_i) >= -h'/2 and j the mirror; against an intruder (assumed
+to keep its velocity) the UAV takes e.(w_i - v_i) >= -h'.
+
+Each UAV then solves its own QP: min ||w - w0||^2 over its own constraints (w0 the command
+of Algorithm 1). Rows whose w0 satisfies every constraint pass through bitwise. The
+acceleration bound ||w - v|| <= a_max sigma is not a QP constraint: a solution that needs more
+counts as infeasible, as does one the speed limits (clamp_velocity) would bend off a
+constraint; an infeasible UAV brakes as hard as the limits allow, a_max along the escape
+direction of its violated constraints (the pair's outward normal e: braking the closing
+speed), and is flagged.
+
+Solver (measured, 2-D, a UAV with 1-6 constraints, 50 UAVs a call, this 2-core machine):
+an exact vectorised active set here - working set = the constraints w0 violates; every
+subset of at most dim of them is projected on in closed form (a dim x dim solve), the nearest
+candidate that is feasible for the working set with non-negative multipliers is the working
+set's optimum; constraints it violates join and the step repeats (a relaxation's optimum
+that is feasible is the optimum). Figures in bench/README.md ("shield solver"): see
+:func:`solve_halfspace_qp`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from agent.maths.errors import ParameterError
+from agent.maths.limits import VehicleLimits, clamp_velocity
+from agent.maths.vectors import unit
+
+FEASIBLE_TOL = 1e-9  # m/s: a constraint this close counts as holding (rounding of the solves)
+MARGIN_M = 1e-6  # kept beyond the safety distance, so that rounding never ends a pair just inside
+
+
+@dataclass(frozen=True)
+class ShieldParams:
+    """safety_distance_m: UAV-UAV centre distance kept (intruders: their radius plus half of
+    it); lag_s: the vehicle's velocity-loop lag; latency_s: how far ahead the positions are
+    predicted (None: one control period); sense_radius_m: how far a UAV senses others and
+    intruders (None: far enough to brake from twice the speed limit)."""
+
+    safety_distance_m: float = 1.0
+    lag_s: float = 0.0
+    latency_s: float | None = None
+    sense_radius_m: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("safety_distance_m", "lag_s", "latency_s", "sense_radius_m"):
+            value = getattr(self, name)
+            if value is None and name in ("latency_s", "sense_radius_m"):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ParameterError(f"shield {name} must be a finite number, got {value!r}")
+            if value < 0 or (value == 0 and name in ("safety_distance_m", "sense_radius_m")):
+                raise ParameterError(f"shield {name} must be {'positive' if name != 'lag_s' and name != 'latency_s' else '>= 0'}, got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class ShieldResult:
+    v_cmd: np.ndarray  # (N, dim) the filtered velocity command
+    intervened: np.ndarray  # (N,) bool: the command was changed
+    infeasible: np.ndarray  # (N,) bool: the constraints could not all hold; the UAV brakes
+
+
+def max_closing_speed(gap_m, accel_mps2, react_s: float) -> np.ndarray:
+    """s_max: the closing speed that braking at ``accel_mps2`` after ``react_s`` stops within
+    ``gap_m`` (negative gap: the opening speed that restores it within react_s)."""
+    gap = np.asarray(gap_m, dtype=float)
+    a = np.asarray(accel_mps2, dtype=float)
+    if react_s <= 0:
+        return np.where(gap >= 0, np.sqrt(2 * a * np.maximum(gap, 0.0)), -np.inf)
+    inside = a * (np.sqrt(react_s ** 2 + 2 * np.maximum(gap, 0.0) / a) - react_s)
+    return np.where(gap >= 0, inside, gap / react_s)
+
+
+def _sense_radius(params: ShieldParams, limits: VehicleLimits, sigma: float, latency: float) -> float:
+    if params.sense_radius_m is not None:
+        return params.sense_radius_m
+    closing = 2 * limits.max_speed_mps
+    react = sigma + params.lag_s
+    return (params.safety_distance_m + closing * (latency + react)
+            + closing ** 2 / (2 * limits.max_accel_mps2))
+
+
+@dataclass(frozen=True, eq=False)
+class Constraints:
+    """Half-spaces normal.w >= bound, one per row, owned by UAV ``owner``."""
+
+    owner: np.ndarray  # (K,) int
+    normal: np.ndarray  # (K, dim) unit
+    bound: np.ndarray  # (K,) m/s
+
+
+def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
+                        limits: VehicleLimits, sigma: float) -> Constraints:
+    """Every UAV's constraints: one per UAV pair within the sensing radius (each UAV half) and
+    one per sensed intruder (the UAV all)."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    n, dim = x.shape
+    latency = sigma if params.latency_s is None else params.latency_s
+    react = sigma + params.lag_s
+    a = limits.max_accel_mps2
+    radius = _sense_radius(params, limits, sigma, latency)
+    ds = params.safety_distance_m + MARGIN_M
+
+    pairs = cKDTree(x).query_pairs(radius, output_type="ndarray").reshape(-1, 2) if n > 1 \
+        else np.zeros((0, 2), int)
+    i, j = pairs[:, 0], pairs[:, 1]
+    dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
+    e = unit(dp)
+    h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, 2 * a, react) + np.sum(e * (v[i] - v[j]), axis=1)
+    # i: e.w_i >= e.v_i - h/2; j (normal -e): -e.w_j >= -e.v_j - h/2
+    owner = [i, j]
+    normal = [e, -e]
+    bound = [np.sum(e * v[i], axis=1) - h / 2, -np.sum(e * v[j], axis=1) - h / 2]
+
+    o_pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
+    if len(o_pos):
+        o_vel = np.asarray(obstacle_vel, dtype=float).reshape(o_pos.shape)
+        o_rad = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(o_pos),))
+        centre = np.linalg.norm(x[:, None, :] - o_pos[None], axis=2)
+        ui, oi = np.nonzero(centre - o_rad[None] < radius)
+        dp = (x[ui] + latency * v[ui]) - (o_pos[oi] + latency * o_vel[oi])
+        e = unit(dp)
+        gap = np.linalg.norm(dp, axis=1) - (o_rad[oi] + ds / 2)
+        h = max_closing_speed(gap, a, react) + np.sum(e * (v[ui] - o_vel[oi]), axis=1)
+        owner.append(ui)
+        normal.append(e)
+        bound.append(np.sum(e * v[ui], axis=1) - h)
+    return Constraints(np.concatenate(owner).astype(int), np.concatenate(normal).reshape(-1, dim),
+                       np.concatenate(bound))
+
+
+def _combos(k: int, dim: int) -> list[np.ndarray]:
+    out = []
+    for m in range(0, min(k, dim) + 1):
+        combos = list(itertools.combinations(range(k), m))
+        out.append(np.array(combos, dtype=int).reshape(len(combos), m))
+    return out
+
+
+def _solve_working_set(w0, centre, cap, normal, bound, member):
+    """Exact min ||w - w0||^2 s.t. normal[r, k].w >= bound[r, k] for the k with member[r, k]
+    (R rows, padded to K) and ||w - centre[r]|| <= cap. Returns (w (R, dim), found (R,) bool).
+
+    The optimum is the nearest point of some face: an affine set {w: N_S w = b_S} (|S| <= dim)
+    or its intersection with the sphere. Each face's nearest point has a closed form (the
+    projection of w0 onto the affine set; on the sphere, the circle about the projection of
+    the centre through it), so the nearest feasible candidate of all faces is the optimum.
+    """
+    r, k, dim = normal.shape
+    best = np.full(r, np.inf)
+    w_best = np.array(w0, dtype=float)
+    for combo in _combos(k, dim):
+        m = combo.shape[1]
+        nc = normal[:, combo]  # (R, S, m, dim)
+        usable = member[:, combo].all(axis=2)  # (R, S)
+        gram = nc @ np.swapaxes(nc, 2, 3)  # (R, S, m, m)
+        usable &= np.abs(np.linalg.det(gram)) > 1e-10 if m else True
+        gram = np.where(usable[..., None, None], gram, np.eye(m))
+        bc = bound[:, combo]
+
+        def project(y):  # y (R, dim) onto each combo's affine set -> (R, S, dim)
+            lam = np.linalg.solve(gram, (bc - np.einsum("rsmd,rd->rsm", nc, y))[..., None])[..., 0]
+            return y[:, None, :] + np.einsum("rsm,rsmd->rsd", lam, nc)
+
+        flat = project(w0)
+        q = project(centre)
+        rho2 = cap ** 2 - np.sum((q - centre[:, None, :]) ** 2, axis=2)
+        on_sphere = q + np.sqrt(np.maximum(rho2, 0.0))[..., None] * unit(flat - q)
+        for w, ok in ((flat, usable), (on_sphere, usable & (rho2 >= 0))):
+            slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
+            inside = np.linalg.norm(w - centre[:, None, :], axis=2) <= cap * (1 + 1e-12)
+            ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
+            dist = np.where(ok, np.sum((w - w0[:, None, :]) ** 2, axis=2), np.inf)
+            s = np.argmin(dist, axis=1)
+            d = dist[np.arange(r), s]
+            better = d < best
+            best = np.where(better, d, best)
+            w_best[better] = w[better, s[better]]
+    return w_best, np.isfinite(best)
+
+
+def _padded(rows: np.ndarray, owner: np.ndarray, values: list[np.ndarray]):
+    """Group constraint rows by owner into (R, K) arrays (R = len(rows), rows[r] the owner)."""
+    where = np.full(owner.max(initial=-1) + 1 if len(owner) else 0, -1)
+    where[rows] = np.arange(len(rows))
+    keep = np.flatnonzero(np.isin(owner, rows))
+    slot_of = where[owner[keep]]
+    order = np.argsort(slot_of, kind="stable")
+    keep, slot_of = keep[order], slot_of[order]
+    starts = np.searchsorted(slot_of, np.arange(len(rows)))
+    rank = np.arange(len(keep)) - starts[slot_of]
+    k = int(rank.max()) + 1 if len(rank) else 1
+    mask = np.zeros((len(rows), k), dtype=bool)
+    mask[slot_of, rank] = True
+    out = []
+    for val in values:
+        arr = np.zeros((len(rows), k) + val.shape[1:])
+        arr[slot_of, rank] = val[keep]
+        out.append(arr)
+    return mask, out, (slot_of, rank, keep)
+
+
+def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
+    """Per owner row of w0 (N, dim): the nearest w within ``cap`` of ``centre`` (N, dim) with
+    every own constraint holding, by the exact active set of the module docstring. Returns
+    (w, solved (N,) bool, changed (N,) bool); rows w0 already satisfies come back bitwise."""
+    w0 = np.asarray(w0, dtype=float)
+    centre = np.asarray(centre, dtype=float)
+    n = len(w0)
+    slack0 = np.sum(cons.normal * w0[cons.owner], axis=1) - cons.bound
+    violated = slack0 < 0
+    changed = np.zeros(n, dtype=bool)
+    changed[cons.owner[violated]] = True
+    out = w0.copy()
+    solved = np.ones(n, dtype=bool)
+    rows = np.flatnonzero(changed)
+    if not len(rows):
+        return out, solved, changed
+    mask, (normal, bound), (slot_of, rank, keep) = _padded(rows, cons.owner, [cons.normal, cons.bound])
+    member = np.zeros_like(mask)
+    member[slot_of, rank] = violated[keep]
+    active = np.arange(len(rows))
+    w = w0[rows].copy()
+    found = np.ones(len(rows), dtype=bool)
+    while len(active):
+        # the working set only, compacted to its own width (the subsets grow as K^dim)
+        order = np.argsort(~member[active], axis=1, kind="stable")
+        width = max(int(member[active].sum(axis=1).max()), 1)
+        pick = order[:, :width]
+        take = np.take_along_axis
+        w_a, ok = _solve_working_set(w0[rows[active]], centre[rows[active]], cap,
+                                     take(normal[active], pick[..., None], axis=1),
+                                     take(bound[active], pick, axis=1),
+                                     take(member[active], pick, axis=1))
+        w[active], found[active] = w_a, ok
+        slack = np.einsum("rkd,rd->rk", normal[active], w_a) - bound[active]
+        new = mask[active] & ~member[active] & (slack < -FEASIBLE_TOL) & ok[:, None]
+        member[active] |= new
+        active = active[new.any(axis=1)]
+    out[rows] = w
+    solved[rows] = found
+    return out, solved, changed
+
+
+def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
+           limits: VehicleLimits, sigma: float) -> ShieldResult:
+    """The command v_cmd (N, dim) of Algorithm 1 made safe (module docstring). Row i depends
+    only on UAV i and what it senses, so an agent's local call gives its row of the full one."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    v_cmd = np.asarray(v_cmd, dtype=float)
+    cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma)
+    step_cap = limits.max_accel_mps2 * sigma
+    w, solved, changed = solve_halfspace_qp(v_cmd, cons, v, step_cap)
+    if not changed.any():
+        return ShieldResult(v_cmd, changed, np.zeros(len(x), dtype=bool))
+    rows = np.flatnonzero(changed)
+    w[rows] = clamp_velocity(v[rows], w[rows], sigma, limits, x[rows])
+    slack = np.sum(cons.normal * w[cons.owner], axis=1) - cons.bound
+    broken = np.zeros(len(x), dtype=bool)
+    broken[cons.owner[slack < -FEASIBLE_TOL]] = True
+    infeasible = changed & (~solved | broken)
+    if infeasible.any():
+        # brake: the full step along the violated constraints' normals, weighted by how much
+        # holding the current velocity would violate each
+        hold = np.sum(cons.normal * v[cons.owner], axis=1) - cons.bound
+        weight = np.where(hold < 0, -hold, 0.0) + np.where(slack < 0, -slack, 0.0) * 1e-6
+        push = np.zeros_like(v)
+        np.add.at(push, cons.owner, cons.normal * weight[:, None])
+        rows = np.flatnonzero(infeasible)
+        brake = v[rows] + step_cap * unit(push[rows])
+        w[rows] = clamp_velocity(v[rows], brake, sigma, limits, x[rows])
+    out = np.where(changed[:, None], w, v_cmd)
+    return ShieldResult(out, changed, infeasible)
