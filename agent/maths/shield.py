@@ -36,17 +36,27 @@ command w (v(t+1)), the constraint is h(t+1) >= 0, i.e. linear in w:
 Braking distances over periods sum below T s + s^2/(2A) (a right Riemann sum of the
 deceleration ramp), so from any state with h >= 0 full braking along e keeps d^ >= Ds and
 keeps the next h >= 0: the constraint set is recursively feasible for a pair. Decentralised
-split, as in the paper: with h' = s_max + e.(v_i - v_j) (the barrier if both held their
-velocity), UAV i takes e.(w_i - v_i) >= -h'/2 and j the mirror; against an intruder (assumed
-to keep its velocity) the UAV takes e.(w_i - v_i) >= -h'.
+split: with h' = s_max + e.(v_i - v_j) (the barrier if both held their velocity), UAV i takes
+e.(w_i - v_i) >= -take and j the mirror, take = h'/2 (see Responsibility); against an intruder
+(assumed to keep its velocity) the UAV takes e.(w_i - v_i) >= -h'.
 
-Each UAV then solves its own QP: min ||w - w0||^2 over its own constraints (w0 the command
-of Algorithm 1). Rows whose w0 satisfies every constraint pass through bitwise. The
-acceleration bound ||w - v|| <= a_max sigma is not a QP constraint: a solution that needs more
-counts as infeasible, as does one the speed limits (clamp_velocity) would bend off a
-constraint; an infeasible UAV brakes as hard as the limits allow, a_max along the escape
-direction of its violated constraints (the pair's outward normal e: braking the closing
-speed), and is flagged.
+Responsibility. The barrier assumes that only one UAV of a pair brakes (A = a_max, not the
+paper's 2 a_max), and the constraint is split so that halves hold the pair as long as both
+can do their half: with h' >= 0 (the pair may close faster by h') each UAV takes half of that
+slack, as in the paper; with h' < 0 (the pair must open by -h', which happens only when one of
+them could not do its half, e.g. squeezed between two others) each UAV makes all of it good,
+as it would against an intruder. So a pair stays apart as long as one of the two meets its
+constraint and the other closes on it no faster than it did: the paper's pure halves with
+2 a_max let a UAV squeezed between two others (measured: three UAVs swapping places on a line)
+take the pair to 0.58 m for a 1 m safety distance; this rule keeps 1.00 m.
+
+Each UAV then solves its own QP: min ||w - w0||^2 over its own constraints and the
+acceleration bound ||w - v|| <= a_max sigma (w0 the command of Algorithm 1). Rows whose w0
+satisfies every constraint pass through bitwise. When the constraints cannot all hold (or
+the speed limits of clamp_velocity would bend the answer off one) the UAV brakes as hard as
+the limits allow: the command nearest to the full step a_max sigma along the escape direction
+of its violated constraints, among those that close on nothing it senses faster than now
+(e.(w - v) >= min(need, 0), which w = v always meets), and it is flagged.
 
 Solver (measured, 2-D, a UAV with 1-6 constraints, 50 UAVs a call, this 2-core machine):
 an exact vectorised active set here - working set = the constraints w0 violates; every
@@ -77,16 +87,21 @@ MARGIN_M = 1e-6  # kept beyond the safety distance, so that rounding never ends 
 @dataclass(frozen=True)
 class ShieldParams:
     """safety_distance_m: UAV-UAV centre distance kept (intruders: their radius plus half of
-    it); lag_s: the vehicle's velocity-loop lag; latency_s: how far ahead the positions are
+    it); share: the part of a pair's constraint each UAV takes (0.5: the paper's halves, the
+    pair braking with 2 a_max; 1: each takes it all, as against an intruder, with a_max); lag_s: the vehicle's velocity-loop lag; latency_s: how far ahead the positions are
     predicted (None: one control period); sense_radius_m: how far a UAV senses others and
-    intruders (None: far enough to brake from twice the speed limit)."""
+    intruders (None: as far as a constraint can bind at the speeds flown)."""
 
     safety_distance_m: float = 1.0
+    share: float = 0.5
     lag_s: float = 0.0
     latency_s: float | None = None
     sense_radius_m: float | None = None
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.share, (int, float)) and not isinstance(self.share, bool)
+                and 0.5 <= self.share <= 1.0):
+            raise ParameterError(f"shield share must be in [0.5, 1], got {self.share!r}")
         for name in ("safety_distance_m", "lag_s", "latency_s", "sense_radius_m"):
             value = getattr(self, name)
             if value is None and name in ("latency_s", "sense_radius_m"):
@@ -115,13 +130,10 @@ def max_closing_speed(gap_m, accel_mps2, react_s: float) -> np.ndarray:
     return np.where(gap >= 0, inside, gap / react_s)
 
 
-def _sense_radius(params: ShieldParams, limits: VehicleLimits, sigma: float, latency: float) -> float:
-    if params.sense_radius_m is not None:
-        return params.sense_radius_m
-    closing = 2 * limits.max_speed_mps
-    react = sigma + params.lag_s
-    return (params.safety_distance_m + closing * (latency + react)
-            + closing ** 2 / (2 * limits.max_accel_mps2))
+def _reach_m(closing_mps, accel_mps2, react_s: float, latency_s: float, own_mps) -> np.ndarray:
+    """Beyond this gap a constraint cannot bind: the distance closed within the latency at the
+    speeds now, then braked from ``closing_mps`` (the speeds now plus the command's change)."""
+    return latency_s * own_mps + react_s * closing_mps + closing_mps ** 2 / (2 * accel_mps2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,35 +146,43 @@ class Constraints:
 
 
 def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
-                        limits: VehicleLimits, sigma: float) -> Constraints:
-    """Every UAV's constraints: one per UAV pair within the sensing radius (each UAV half) and
-    one per sensed intruder (the UAV all)."""
+                        limits: VehicleLimits, sigma: float, step_mps: float | None = None) -> Constraints:
+    """Every UAV's constraints: one per UAV pair (each UAV half) and one per intruder (the UAV
+    all) within the sensing radius and near enough to bind: no command within ``step_mps`` of
+    the velocities (default: the acceleration bound's step) can break a constraint left out
+    (h'/2 >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     n, dim = x.shape
     latency = sigma if params.latency_s is None else params.latency_s
     react = sigma + params.lag_s
     a = limits.max_accel_mps2
-    radius = _sense_radius(params, limits, sigma, latency)
     ds = params.safety_distance_m + MARGIN_M
+    step = a * sigma if step_mps is None else max(step_mps, a * sigma)
+    sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
+    fastest = float(np.max(np.linalg.norm(v, axis=1), initial=0.0))
+    radius = min(sense, ds + float(_reach_m(2 * fastest + step / params.share, a, react, latency, 2 * fastest)))
 
     pairs = cKDTree(x).query_pairs(radius, output_type="ndarray").reshape(-1, 2) if n > 1 \
         else np.zeros((0, 2), int)
     i, j = pairs[:, 0], pairs[:, 1]
     dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
     e = unit(dp)
-    h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, 2 * a, react) + np.sum(e * (v[i] - v[j]), axis=1)
-    # i: e.w_i >= e.v_i - h/2; j (normal -e): -e.w_j >= -e.v_j - h/2
+    h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, a, react) + np.sum(e * (v[i] - v[j]), axis=1)
+    take = np.where(h > 0, params.share * h, h)  # halves of the slack, all of a deficit
+    # i: e.w_i >= e.v_i - take; j (normal -e): -e.w_j >= -e.v_j - take
     owner = [i, j]
     normal = [e, -e]
-    bound = [np.sum(e * v[i], axis=1) - h / 2, -np.sum(e * v[j], axis=1) - h / 2]
+    bound = [np.sum(e * v[i], axis=1) - take, -np.sum(e * v[j], axis=1) - take]
 
     o_pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
     if len(o_pos):
         o_vel = np.asarray(obstacle_vel, dtype=float).reshape(o_pos.shape)
         o_rad = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(o_pos),))
         centre = np.linalg.norm(x[:, None, :] - o_pos[None], axis=2)
-        ui, oi = np.nonzero(centre - o_rad[None] < radius)
+        o_speed = np.linalg.norm(o_vel, axis=1)
+        reach = ds / 2 + _reach_m(fastest + o_speed + step, a, react, latency, fastest + o_speed)
+        ui, oi = np.nonzero((centre - o_rad[None] < np.minimum(sense, reach)[None]))
         dp = (x[ui] + latency * v[ui]) - (o_pos[oi] + latency * o_vel[oi])
         e = unit(dp)
         gap = np.linalg.norm(dp, axis=1) - (o_rad[oi] + ds / 2)
@@ -294,8 +314,10 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     v_cmd = np.asarray(v_cmd, dtype=float)
-    cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma)
     step_cap = limits.max_accel_mps2 * sigma
+    change = float(np.max(np.linalg.norm(v_cmd - v, axis=1), initial=0.0))
+    cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma,
+                               step_mps=change)
     w, solved, changed = solve_halfspace_qp(v_cmd, cons, v, step_cap)
     if not changed.any():
         return ShieldResult(v_cmd, changed, np.zeros(len(x), dtype=bool))
@@ -306,14 +328,20 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
     broken[cons.owner[slack < -FEASIBLE_TOL]] = True
     infeasible = changed & (~solved | broken)
     if infeasible.any():
-        # brake: the full step along the violated constraints' normals, weighted by how much
-        # holding the current velocity would violate each
+        # brake: towards the full step along the violated constraints' normals (weighted by how
+        # much holding the current velocity would violate each), moving towards nothing sensed
+        # faster than now (e.(w - v) >= min(need, 0): always feasible, w = v meets it), so
+        # that the other UAV of each pair, meeting its own constraint, keeps the pair apart
         hold = np.sum(cons.normal * v[cons.owner], axis=1) - cons.bound
         weight = np.where(hold < 0, -hold, 0.0) + np.where(slack < 0, -slack, 0.0) * 1e-6
         push = np.zeros_like(v)
         np.add.at(push, cons.owner, cons.normal * weight[:, None])
+        target = v + step_cap * unit(push)
+        keep = infeasible[cons.owner]
+        relaxed = Constraints(cons.owner[keep], cons.normal[keep],
+                              np.minimum(cons.bound[keep], np.sum(cons.normal * v[cons.owner], axis=1)[keep]))
+        brake, _, _ = solve_halfspace_qp(target, relaxed, v, step_cap)
         rows = np.flatnonzero(infeasible)
-        brake = v[rows] + step_cap * unit(push[rows])
-        w[rows] = clamp_velocity(v[rows], brake, sigma, limits, x[rows])
+        w[rows] = clamp_velocity(v[rows], brake[rows], sigma, limits, x[rows])
     out = np.where(changed[:, None], w, v_cmd)
     return ShieldResult(out, changed, infeasible)
