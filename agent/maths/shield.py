@@ -58,13 +58,19 @@ the limits allow: the command nearest to the full step a_max sigma along the esc
 of its violated constraints, among those that close on nothing it senses faster than now
 (e.(w - v) >= min(need, 0), which w = v always meets), and it is flagged.
 
-Solver (measured, 2-D, a UAV with 1-6 constraints, 50 UAVs a call, this 2-core machine):
-an exact vectorised active set here - working set = the constraints w0 violates; every
-subset of at most dim of them is projected on in closed form (a dim x dim solve), the nearest
-candidate that is feasible for the working set with non-negative multipliers is the working
-set's optimum; constraints it violates join and the step repeats (a relaxation's optimum
-that is feasible is the optimum). Figures in bench/README.md ("shield solver"): see
-:func:`solve_halfspace_qp`.
+Solver: an exact vectorised active set (:func:`solve_halfspace_qp`). The working set starts
+as the constraints w0 violates; the optimum over a working set is the nearest feasible point
+among the closed-form nearest points of its faces (every subset of at most dim constraints,
+as an affine set and cut with the acceleration sphere); constraints that point violates join
+and the step repeats (a relaxation's optimum that is feasible is the optimum). Only rows with
+a violated constraint are solved; the pair list comes from one k-d tree query, limited to
+pairs near enough to bind at the speeds flown. Measured on this 2-core machine (load average
+15), 2-D, 50 UAVs a call each with 1-6 random constraints, all violated-or-near: this solver
+16.7 ms a call; clarabel 0.11.1 (SOCP, the ball exact; one solve a UAV) 57.3 ms and answers
+up to 1.7e-5 m/s apart (median 5.9e-9); scipy SLSQP 249 ms, agreeing with this solver to
+1.1e-14 m/s. osqp would need the ball as a polytope. No dependency added. A whole call: 11
+UAVs in the V 0.5 ms when nothing binds; 1000 UAVs on a 3 m grid 8 ms when nothing binds,
+181 ms with random velocities (445 held).
 """
 
 from __future__ import annotations
@@ -87,9 +93,10 @@ MARGIN_M = 1e-6  # kept beyond the safety distance, so that rounding never ends 
 @dataclass(frozen=True)
 class ShieldParams:
     """safety_distance_m: UAV-UAV centre distance kept (intruders: their radius plus half of
-    it); share: the part of a pair's constraint each UAV takes (0.5: the paper's halves, the
-    pair braking with 2 a_max; 1: each takes it all, as against an intruder, with a_max); lag_s: the vehicle's velocity-loop lag; latency_s: how far ahead the positions are
-    predicted (None: one control period); sense_radius_m: how far a UAV senses others and
+    it); share: the part of a pair's slack each UAV takes (0.5: the paper's halves; 1: all,
+    as against an intruder; a deficit is always each one's whole); lag_s: the vehicle's
+    velocity-loop lag; latency_s: how far ahead the positions are predicted (None: one
+    control period); sense_radius_m: how far a UAV senses others and
     intruders (None: as far as a constraint can bind at the speeds flown)."""
 
     safety_distance_m: float = 1.0
@@ -108,8 +115,9 @@ class ShieldParams:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ParameterError(f"shield {name} must be a finite number, got {value!r}")
-            if value < 0 or (value == 0 and name in ("safety_distance_m", "sense_radius_m")):
-                raise ParameterError(f"shield {name} must be {'positive' if name != 'lag_s' and name != 'latency_s' else '>= 0'}, got {value!r}")
+            positive = name in ("safety_distance_m", "sense_radius_m")
+            if value < 0 or (positive and value == 0):
+                raise ParameterError(f"shield {name} must be {'positive' if positive else '>= 0'}, got {value!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,10 +155,10 @@ class Constraints:
 
 def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
                         limits: VehicleLimits, sigma: float, step_mps: float | None = None) -> Constraints:
-    """Every UAV's constraints: one per UAV pair (each UAV half) and one per intruder (the UAV
-    all) within the sensing radius and near enough to bind: no command within ``step_mps`` of
+    """Every UAV's constraints: one per UAV pair (each UAV its share) and one per intruder (the
+    UAV all) within the sensing radius and near enough to bind: no command within ``step_mps`` of
     the velocities (default: the acceleration bound's step) can break a constraint left out
-    (h'/2 >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing."""
+    (share h' >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     n, dim = x.shape
