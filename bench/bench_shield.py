@@ -8,8 +8,8 @@ Variants: the paper's V of 11 over knn with a 4 m/s intruder; 25 and 50 UAVs; an
 slot mirrored across the V's axis, so the arms swap through each other while the intruder
 comes). Per variant and mode: runs with a UAV pair below the safety distance (1 m, the
 collision distance), runs with a UAV touching the intruder, the smallest separation of all
-runs, runs not formed by the end and the median time to form (re-form after the intruder),
-mean shield interventions (UAV-steps changed) and infeasible steps per run.
+runs, runs not formed by the end and the median time to form (re-form after the intruder, which
+crosses at a quarter of the run), the median final formation error, mean shield interventions (UAV-steps changed) and infeasible steps per run.
 """
 
 from __future__ import annotations
@@ -80,9 +80,10 @@ def main() -> None:
           f"{args.steps} steps) in {wall:.0f} s on {args.workers} workers; "
           f"load average at end: {os.getloadavg()[0]:.2f}")
     header = ("| variant | shield | runs with a pair < 1 m | runs touching the intruder | min separation m "
-              "| not formed | median time to form s | interventions/run | infeasible steps/run |")
+              "| not formed | median time to form s | median final formation error m | interventions/run "
+              "| infeasible steps/run |")
     print(header)
-    print("|---" * 9 + "|")
+    print("|---" * 10 + "|")
     for v in variants:
         for on in (False, True):
             runs = [(s, sigma) for vv, o, s, sigma in results if vv == v and o == on]
@@ -93,6 +94,7 @@ def main() -> None:
                   f"| {min(s['min_separation_m'] for s, _ in runs):.2f} "
                   f"| {len(runs) - len(formed)} "
                   f"| {statistics.median(formed) if formed else float('nan'):.1f} "
+                  f"| {statistics.median(s['final_formation_error'] for s, _ in runs):.3f} "
                   f"| {statistics.mean(s['shield_interventions'] for s, _ in runs):.1f} "
                   f"| {statistics.mean(s['shield_infeasible_steps'] for s, _ in runs):.2f} |")
 
