@@ -15,7 +15,8 @@ Scenarios (Section IV):
 With ``SimConfig.shield`` set, every step's command passes through the safety shield
 (agent.maths.shield) after Algorithm 1, as on every agent; ``shield=None`` flies (17) alone,
 the paper's behaviour. The shield predicts one period ahead under model (1) (x(t+1) is
-already decided) and none under "commanded" (x(t+1) depends on the command).
+already decided) and none under "commanded" (x(t+1) depends on the command); it brakes within
+the config's limits, or agent.settings.DEFAULT_LIMITS where the scenario has none (IV-A, IV-B).
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ from agent.maths import metrics
 from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
-from agent.maths.shield import ShieldParams, shield
 from agent.maths.links import LinkProfile, masked_adjacency
+from agent.maths.shield import ShieldParams, shield
 from agent.maths.stability import MODELS, laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
 from agent.maths.topology import validate_adjacency
