@@ -177,6 +177,11 @@ class Swarm:
         lat, lon, alt = self.origin
         self.publish(OriginSetting(lat_deg=lat, lon_deg=lon, alt_m=alt))
 
+    def groundstation(self, *argv: str, timeout_s: float = 180.0) -> subprocess.CompletedProcess:
+        """The installed `groundstation` command, aimed at this swarm's bus."""
+        return subprocess.run([processes.console_script("groundstation"), *argv, "--zenoh", self.endpoint,
+                               "--swarm", self.name], capture_output=True, text=True, timeout=timeout_s)
+
     def wait_for(self, predicate, timeout_s: float, what: str, *, reported: bool = False):
         """Wait until ``predicate(latest_states, stats)`` is truthy; return its value.
         ``reported``: over every UAV's newest state, with or without a swarm-frame position."""

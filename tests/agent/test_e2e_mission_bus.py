@@ -60,8 +60,7 @@ def swarm(request, tmp_path_factory):
 
 
 def gs(swarm: Swarm, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "groundstation.cli", *args, "--zenoh", swarm.endpoint,
-                           "--swarm", swarm.name], capture_output=True, text=True, timeout=CLI_TIMEOUT_S)
+    return swarm.groundstation(*args, timeout_s=CLI_TIMEOUT_S)
 
 
 def held(swarm: Swarm) -> dict:

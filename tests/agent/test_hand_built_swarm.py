@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -52,12 +51,8 @@ def swarm(request):
         s.stop()
 
 
-def gs(swarm: Swarm, *argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    """The real command; the bus options go before a ``--`` (what follows it is positional)."""
-    exe = str(Path(sys.executable).with_name("groundstation"))
-    cut = argv.index("--") if "--" in argv else len(argv)
-    return subprocess.run([exe, *argv[:cut], "--zenoh", swarm.endpoint, "--swarm", swarm.name, *argv[cut:]],
-                          capture_output=True, text=True, timeout=timeout_s)
+def gs(swarm: Swarm, *argv: str) -> subprocess.CompletedProcess:
+    return swarm.groundstation(*argv, timeout_s=120.0)
 
 
 def ok(r: subprocess.CompletedProcess, kind: str) -> None:
