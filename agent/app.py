@@ -48,12 +48,19 @@ from agent.bus.payloads import (
 from agent.bus.session import SwarmBus
 from agent.bus.settings import SettingsStore
 from agent.errors import AgentError
-from agent.loop import FLYING_MODES, INTRUDER_EXPIRE_S, ControlStep, Obstacle, adsb_obstacle
+from agent.loop import (
+    FLYING_MODES,
+    INTRUDER_EXPIRE_S,
+    ControlStep,
+    Obstacle,
+    adsb_obstacle,
+)
 from agent.maths.geodesy import global_to_ned
 from agent.mission_service import MissionService
 from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
 from agent.settings import SettingsApplier
-from agent.stats import DeadlineSchedule, Rolling
+from agent.slots import SlotCounter, SlotGrid
+from agent.stats import Rolling
 from agent.tracks import RecentTracks
 
 log = logging.getLogger(__name__)
@@ -70,6 +77,7 @@ MAX_INTRUDER_TRACKS = 256
 #: Setpoints re-sent this often (vehicle time) between control steps: the 10 Hz both
 #: autopilots are happy with, and no more (an agent's CPU goes mostly into MAVLink).
 SETPOINT_RATE_HZ = 10.0
+NO_STEP = ((), None, False)  # what a UAV that flies no formation step says of its last one
 
 
 @dataclass(frozen=True)
@@ -105,21 +113,23 @@ class Agent:
         self._flight_wake = asyncio.Event()
         self._stop = asyncio.Event()
         self.ready = asyncio.Event()  # set once on the bus with the swarm's current settings
-        self._schedule: DeadlineSchedule | None = None
+        self.slots = SlotCounter()
+        self.compute_lateness_s = Rolling()  # how long after t_k + delta each step began
+        self.arrival_s = Rolling()  # neighbours' states: receive time - their t_k
+        self._last_step = NO_STEP  # (neighbours, setpoint, shielded) of the last step
 
     # ------------------------------------------------------------------ bus intake --
 
-    def _on_state(self, state: UavState, _recv_s: float) -> None:
+    def _on_state(self, state: UavState, recv_s: float) -> None:
         if state.pos_ned_m is not None:  # no swarm-frame position yet: no formation neighbour
-            self.table.offer(state.id, state)
+            if self.table.offer(state.id, state) and state.slot is not None:
+                self.arrival_s.add(recv_s - state.stamp_s)
 
     def _on_setting(self, setting: Setting, _recv_s: float | None = None) -> None:
         if not self.settings.offer(setting):
             return
         for kind, running in self.settings.running.items():
             self.store.offer(running)
-        if setting.KIND == "gains" and self._schedule is not None:
-            self._schedule.retime(self.control.period_s(self.settings.config), time.monotonic())
         if isinstance(setting, FlightSetting) or self.settings.config.flight is not None:
             self._flight_wake.set()
 
@@ -299,21 +309,35 @@ class Agent:
     # ------------------------------------------------------------------ control loop --
 
     async def _control_loop(self) -> None:
-        self._schedule = DeadlineSchedule(self.control.period_s(self.settings.config), time.monotonic())
+        """The synchronous step (agent.slots): at t_k publish x_i(k), at t_k + delta compute
+        u_i(k) from the neighbours' states of slot k and send the setpoint."""
+        grid = None
         while True:
-            delay = self._schedule.next_s - time.monotonic()
-            if delay > 0:
-                await asyncio.sleep(delay)
+            cfg = self.settings.config
+            if self.control.grid(cfg) != grid:  # a gains setting: new period or epoch
+                grid = self.control.grid(cfg)
+                self.slots.regrid()
+            k = grid.next_slot(time.time())
+            await _sleep_until(grid.start_s(k))
+            self.slots.take(k)
+            own = None
             try:
-                self._tick()
+                own = self._publish_slot(cfg, grid, k)
             except Exception:  # one bad step must not stop the loop that keeps the UAV flying
-                log.exception("control step failed on UAV %d", self.uav_id)
-            self._schedule.done(time.monotonic())
+                log.exception("publishing slot %d failed on UAV %d", k, self.uav_id)
+            await _sleep_until(grid.compute_s(k))
+            cfg = self.settings.config
+            if own is None or self.control.grid(cfg) != grid:
+                continue  # nothing to fly on, or the slots moved under this step
+            try:
+                self._compute_slot(cfg, grid, k, *own)
+            except Exception:
+                log.exception("control step %d failed on UAV %d", k, self.uav_id)
 
-    def _tick(self) -> None:
-        t0 = time.perf_counter()
-        now_s = time.time()
-        cfg = self.settings.config
+    def _publish_slot(self, cfg, grid: SlotGrid, k: int):
+        """Phase one of slot k: publish this UAV's state moved on to t_k; return (x_i(k),
+        v_i(k)) when there is a swarm-frame position to fly on, else None."""
+        t_k = grid.start_s(k)
         state = self._vehicle_ok()
         if state is None:
             self.control.counters.vehicle_unhealthy_steps += 1
@@ -325,30 +349,37 @@ class Agent:
                 self.vehicle.set_velocity_ned((0.0, 0.0, 0.0), alt_m=alt)
                 self.control.reset()
             if self.vehicle is not None:  # say what is known (a vehicle waiting for its GPS fix)
-                self._publish_state(self.vehicle.state, cfg, now_s, healthy=False, neighbours=())
-            return
+                self._publish_state(self.vehicle.state, cfg, t_k, k, healthy=False)
+            return None
         if cfg.origin is None:  # no swarm frame yet: the state goes without pos_ned_m
-            self._publish_state(state, cfg, now_s, healthy=True, neighbours=())
-            return
-        pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
+            self._publish_state(state, cfg, t_k, k, healthy=True)
+            return None
         vel = np.asarray(state.vel_ned_mps, dtype=float)
-        flying = (self.mode in FLYING_MODES and self.vehicle.velocity_control
-                  and cfg.can_fly_formation)
-        neighbours: tuple[int, ...] = ()
-        cmd_vel = None
-        if flying:
-            out = self.control.step(cfg, now_s, pos, vel, self.table, self._obstacles(cfg, pos),
-                                    hold_alt_m=self._hold_alt_m)
-            self.vehicle.set_velocity_ned(out.vel_ned_mps, alt_m=out.alt_m)
-            self.control.counters.setpoints_sent += 1
-            self.latency_s.add(time.perf_counter() - t0)
-            self.mode = "avoid" if out.avoid else "formation"
-            neighbours = out.neighbours
-            cmd_vel = tuple(float(c) for c in out.vel_ned_mps)
-        elif self.mode in FLYING_MODES and not self.vehicle.velocity_control:
+        # The newest position is from some milliseconds (under load, tenths of a second)
+        # before t_k: moved on to t_k along the measured velocity, in vehicle seconds.
+        pos = (global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
+               + vel * (t_k - state.position_stamp_s) * self.options.speedup)
+        self._publish_state(state, cfg, t_k, k, healthy=True, pos=pos)
+        return pos, vel
+
+    def _compute_slot(self, cfg, grid: SlotGrid, k: int, pos, vel) -> None:
+        """Phase two of slot k, at t_k + delta: u_i(k) and the setpoint."""
+        t0 = time.perf_counter()
+        now_s = time.time()
+        self.compute_lateness_s.add(max(0.0, now_s - grid.compute_s(k)))
+        vehicle = self.vehicle
+        if self.mode in FLYING_MODES and not vehicle.velocity_control:
             self.mode = "hold"  # the vehicle left velocity control (a mode change from outside)
-        self._publish_state(state, cfg, now_s, healthy=True, neighbours=neighbours, pos=pos,
-                            cmd_vel=cmd_vel)
+        if not (self.mode in FLYING_MODES and cfg.can_fly_formation):
+            self._last_step = NO_STEP
+            return
+        out = self.control.step(cfg, k, now_s, pos, vel, self.table, self._obstacles(cfg, pos),
+                                hold_alt_m=self._hold_alt_m)
+        vehicle.set_velocity_ned(out.vel_ned_mps, alt_m=out.alt_m)
+        self.control.counters.setpoints_sent += 1
+        self.latency_s.add(time.perf_counter() - t0)
+        self.mode = "avoid" if out.avoid else "formation"
+        self._last_step = (out.neighbours, tuple(float(c) for c in out.vel_ned_mps), out.shielded)
 
     def _obstacles(self, cfg, pos) -> list[Obstacle]:
         out = list(self._intruders.since(time.time() - INTRUDER_EXPIRE_S / self.options.speedup).values())
@@ -356,16 +387,18 @@ class Agent:
             out.append(adsb_obstacle(track, cfg.origin, float(pos[2])))
         return out
 
-    def _publish_state(self, state, cfg, now_s, *, healthy, neighbours, pos=None, cmd_vel=None) -> None:
+    def _publish_state(self, state, cfg, stamp_s, slot, *, healthy, pos=None) -> None:
         """Publish what is known: the global position, home, fix and modes always; the
-        swarm-frame position once there is an origin and a position."""
+        swarm-frame position once there is an origin and a position. The neighbours and the
+        setpoint are those of the last step."""
         here = _geo_point(state.lat_deg, state.lon_deg, state.alt_m)
         if pos is None and cfg.origin is not None and here is not None:
             pos = global_to_ned(state.lat_deg, state.lon_deg, state.alt_m, cfg.origin)
         home = state.home and _geo_point(state.home.lat_deg, state.home.lon_deg, state.home.alt_m)
         rel_alt = state.relative_alt_m
         vel = state.vel_ned_mps if all(math.isfinite(v) for v in state.vel_ned_mps) else (0.0, 0.0, 0.0)
-        msg = UavState(id=self.uav_id, seq=self._seq, stamp_s=now_s, pos_ned_m=pos, vel_ned_mps=vel,
+        neighbours, cmd_vel, shielded = self._last_step
+        msg = UavState(id=self.uav_id, seq=self._seq, stamp_s=stamp_s, slot=slot, pos_ned_m=pos, vel_ned_mps=vel,
                        global_position=here, home=home,
                        # unknown (NaN fails the comparison) or absurd: None
                        relative_alt_m=rel_alt if abs(rel_alt) <= ALT_AMSL_RANGE_M[1] else None,
@@ -373,7 +406,7 @@ class Agent:
                        mode=self.mode, armed=state.armed, flight_mode=state.mode[:32],
                        autopilot=_autopilot_name(state.autopilot), healthy=healthy,
                        neighbours=neighbours, revisions=self.settings.revisions(),
-                       cmd_vel_ned_mps=cmd_vel)
+                       cmd_vel_ned_mps=cmd_vel, shielded=shielded)
         self._seq += 1
         self.bus.publish(msg)
 
@@ -385,8 +418,13 @@ class Agent:
         link_up = self._vehicle_ok() is not None
         return UavStats(
             id=self.uav_id, stamp_s=time.time(), period_s=self.control.period_s(cfg),
-            steps=self._schedule.steps if self._schedule else 0,
-            missed_deadlines=self._schedule.missed if self._schedule else 0,
+            steps=self.slots.steps, missed_deadlines=self.slots.missed,
+            step_delay_s=self.control.grid(cfg).delta_s,
+            arrival_p50_ms=self.arrival_s.median() * 1e3, arrival_p99_ms=self.arrival_s.p99() * 1e3,
+            arrival_min_ms=self.arrival_s.min() * 1e3,
+            compute_lateness_p99_ms=self.compute_lateness_s.p99() * 1e3,
+            other_slot_states=c.other_slot_states, shield_interventions=c.shield_interventions,
+            shield_infeasible_steps=c.shield_infeasible_steps,
             loop_latency_p50_ms=self.latency_s.median() * 1e3,
             loop_latency_p99_ms=self.latency_s.p99() * 1e3,
             neighbour_age_p50_s=self.control.neighbour_age_s.median(),
@@ -397,7 +435,7 @@ class Agent:
             last_rejection=self.settings.last_rejection[:256],
             setpoints_sent=c.setpoints_sent, vehicle_link_up=link_up,
             vehicle_unhealthy_steps=c.vehicle_unhealthy_steps,
-            links=tuple(LinkStat(peer_id=j, used=l.used, stale=l.stale, dropped=l.dropped,
+            links=tuple(LinkStat(peer_id=j, used=l.used, late=l.late, stale=l.stale, dropped=l.dropped,
                                  out_of_range=l.out_of_range) for j, l in sorted(c.links.items())),
         )
 
@@ -408,6 +446,13 @@ class Agent:
                 self.bus.publish(self.stats())
             except Exception:
                 log.exception("publishing stats failed on UAV %d", self.uav_id)
+
+
+async def _sleep_until(wall_s: float) -> None:
+    """Sleep until ``time.time()`` reads ``wall_s``: the slots are on the shared wall clock."""
+    delay = wall_s - time.time()
+    if delay > 0:
+        await asyncio.sleep(delay)
 
 
 def _geo_point(lat_deg: float, lon_deg: float, alt_m: float) -> GeoPoint | None:

@@ -1,38 +1,42 @@
-"""One control step of an agent, as a pure computation over what it knows at that instant.
+"""One control step of an agent: step k of the synchronous step, as a pure computation.
 
-:class:`ControlStep` turns (configuration, own state in the swarm frame, neighbour table,
-obstacles, the time) into a velocity setpoint, following docs/architecture.md:
+:class:`ControlStep` turns (configuration, slot k, own state x_i(k) in the swarm frame, neighbour
+table, obstacles) into a velocity setpoint, following docs/architecture.md:
 
-1. neighbours: the UAVs the topology row names, whose states are fresh (within
-   ``stale_after_periods`` control periods, after the link's added delay) and whose link the
-   link model lets through at this slot (loss, bursts, Assumption-1 schedule, range); each
-   outcome is counted per link.
-2. rows for the maths (neighbours' positions moved on along their velocity by the age of
-   their state, so a period-old state does not hide metres of motion): this UAV at row 0, the neighbours after with their W weights (a star
+1. neighbours: the UAVs the topology row names whose state of slot k (agent.slots: published
+   at t_k, moved on to t_k) has come in by the time the step is computed, t_k + delta, and
+   whose link the link model lets through (loss, bursts, Assumption-1 schedule, range). A
+   neighbour whose slot-k state is not in is absent from the step (counted ``late``; ``stale``
+   when nothing was heard from it for ``stale_after_periods``): the paper's switching topology,
+   never an older state moved on.
+2. rows for the maths: this UAV at row 0, the neighbours after with their W weights (a star
    around row 0), plus every other armed UAV within the sensing radius with weight 0 (the
    avoidance controller's projection and repulsion terms sense UAVs, they do not talk to
-   them): fresh ones, and silent ones at rest where they last were. Row 0 of :func:`agent.maths.algorithm1.control_step` on these arrays is this UAV's
-   row of the full-swarm step.
-3. obstacles: intruder tracks (extrapolated from their stamp) and ADS-B traffic within the
-   sensing range.
+   them): at their slot-k states, else at their newest moved on to t_k (counted), and silent
+   ones at rest where they last were. Row 0 of :func:`agent.maths.algorithm1.control_step` on
+   these arrays is this UAV's row of the full-swarm step.
+3. obstacles: intruder tracks (extrapolated from their stamp to t_k) and ADS-B traffic within
+   the sensing range.
 4. Algorithm 1 (formation (12) or avoidance (17), with hysteresis), plus the virtual route
    leader's pull in formation mode (with no route, a leader at rest: velocity only); v_cmd =
    v + sigma u (within CATCH_UP_MPS of the leader's velocity in formation mode) clamped to the
    vehicle's limits.
+5. the safety shield (agent.maths.shield, unless the avoidance setting turns it off): v_cmd
+   changed as little as possible so that no pair of UAVs, nor a UAV and an intruder, can come
+   closer than the safety distance, counted and flagged when it acts.
 
-No clock, no I/O: the app passes ``now_s`` (``time.time()``) and does the sending, so the
-step is tested with an injected clock.
+No clock, no I/O: the app passes the slot and ``now_s`` (``time.time()``) and does the
+sending, so the step is tested with an injected clock.
 
-Slots: the link model's slot k covers simulated seconds [k, k+1) x slot length counted from
-the links setting's revision time; every agent of a run shares the wall clock and the
-speedup, so both ends of a link evaluate the same slot (to within one control period's
-scheduling jitter at a slot boundary).
+Link-model slots: slot k of the link model covers simulated seconds [k, k+1) x slot length
+counted from the links setting's revision time; it is evaluated at the middle of the control
+slot, t_k + T/2, so both ends of a link evaluate the same one.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -40,9 +44,11 @@ from agent.maths.algorithm1 import Obstacles, control_step
 from agent.maths.geodesy import global_to_ned
 from agent.maths.limits import clamp_velocity
 from agent.maths.links import links_up
+from agent.maths.shield import shield
 from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
 from agent.route import leader_at
 from agent.settings import ControllerConfig, leader_input
+from agent.slots import SlotGrid
 from agent.stats import AgentCounters, Rolling
 
 #: An intruder track not refreshed for this many simulated seconds is forgotten (a ground
@@ -92,6 +98,8 @@ class StepOutput:
     avoid: bool
     neighbours: tuple[int, ...]  # ids whose states went into the step through a live link
     u: np.ndarray  # (dim,) controller output before the limits
+    shielded: bool = False  # the safety shield changed Algorithm 1's command
+    shield_infeasible: bool = False  # ... and could not meet its constraints: it braked
 
 
 FLYING_MODES = ("formation", "avoid")
@@ -121,7 +129,8 @@ class ControlStep:
         """Simulated seconds at wall time ``now_s`` on a clock that read ``epoch_s`` at ``epoch_s``."""
         return epoch_s + (now_s - epoch_s) * self.speedup
 
-    def slot(self, cfg: ControllerConfig, now_s: float) -> int:
+    def link_slot(self, cfg: ControllerConfig, now_s: float) -> int:
+        """The link model's slot at wall time ``now_s``."""
         return math.floor((now_s - cfg.links_epoch_s) * self.speedup / cfg.slot_length_s)
 
     def leader(self, cfg: ControllerConfig, now_s: float):
@@ -143,97 +152,117 @@ class ControlStep:
         dim = cfg.dim
         return pos[:dim], (np.zeros(dim) if frozen else vel[:dim])
 
-    def step(self, cfg: ControllerConfig, now_s: float, pos_ned_m, vel_ned_mps,
+    def grid(self, cfg: ControllerConfig) -> SlotGrid:
+        """The synchronous step's slots (agent.slots), as every agent of the swarm has them."""
+        return SlotGrid(cfg.step_epoch_s, self.period_s(cfg), cfg.step_delay_fraction)
+
+    def delay_slots(self, cfg: ControllerConfig) -> int:
+        """An added link delay (simulated seconds) in whole control periods, rounded up: step k
+        uses the neighbours' states of slot k minus this."""
+        return math.ceil(cfg.links.delay_s / cfg.sigma_s - 1e-9) if cfg.links.delay_s > 0 else 0
+
+    def step(self, cfg: ControllerConfig, k: int, now_s: float, pos_ned_m, vel_ned_mps,
              table: NeighbourTable, obstacles: list[Obstacle] = (),
              hold_alt_m: float | None = None) -> StepOutput:
-        """One control step at wall time ``now_s``. ``cfg`` must be able to fly formation.
+        """Step ``k`` of the synchronous step, computed at wall time ``now_s`` (its t_k + delta).
 
-        ``hold_alt_m``: the AMSL altitude a 2-D formation keeps when the formation setting
-        gives none.
+        ``pos_ned_m``, ``vel_ned_mps``: this UAV's x_i(k), v_i(k), the state it published for
+        slot k. ``cfg`` must be able to fly formation. ``hold_alt_m``: the AMSL altitude a 2-D
+        formation keeps when the formation setting gives none.
         """
         assert cfg.can_fly_formation
         dim, n, row = cfg.dim, cfg.n, cfg.row
+        grid = self.grid(cfg)
+        t_k = grid.start_s(k)
         pos3 = np.asarray(pos_ned_m, dtype=float)
         vel3 = np.asarray(vel_ned_mps, dtype=float)
         x0 = pos3[:dim]
         v0 = self._own_velocity(vel3[:dim])
-        period = self.period_s(cfg)
+        stale_s = self.stale_after_periods * grid.period_s
         profile = cfg.links
 
-        delay_wall_s = profile.delay_s / self.speedup
-        fresh = {f.uav_id: f for f in table.fresh(now_s, self.stale_after_periods * period, delay_wall_s)
-                 if 1 <= f.uav_id <= n}
-        # Dead reckoning over the bus latency: a neighbour's state is up to a period old, and
-        # at avoidance speeds that is metres. An added link delay stays a delay. A neighbour
-        # that says where it is heading (its velocity setpoint) is taken to be flying that
-        # velocity by now, half way there on average since its state: one braking hard in
-        # front is seen braking a period and a vehicle lag sooner.
-        vel_now = {j: np.asarray(fr.state.vel_ned_mps if fr.state.cmd_vel_ned_mps is None
-                                 else fr.state.cmd_vel_ned_mps)[:dim] for j, fr in fresh.items()}
-        pos_now = {j: (np.asarray(fr.state.pos_ned_m)[:dim]
-                       + 0.5 * (np.asarray(fr.state.vel_ned_mps)[:dim] + vel_now[j])
-                       * max(0.0, fr.age_s - delay_wall_s) * self.speedup) for j, fr in fresh.items()}
+        # The neighbours' states of the step's slot, and nothing else: with an added link
+        # delay, those of the slot that many periods back.
+        of_slot = {j: fr for j, fr in table.of_slot(k - self.delay_slots(cfg), now_s).items()
+                   if 1 <= j <= n}
+        heard = {fr.uav_id: fr for fr in table.fresh(now_s, stale_s) if 1 <= fr.uav_id <= n}
         w_row = cfg.w[row]
         linked = [j for j in np.flatnonzero(w_row) + 1]
         # Consensus (12) only with UAVs that fly the formation: a grounded, rebooted or
         # holding UAV would drag the whole swarm to it, and so would one whose agent has lost
         # its vehicle (unhealthy: the position it reports may be the last one before the link
         # went, or the first of a rebooted vehicle on the ground). They are still sensed below.
-        candidates = [j for j in linked if j in fresh and fresh[j].state.armed and fresh[j].state.healthy
-                      and fresh[j].state.mode in FLYING_MODES]
-        cut_off = bool(linked) and not any(j in fresh for j in linked)
+        candidates = [j for j in linked if j in of_slot and of_slot[j].state.armed
+                      and of_slot[j].state.healthy and of_slot[j].state.mode in FLYING_MODES]
+        cut_off = bool(linked) and not any(j in heard for j in linked)
         for j in linked:
-            if j not in fresh:
-                self.counters.link(j).stale += 1
+            if j not in of_slot:
+                c = self.counters.link(j)
+                if j in heard:
+                    c.late += 1  # it speaks, but its state of this slot was not in by t_k + delta
+                else:
+                    c.stale += 1
         up_ids: list[int] = []
         if candidates:
-            pos_c = np.array([pos_now[j] for j in candidates])
+            pos_c = np.array([np.asarray(of_slot[j].state.pos_ned_m)[:dim] for j in candidates])
             dist = np.linalg.norm(pos_c - x0, axis=1)
             up = links_up(profile, np.full(len(candidates), self.own_id), np.array(candidates),
-                          self.slot(cfg, now_s), dist)
+                          self.link_slot(cfg, t_k + 0.5 * grid.period_s), dist)
             far = dist > profile.range_m if profile.range_m is not None else np.zeros(len(dist), bool)
             for j, is_up, is_far in zip(candidates, up, far):
                 c = self.counters.link(j)
                 if is_up:
                     c.used += 1
                     up_ids.append(j)
-                    self.neighbour_age_s.add(fresh[j].age_s)
+                    self.neighbour_age_s.add(of_slot[j].age_s)
                 elif is_far:
                     c.out_of_range += 1
                 else:
                     c.dropped += 1
 
-        sense_r = cfg.avoidance.sense_radius_m
+        # Sensing (the projection and repulsion terms of (17)) is of bodies, not messages:
+        # every UAV is sensed at its slot-k position where that came in, else at its newest
+        # one moved on to t_k along its velocity (counted when used: a state of another slot).
         # A UAV gone silent while flying (its agent died, froze or lost the bus) is still
         # there: its autopilot brakes and holds when setpoints stop. It is sensed where it
         # last said it was, at rest, until it speaks again.
-        for fr in table.silent(now_s, self.stale_after_periods * period):
-            if 1 <= fr.uav_id <= n and fr.uav_id not in fresh:
-                fresh[fr.uav_id] = fr
-                pos_now[fr.uav_id] = np.asarray(fr.state.pos_ned_m)[:dim]
-                vel_now[fr.uav_id] = np.zeros(dim)
+        silent = {fr.uav_id: fr for fr in table.silent(now_s, stale_s) if 1 <= fr.uav_id <= n}
+        bodies = {**heard, **silent, **of_slot}
+        pos_now, vel_now = {}, {}
+        for j, fr in bodies.items():
+            st = fr.state
+            if j in of_slot:
+                pos_now[j], vel_now[j] = np.asarray(st.pos_ned_m)[:dim], np.asarray(st.vel_ned_mps)[:dim]
+            elif j in silent:
+                pos_now[j], vel_now[j] = np.asarray(st.pos_ned_m)[:dim], np.zeros(dim)
+            else:
+                vel_now[j] = np.asarray(st.vel_ned_mps)[:dim]
+                pos_now[j] = np.asarray(st.pos_ned_m)[:dim] + vel_now[j] * (t_k - st.stamp_s) * self.speedup
+        sense_r = cfg.avoidance.sense_radius_m
         # A disarmed UAV stands on the ground: in a 2-D formation it would look like one in
         # the way, right under the V, and push its neighbours about.
-        sensed = [j for j in fresh if j not in up_ids and fresh[j].state.armed
+        sensed = [j for j in bodies if j not in up_ids and bodies[j].state.armed
                   and np.linalg.norm(pos_now[j] - x0) <= sense_r]
+        self.counters.other_slot_states += sum(j not in of_slot and j not in silent for j in sensed)
         ids = [self.own_id, *up_ids, *sorted(sensed)]
         x = np.vstack([x0] + [pos_now[j] for j in ids[1:]])
         v = np.vstack([v0] + [vel_now[j] for j in ids[1:]])
         f = cfg.offsets_m[np.array(ids) - 1]
         w = np.zeros((len(ids), len(ids)))
-        for k, j in enumerate(up_ids, start=1):
-            w[0, k] = w[k, 0] = w_row[j - 1]
+        for col, j in enumerate(up_ids, start=1):
+            w[0, col] = w[col, 0] = w_row[j - 1]
         prev = np.zeros(len(ids), dtype=bool)
         prev[0] = self.avoiding
 
-        res = control_step(x, v, f, w, prev, self._obstacles(cfg, now_s, x0, obstacles),
+        sensed_obstacles = self._obstacles(cfg, t_k, x0, obstacles)
+        res = control_step(x, v, f, w, prev, sensed_obstacles,
                            cfg.gains, cfg.avoidance, None, cfg.sigma_s, self.rng)
         self.avoiding = bool(res.avoid[0])
         u = res.u[0].copy()
         # Without a route the leader is at rest wherever this UAV's slot is: a pull on the
         # velocity only. (12) alone keeps the swarm's mean velocity, and any push that is not
         # shared by all (an avoidance, a UAV that left) sets the whole V drifting off.
-        leader = self.leader(cfg, now_s) or (x0 - cfg.offsets_m[row], np.zeros(dim))
+        leader = self.leader(cfg, t_k) or (x0 - cfg.offsets_m[row], np.zeros(dim))
         if not self.avoiding:
             u += leader_input(cfg, x0, v0, *leader)
             v_next = leader[1] + _cap(v0 + cfg.sigma_s * u - leader[1], CATCH_UP_MPS)
@@ -246,14 +275,37 @@ class ControlStep:
         else:
             v_next = v0 + cfg.sigma_s * u
         v_cmd = clamp_velocity(v0[None], v_next[None], cfg.sigma_s, cfg.limits, x0[None])[0]
+        held = infeasible = False
+        if cfg.shield is not None:
+            armed = sorted(j for j in bodies if bodies[j].state.armed)
+            v_cmd, held, infeasible = self._shield(cfg, x0, v0, v_cmd, [pos_now[j] for j in armed],
+                                                   [vel_now[j] for j in armed], sensed_obstacles)
         self.v_ref = v_cmd
 
-        if dim == 3:
-            return StepOutput(v_cmd, None, self.avoiding, tuple(up_ids), u)
-        alt = hold_alt_m
-        if cfg.formation_alt_m is not None:
-            alt = cfg.origin[2] + cfg.formation_alt_m
-        return StepOutput(np.array([v_cmd[0], v_cmd[1], 0.0]), alt, self.avoiding, tuple(up_ids), u)
+        vel = v_cmd if dim == 3 else np.array([v_cmd[0], v_cmd[1], 0.0])
+        alt = None
+        if dim == 2:
+            alt = hold_alt_m if cfg.formation_alt_m is None else cfg.origin[2] + cfg.formation_alt_m
+        return StepOutput(vel, alt, self.avoiding, tuple(up_ids), u, held, infeasible)
+
+    def _shield(self, cfg: ControllerConfig, x0, v0, v_cmd, others_pos, others_vel,
+                obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
+        """Row 0 of agent.maths.shield over this UAV and every armed UAV it knows of: the
+        command made safe, whether the shield changed it, and whether it had to brake.
+
+        The command flies from t_k + delta on (the vehicle flies the last one until then): the
+        positions are predicted delta ahead, in vehicle seconds."""
+        x = np.vstack([x0, *others_pos]) if others_pos else x0[None]
+        v = np.vstack([v0, *others_vel]) if others_vel else v0[None]
+        cmd = v.copy()
+        cmd[0] = v_cmd  # the others' commands do not enter row 0
+        params = replace(cfg.shield, latency_s=cfg.step_delay_fraction * cfg.sigma_s)
+        res = shield(x, v, cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m, params,
+                     cfg.limits, cfg.sigma_s)
+        held, infeasible = bool(res.intervened[0]), bool(res.infeasible[0])
+        self.counters.shield_interventions += held
+        self.counters.shield_infeasible_steps += infeasible
+        return res.v_cmd[0], held, infeasible
 
     def _own_velocity(self, measured: np.ndarray) -> np.ndarray:
         """This UAV's v(t) for the step: the velocity it commanded last step (the paper's

@@ -25,13 +25,16 @@ HISTORY_LEN = 16
 
 
 class HasStamp(Protocol):
-    """What the table needs of a state: who sent it, its sequence number and send time."""
+    """What the table needs of a state: its sequence number, send time and slot."""
 
     @property
     def seq(self) -> int: ...
 
     @property
     def stamp_s(self) -> float: ...
+
+    @property
+    def slot(self) -> int | None: ...
 
 
 S = TypeVar("S", bound=HasStamp)
@@ -94,6 +97,18 @@ class NeighbourTable(Generic[S]):
                 continue
             if seen_at - chosen.stamp_s <= max_age_s:
                 out.append(Fresh(uav_id, chosen, max(0.0, now_s - chosen.stamp_s)))
+        return out
+
+    def of_slot(self, slot: int, now_s: float) -> dict[int, Fresh[S]]:
+        """Each UAV's state of slot ``slot`` (agent.slots), if it has come in, by id."""
+        out: dict[int, Fresh[S]] = {}
+        for uav_id, hist in self._history.items():
+            for state in reversed(hist):
+                if state.slot == slot:
+                    out[uav_id] = Fresh(uav_id, state, max(0.0, now_s - state.stamp_s))
+                    break
+                if state.slot is not None and state.slot < slot:
+                    break
         return out
 
     def silent(self, now_s: float, max_age_s: float) -> list[Fresh[S]]:

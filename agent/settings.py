@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agent.bus.payloads import (
+    DEFAULT_SHIELD_LAG_S,
     AvoidanceSetting,
     FlightSetting,
     FormationSetting,
@@ -44,15 +45,21 @@ from agent.maths.errors import MathsError
 from agent.maths.formation import formation_input
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile
+from agent.maths.shield import ShieldParams
 from agent.maths.stability import analyse, laplacian_spectrum, spectral_radius
 from agent.maths.topology import is_connected, make_topology
 from agent.route import Route, RouteError
+from agent.slots import DEFAULT_DELTA_FRACTION
 
 log = logging.getLogger(__name__)
 
 #: The paper's formation gains and period (Section IV-A) until the ground station sets others.
 DEFAULT_GAINS = Gains(0.4, 0.39)
 DEFAULT_SIGMA_S = 0.5
+#: The shield flies unless an avoidance setting turns it off: the collision distance of two
+#: default body radii, the lag of the payload's default.
+DEFAULT_SHIELD = ShieldParams(safety_distance_m=2 * AvoidanceParams().body_radius_m,
+                              lag_s=DEFAULT_SHIELD_LAG_S)
 #: Weight of the virtual route leader in every UAV's row of W (a pinning gain): small, so
 #: the formation's own links dominate, and checked for stability with the topology.
 LEADER_WEIGHT = 0.2
@@ -73,7 +80,9 @@ class ControllerConfig:
     ``origin`` is None until the ground station sets one (the agent cannot fly formation
     before: positions on the bus are relative to it). ``formation_alt_m`` is the altitude
     above the origin a 2-D formation flies at (None: keep the altitude formation flight began
-    at). ``links_epoch_s`` is when slot 0 of the link model began (wall seconds).
+    at). ``links_epoch_s`` is when slot 0 of the link model began (wall seconds);
+``step_epoch_s`` and ``step_delay_fraction`` place the synchronous step's slots
+(agent.slots).
     """
 
     own_id: int
@@ -85,10 +94,13 @@ class ControllerConfig:
     gains: Gains = DEFAULT_GAINS
     sigma_s: float = DEFAULT_SIGMA_S
     avoidance: AvoidanceParams = field(default_factory=AvoidanceParams)
+    shield: ShieldParams | None = DEFAULT_SHIELD  # None: Algorithm 1's command flies as it is
     sensing_range_m: float | None = None  # intruders beyond are not sensed (None: all)
     links: LinkProfile = field(default_factory=LinkProfile)
     slot_s: float | None = None
     links_epoch_s: float = 0.0
+    step_epoch_s: float = 0.0  # the slot grid's epoch: when the gains setting was made
+    step_delay_fraction: float = DEFAULT_DELTA_FRACTION
     route: Route | None = None
     flight: FlightSetting | None = None
     limits: VehicleLimits = DEFAULT_LIMITS
@@ -146,14 +158,19 @@ def _topology(cfg: ControllerConfig, s: TopologySetting) -> ControllerConfig:
 def _gains(cfg: ControllerConfig, s: GainsSetting) -> ControllerConfig:
     if not (0.0 < s.k1 and 0.0 < s.k2):
         raise SettingRejected(f"gains k1={s.k1}, k2={s.k2}: both must be positive")
-    return replace(cfg, gains=Gains(s.k1, s.k2), sigma_s=s.sigma_s)
+    return replace(cfg, gains=Gains(s.k1, s.k2), sigma_s=s.sigma_s, step_epoch_s=_revision_s(s),
+                   step_delay_fraction=s.step_delay_fraction)
 
 
 def _avoidance(cfg: ControllerConfig, s: AvoidanceSetting) -> ControllerConfig:
-    params = AvoidanceParams(**s.body(exclude=("sensing_range_m",)))  # checks the phi's
+    params = AvoidanceParams(**s.body(exclude=s.NOT_PARAMS))  # checks the phi's
     if params.c0_m >= params.c_m:
         raise SettingRejected(f"avoidance c0={params.c0_m} m must be below c={params.c_m} m")
-    return replace(cfg, avoidance=params, sensing_range_m=s.sensing_range_m)
+    shield = None
+    if s.shield:
+        shield = ShieldParams(safety_distance_m=s.safety_distance_m or 2 * params.body_radius_m,
+                              lag_s=s.shield_lag_s)
+    return replace(cfg, avoidance=params, sensing_range_m=s.sensing_range_m, shield=shield)
 
 
 def _links(cfg: ControllerConfig, s: LinksSetting) -> ControllerConfig:

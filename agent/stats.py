@@ -1,4 +1,4 @@
-"""Timing and link accounting of one agent: deadlines, rolling percentiles, link counters.
+"""Timing and link accounting of one agent: rolling percentiles, link counters.
 
 Pure bookkeeping with injected times, so the control loop's accounting is testable without a
 clock. What the agent publishes once a second in its ``UavStats`` comes from here.
@@ -11,40 +11,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-
-
-class DeadlineSchedule:
-    """Absolute deadlines ``start_s + k * period_s``; a step that overruns skips and counts.
-
-    Scheduling on absolute deadlines (not "sleep one period after each step") keeps the
-    control rate exact on average; when a step ends after the next deadline, the deadlines it
-    ran past are counted as missed and the schedule resumes at the next one still ahead.
-    """
-
-    def __init__(self, period_s: float, start_s: float) -> None:
-        if not (math.isfinite(period_s) and period_s > 0.0):
-            raise ValueError(f"control period must be > 0 s, got {period_s}")
-        self.period_s = period_s
-        self.next_s = start_s
-        self.missed = 0
-        self.steps = 0
-
-    def done(self, now_s: float) -> float:
-        """Record a step finished at ``now_s``; return the next deadline (absolute)."""
-        self.steps += 1
-        self.next_s += self.period_s
-        if now_s > self.next_s:
-            behind = math.floor((now_s - self.next_s) / self.period_s) + 1
-            self.missed += behind
-            self.next_s += behind * self.period_s
-        return self.next_s
-
-    def retime(self, period_s: float, now_s: float) -> None:
-        """Change the period (a new sigma) starting from ``now_s``."""
-        if not (math.isfinite(period_s) and period_s > 0.0):
-            raise ValueError(f"control period must be > 0 s, got {period_s}")
-        self.period_s = period_s
-        self.next_s = now_s + period_s
 
 
 class Rolling:
@@ -74,25 +40,30 @@ class Rolling:
     def max(self) -> float:
         return max(self._values) if self._values else math.nan
 
+    def min(self) -> float:
+        return min(self._values) if self._values else math.nan
+
 
 @dataclass
 class LinkCounters:
     """Per-neighbour outcome of each control step, summed since the agent started.
 
     At every step each UAV the topology row names as a neighbour ends in exactly one bucket:
-    ``used`` (its fresh state went into the control step), ``stale`` (no state within the
-    staleness bound: a broken link), ``dropped`` (the link model said the link is down at this
+    ``used`` (its state of the step's slot went into the control step), ``late`` (it speaks,
+    but its state of that slot had not come in when the step was computed), ``stale`` (no state
+    within the staleness bound: a broken link), ``dropped`` (the link model said the link is down at this
     slot, loss, burst or schedule) or ``out_of_range`` (beyond the link range).
     """
 
     used: int = 0
+    late: int = 0
     stale: int = 0
     dropped: int = 0
     out_of_range: int = 0
 
     @property
     def total(self) -> int:
-        return self.used + self.stale + self.dropped + self.out_of_range
+        return self.used + self.late + self.stale + self.dropped + self.out_of_range
 
     def up_ratio(self) -> float:
         return self.used / self.total if self.total else math.nan
@@ -108,6 +79,9 @@ class AgentCounters:
     applied_settings: int = 0
     setpoints_sent: int = 0
     vehicle_unhealthy_steps: int = 0
+    other_slot_states: int = 0  # sensed UAVs placed from a state of another slot, moved on
+    shield_interventions: int = 0  # steps the safety shield changed the command
+    shield_infeasible_steps: int = 0  # ... and could not meet its constraints: it braked
 
     def link(self, uav_id: int) -> LinkCounters:
         counters = self.links.get(uav_id)
@@ -119,6 +93,7 @@ class AgentCounters:
         out = LinkCounters()
         for c in self.links.values():
             out.used += c.used
+            out.late += c.late
             out.stale += c.stale
             out.dropped += c.dropped
             out.out_of_range += c.out_of_range

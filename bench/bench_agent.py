@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting  # noqa: E402
 from agent.maths.shapes import make_shape  # noqa: E402
+from groundstation.step_timing import step_timing  # noqa: E402
 from tests.agent.swarm_harness import Swarm  # noqa: E402
 
 TICK_S = os.sysconf("SC_CLK_TCK")
@@ -83,6 +84,10 @@ def run_rate(n: int, rate_hz: float, seconds: float) -> dict:
             "neighbour_age_p99_periods": max(stats[i].neighbour_age_p99_s for i in ids) / sigma_s,
             "missed_deadlines": sum(stats[i].missed_deadlines for i in ids),
             "steps": sum(stats[i].steps for i in ids),
+            "arrival_ms_p50_median": statistics.median(stats[i].arrival_p50_ms for i in ids),
+            "arrival_ms_p99_max": max(stats[i].arrival_p99_ms for i in ids),
+            "delta_ms": stats[1].step_delay_s * 1e3,
+            "step_timing": step_timing(stats[i] for i in ids).as_dict(),
             "simvehicle_cpu_s_since_start": vehicle_cpu,
         }
     finally:
@@ -99,13 +104,16 @@ def main() -> int:
     print(f"swarm-agent, {args.uavs} agents, {args.seconds:g} s window each "
           f"(load average {load:.1f} on {os.cpu_count()} cores at start)")
     print(f"{'rate':>6} {'cpu %/agent':>12} {'max':>6} {'RSS MB':>7} {'lat p50 ms':>10} "
-          f"{'lat p99 ms':>10} {'age p50 s':>9} {'age p99 s':>9} {'p99/period':>10} {'missed':>6}")
+          f"{'lat p99 ms':>10} {'age p50 s':>9} {'age p99 s':>9} {'p99/period':>10} {'missed':>6} "
+          f"{'arrival p50/p99 ms':>18} {'delta ms':>8} {'late states':>11}")
     for r in results:
         print(f"{r['rate_hz']:>5g}Hz {r['cpu_pct_per_agent_median']:>12.1f} {r['cpu_pct_per_agent_max']:>6.1f} "
               f"{r['rss_mb_per_agent_median']:>7.1f} {r['latency_ms_p50_median']:>10.2f} "
               f"{r['latency_ms_p99_max']:>10.2f} {r['neighbour_age_s_p50_median']:>9.3f} "
               f"{r['neighbour_age_s_p99_max']:>9.3f} {r['neighbour_age_p99_periods']:>10.2f} "
-              f"{r['missed_deadlines']:>6d}")
+              f"{r['missed_deadlines']:>6d} "
+              f"{r['arrival_ms_p50_median']:>8.1f} / {r['arrival_ms_p99_max']:<7.1f} {r['delta_ms']:>8.0f} "
+              f"{r['step_timing']['late_states']:>5d} of {r['step_timing']['used_states'] + r['step_timing']['late_states']}")
     print(json.dumps({"bench": "agent", "load_average": load, "results": results}))
     return 0
 

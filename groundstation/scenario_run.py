@@ -31,6 +31,7 @@ from agent.route import Route, leader_at
 from agent.settings import DEFAULT_SIGMA_S
 from groundstation.scenario import IntruderPlan, Scenario
 from groundstation.status_table import swarm_figures
+from groundstation.step_timing import step_timing
 
 # A shape counts as formed once its error stays under the threshold this long (simulated s),
 # so a UAV sweeping through its slot on the way does not count.
@@ -307,27 +308,27 @@ class FlightWatch:
         used = sum(link.used for link in links)
         dropped = sum(link.dropped for link in links)
         stale = sum(link.stale for link in links)
-        total = used + dropped + stale
-        return {"dropped": dropped, "stale": stale, "used": used,
+        late = sum(link.late for link in links)
+        total = used + dropped + stale + late
+        return {"dropped": dropped, "stale": stale, "late": late, "used": used,
                 "measured_p": round(dropped / total, 4) if total else None}
 
-    def timing(self) -> dict:
-        """How well the agents kept their loop's timing, from their newest stats: (12)/(17)
-        assume a synchronous step on fresh neighbour states, so a run with missed deadlines,
-        a loop latency near the period or neighbour states a period old or more does not
-        test what the paper analyses (bench/README.md: the agents' phase lock)."""
+    def shield(self) -> dict:
+        """The safety shield's work, from the agents' newest stats."""
         with self._cond:
             stats = list(self.stats.values())
+        return {"interventions": sum(st.shield_interventions for st in stats),
+                "infeasible_steps": sum(st.shield_infeasible_steps for st in stats),
+                "uavs_held": sorted(st.id for st in stats if st.shield_interventions)}
 
-        def worst(name: str) -> float | None:
-            values = [getattr(st, name) for st in stats if getattr(st, name) is not None]
-            return _round(max(values), 3) if values else None
-
-        return {"period_s": _round(stats[0].period_s, 3) if stats else None,
-                "missed_deadlines": sum(st.missed_deadlines for st in stats),
-                "worst_loop_latency_p99_ms": worst("loop_latency_p99_ms"),
-                "worst_neighbour_age_p50_s": worst("neighbour_age_p50_s"),
-                "worst_neighbour_age_p99_s": worst("neighbour_age_p99_s")}
+    def timing(self) -> dict:
+        """Whether the agents flew the synchronous step (groundstation.step_timing), from
+        their newest stats, with the loop latency."""
+        with self._cond:
+            stats = list(self.stats.values())
+        latency = [st.loop_latency_p99_ms for st in stats if st.loop_latency_p99_ms is not None]
+        return {**step_timing(stats).as_dict(),
+                "worst_loop_latency_p99_ms": _round(max(latency), 3) if latency else None}
 
 
 @dataclass(frozen=True)
@@ -522,6 +523,8 @@ class ScenarioRun:
                 (s.loss_p for s in self.settings if isinstance(s, pl.LinksSetting)), 0.0),
                 **watch.link_loss()},
             "agent_timing": watch.timing(),
+            "shield": {"on": next((s.shield for s in self.settings if isinstance(s, pl.AvoidanceSetting)),
+                                  True), **watch.shield()},
             "landed": landed,
             "phases": {p.name: {"ok": p.ok, "duration_s": _round(p.duration_s),
                                 **({"waiting_for": list(p.waiting_for)} if p.waiting_for else {})}
@@ -534,10 +537,11 @@ class ScenarioRun:
 
 
 def summary_ok(summary: dict, intruders: bool) -> bool:
-    """What a scenario claims: formed, re-formed, landed, no collision, and every intruder
-    avoided (if it had any)."""
+    """What a scenario claims: formed, re-formed, landed, no collision, every intruder avoided
+    (if it had any), and all of it flown as the synchronous step."""
     return bool(summary["formed"] and summary["reformed"] and summary["landed"]
-                and summary["collisions"] == 0 and (summary["intruder_avoided"] or not intruders))
+                and summary["collisions"] == 0 and (summary["intruder_avoided"] or not intruders)
+                and summary["agent_timing"]["synchronous"])
 
 
 def _round(value: float | None, digits: int = 2) -> float | None:

@@ -107,7 +107,8 @@ def render_status(states: Mapping[int, UavState], now_s: float,
         if reason is not None:
             unplaced.setdefault(reason, []).append(uav_id)
         rows.append((
-            str(uav_id), s.autopilot, s.flight_mode or "-", "yes" if s.armed else "no", s.mode,
+            str(uav_id), s.autopilot, s.flight_mode or "-", "yes" if s.armed else "no",
+            s.mode + ("+shield" if s.shielded else ""),
             _num(north), _num(east), _num(None if down is None else 0.0 - down),
             _num(float(np.linalg.norm(s.vel_ned_mps))),
             _num(geo and geo.lat_deg, 7), _num(geo and geo.lon_deg, 7), _num(geo and geo.alt_amsl_m),

@@ -32,6 +32,11 @@ import numpy as np
 
 from agent.bus import keys
 from agent.errors import AgentError
+from agent.slots import DEFAULT_DELTA_FRACTION
+
+#: The velocity-loop lag the shield allows for by default: simvehicle's first-order lag (its
+#: velocity time constant); a multirotor's velocity loop is of that order.
+DEFAULT_SHIELD_LAG_S = 0.35
 
 WIRE_VERSION = 1
 #: Larger payloads are refused unread. The biggest legitimate one is a topology with
@@ -278,7 +283,10 @@ class UavState(_Checked):
     controller mode (CONTROLLER_MODES); ``neighbours`` are the UAV ids whose states went into
     the last control step. ``cmd_vel_ned_mps`` is the velocity setpoint the agent just sent
     its vehicle (None when it flies none): where the UAV is heading, a vehicle lag ahead of
-    ``vel_ned_mps``.
+    ``vel_ned_mps``. ``slot`` is the synchronous step's slot k this state describes: position
+    and velocity moved on to the slot's instant ``stamp_s`` (agent.slots); None from a sender
+    that runs no slot grid. ``shielded``: the safety shield changed the last step's command
+    (the UAV is being held off another).
     """
 
     TYPE: ClassVar[str] = "state"
@@ -300,6 +308,8 @@ class UavState(_Checked):
     neighbours: tuple[int, ...] = spec((), item={"uav_id": True})
     revisions: dict[str, int] = spec(factory=dict, keys=keys.SETTING_KINDS, item={"lo": 0})
     cmd_vel_ned_mps: tuple[float, ...] | None = spec(None, len=3)
+    slot: int | None = spec(None)
+    shielded: bool = False
 
     def _check(self) -> None:
         if self.id in self.neighbours:
@@ -312,6 +322,7 @@ class LinkStat(_Checked):
 
     peer_id: int = spec(uav_id=True)
     used: int = spec(0, lo=0)
+    late: int = spec(0, lo=0)
     stale: int = spec(0, lo=0)
     dropped: int = spec(0, lo=0)
     out_of_range: int = spec(0, lo=0)
@@ -322,6 +333,13 @@ class UavStats(_Checked):
     """One agent's link statistics and loop timing, published about once a second.
 
     Percentile fields are None until there is a sample (a NaN given locally becomes None).
+    The synchronous step's timing (agent.slots): ``step_delay_s`` is delta; ``arrival_*`` is
+    when the neighbours' states came in after their slot's instant (a negative minimum: a
+    sender's clock ahead of this one); ``compute_lateness_p99_ms`` how late after t_k + delta
+    steps began; ``missed_deadlines`` the slots skipped; ``other_slot_states`` the sensed
+    UAVs placed from a state of another slot. Per link, ``late`` counts slot-k states not in by
+    t_k + delta. ``shield_*``: steps the safety shield changed the command, and of those the
+    ones it could not meet its constraints in and braked.
     """
 
     TYPE: ClassVar[str] = "stats"
@@ -343,6 +361,14 @@ class UavStats(_Checked):
     vehicle_link_up: bool = True
     vehicle_unhealthy_steps: int = spec(0, lo=0)
     links: tuple[LinkStat, ...] = spec(())
+    step_delay_s: float | None = spec(None, gt=0.0)
+    arrival_p50_ms: float | None = spec(None)
+    arrival_p99_ms: float | None = spec(None)
+    arrival_min_ms: float | None = spec(None)
+    compute_lateness_p99_ms: float | None = spec(None, lo=0.0)
+    other_slot_states: int = spec(0, lo=0)
+    shield_interventions: int = spec(0, lo=0)
+    shield_infeasible_steps: int = spec(0, lo=0)
 
     def _check(self) -> None:
         peers = [link.peer_id for link in self.links]
@@ -517,24 +543,32 @@ class TopologySetting(_Setting):
 
 @dataclass(frozen=True, kw_only=True)
 class GainsSetting(_Setting):
-    """Formation controller gains k1, k2 and the control period sigma_s."""
+    """Formation controller gains k1, k2, the control period sigma_s, and when in each period
+    the synchronous step is computed: ``step_delay_fraction`` of it after the slot's states
+    are published (agent.slots). The setting's revision time is the slot grid's epoch."""
 
     KIND: ClassVar[str] = "gains"
     k1: float = spec()
     k2: float = spec()
     sigma_s: float = spec(gt=0.0)
+    step_delay_fraction: float = spec(DEFAULT_DELTA_FRACTION, gt=0.0, hi=0.9)
 
 
 @dataclass(frozen=True, kw_only=True)
 class AvoidanceSetting(_Setting):
     """Collision avoidance (17) and Algorithm 1's switching parameters.
 
-    The fields but ``sensing_range_m`` are those of ``agent.maths.avoidance.AvoidanceParams``
-    (``AvoidanceParams(**setting.body(exclude=("sensing_range_m",)))``); the maths checks
+    The fields but NOT_PARAMS are those of ``agent.maths.avoidance.AvoidanceParams``
+    (``AvoidanceParams(**setting.body(exclude=NOT_PARAMS))``); the maths checks
     them (phi's summing to 1, ...) when the setting is applied. ``sensing_range_m`` gates
     intruder tracks: farther ones are not sensed (None: every track counts).
     ``escape_speed_mps`` may be left out (AvoidanceParams' default: settings made before it
     existed still apply).
+
+    The safety shield after Algorithm 1 (agent.maths.shield): ``shield`` on or off (off flies
+    (17) as the paper has it), ``safety_distance_m`` the UAV-UAV centre distance it keeps (None:
+    two body radii, the collision distance), ``shield_lag_s`` the vehicle's velocity-loop lag
+    it allows for.
     """
 
     KIND: ClassVar[str] = "avoidance"
@@ -549,6 +583,12 @@ class AvoidanceSetting(_Setting):
     body_radius_m: float = spec(gt=0.0)
     sensing_range_m: float | None = spec(None, gt=0.0)
     escape_speed_mps: float = spec(3.0, gt=0.0)
+    shield: bool = True
+    safety_distance_m: float | None = spec(None, gt=0.0)
+    shield_lag_s: float = spec(DEFAULT_SHIELD_LAG_S, lo=0.0, hi=5.0)
+
+    #: The fields that are not AvoidanceParams'.
+    NOT_PARAMS: ClassVar[tuple[str, ...]] = ("sensing_range_m", "shield", "safety_distance_m", "shield_lag_s")
 
 
 @dataclass(frozen=True, kw_only=True)

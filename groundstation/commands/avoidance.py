@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "set the avoidance parameters (c, c0, a, phi's, hysteresis, sensing range, escape speed)"
+HELP = ("set the avoidance parameters (c, c0, a, phi's, hysteresis, sensing range, escape speed) "
+        "and the safety shield")
 
 # option -> AvoidanceSetting field
 _FIELDS = {
     "c": "c_m", "c0": "c0_m", "accel": "accel_mps2", "hysteresis": "hysteresis_m",
     "sense_radius": "sense_radius_m", "body_radius": "body_radius_m", "sensing_range": "sensing_range_m",
-    "escape_speed": "escape_speed_mps",
+    "escape_speed": "escape_speed_mps", "safety_distance": "safety_distance_m", "shield_lag": "shield_lag_s",
 }
 
 
@@ -29,6 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--sensing-range", type=float, metavar="M", help="how far intruders are sensed")
     s.add_argument("--escape-speed", type=float, metavar="MPS",
                    help="the speed a UAV opens its distance from an obstacle at (a_i1)")
+    s.add_argument("--shield", choices=("on", "off"),
+                   help="the safety shield after Algorithm 1 (on by default); off flies (17) as the "
+                        "paper has it")
+    s.add_argument("--safety-distance", type=float, metavar="M",
+                   help="UAV-UAV centre distance the shield keeps (default: two body radii)")
+    s.add_argument("--shield-lag", type=float, metavar="S",
+                   help="the vehicles' velocity-loop lag the shield allows for")
     add_swarm_options(s)
 
 
@@ -51,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
         for option, name in _FIELDS.items():
             if getattr(args, option) is not None:
                 values[name] = getattr(args, option)
+        if args.shield is not None:
+            values["shield"] = args.shield == "on"
         if args.phi is not None:
             try:
                 values["phi_a"], values["phi_p"], values["phi_n"] = (float(v) for v in args.phi.split(","))
@@ -61,5 +71,6 @@ def run(args: argparse.Namespace) -> int:
         except pl.PayloadError as exc:
             raise SettingRefused(f"avoidance: {exc}") from None
         applied = swarm.send(setting, force=args.force, timeout_s=args.timeout)
-        shown = ", ".join(f"{k}={v:g}" for k, v in setting.body().items() if v is not None)
+        shown = ", ".join(f"{k}={('on' if v else 'off') if isinstance(v, bool) else format(v, 'g')}"
+                          for k, v in setting.body().items() if v is not None)
         return report(applied, shown)

@@ -11,6 +11,7 @@ import argparse
 HELP = "the swarm's status: a table per UAV and swarm figures (--watch: live, --json: one snapshot)"
 WATCH_PERIOD_S = 1.0
 SNAPSHOT_WAIT_S = 5.0
+STATS_WAIT_S = 2.5  # agents publish their stats once a second
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +29,7 @@ def snapshot(swarm, stats: dict, now_s: float) -> dict:
     import math
 
     from groundstation.status_table import swarm_figures, unplaced_reason
+    from groundstation.step_timing import step_timing
 
     formation = swarm.current.get("formation")
     offsets = formation.offsets_ned_m if formation is not None else None
@@ -44,16 +46,18 @@ def snapshot(swarm, stats: dict, now_s: float) -> dict:
         st = stats.get(uav_id)
         if st is not None:
             used = sum(link.used for link in st.links)
-            lost = sum(link.dropped + link.stale + link.out_of_range for link in st.links)
+            lost = sum(link.dropped + link.late + link.stale + link.out_of_range for link in st.links)
             row["link_quality"] = used / (used + lost) if used + lost else None
             row["missed_deadlines"] = st.missed_deadlines
             row["loop_latency_p99_ms"] = st.loop_latency_p99_ms
+            row["late_states"] = sum(link.late for link in st.links)
         uavs.append(row)
     return {
         "swarm": swarm.bus.swarm,
         "members": sorted(swarm.members),
         "uavs": uavs,
         "figures": {k: finite(v) for k, v in dataclasses.asdict(fig).items()},
+        "step_timing": step_timing(stats.values()).as_dict(),
         "settings": {kind: {"revision": s.revision, **s.body()} for kind, s in sorted(swarm.current.items())},
     }
 
@@ -67,14 +71,16 @@ def run(args: argparse.Namespace) -> int:
 
     from agent.stop_signals import StopSignals
     from groundstation.status_table import render_status
+    from groundstation.step_timing import step_timing
     from groundstation.swarm_control import swarm_control
 
     stats: dict = {}
-    lock = threading.Lock()
+    lock = threading.Condition()
 
     def on_stats(s, _recv_s):
         with lock:
             stats[s.id] = s
+            lock.notify_all()
 
     # --watch runs until a stop signal, taken without a lock (agent.stop_signals); installed
     # before the bus opens, so that the bus closes whole however many signals come
@@ -83,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
         swarm.bus.on_stats(on_stats)
         swarm.require_members()
         swarm.wait_states(SNAPSHOT_WAIT_S)  # a snapshot of every member, not just the first
+        with lock:  # and their stats (once a second) for the step's timing
+            lock.wait_for(lambda: set(swarm.members) <= set(stats), STATS_WAIT_S)
         if args.json:
             with lock:
                 print(json.dumps(snapshot(swarm, stats, time.time()), indent=2))
@@ -92,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         tty = sys.stdout.isatty()
         while True:
             table = render_status(dict(swarm.states), time.time(), offsets, expected=len(swarm.members))
+            with lock:
+                table += "\n" + step_timing(stats.values()).line()
             if not args.watch:
                 print(table)
                 return 0

@@ -411,9 +411,15 @@ def _status(args, scenario, bus, n, watchdog, signals) -> int:
     from agent.bus import payloads as pl
     from groundstation.errors import GroundStationError
     from groundstation.status_table import render_status
+    from groundstation.step_timing import step_timing
 
     states: dict[int, pl.UavState] = {}
+    stats: dict[int, pl.UavStats] = {}
     reporting = threading.Condition()
+
+    def on_stats(st: pl.UavStats, _recv_s: float) -> None:
+        with reporting:
+            stats[st.id] = st
 
     def on_state(state: pl.UavState, _recv_s: float) -> None:
         with reporting:
@@ -422,6 +428,7 @@ def _status(args, scenario, bus, n, watchdog, signals) -> int:
 
     t0 = time.monotonic()
     bus.on_states(on_state)
+    bus.on_stats(on_stats)
     # a swarm that is up is ready to fly: it knows its origin, shape and links (agents
     # report before they have an origin: a UAV counts once it runs this one)
     settings = [dataclasses.replace(s, revision=pl.new_revision()) for s in scenario.settings(n)]
@@ -451,7 +458,9 @@ def _status(args, scenario, bus, n, watchdog, signals) -> int:
     deadline = None if args.duration is None else time.monotonic() + args.duration
     while deadline is None or time.monotonic() < deadline:
         watchdog.check()
-        table = render_status(dict(states), time.time(), offsets, expected=n)
+        with reporting:
+            table = (render_status(dict(states), time.time(), offsets, expected=n) + "\n"
+                     + step_timing(stats.values()).line())
         if tty:
             sys.stdout.write("\x1b[H\x1b[J" + table + "\n(Ctrl-C stops the swarm)\n")
         else:

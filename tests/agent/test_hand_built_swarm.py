@@ -64,7 +64,8 @@ def test_status_shows_every_uav_before_any_origin(swarm):
     r = gs(swarm, "status")
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    assert lines[-1].startswith(f"{N} reporting, 0 armed"), r.stdout  # none missing
+    assert lines[-2].startswith(f"{N} reporting, 0 armed"), r.stdout  # none missing
+    assert lines[-1].startswith("step T "), r.stdout  # the agents step before any origin
     assert f"UAV(s) 1, 2, 3: no swarm-frame position: {NO_ORIGIN}" in r.stdout
     rows = [line.split() for line in lines[1:N + 1]]
     assert [row[0] for row in rows] == ["1", "2", "3"]

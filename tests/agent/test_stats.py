@@ -1,33 +1,36 @@
-"""Deadline accounting and rolling percentiles."""
+"""The slot grid, slot accounting and rolling percentiles."""
 
 import math
 
 import pytest
 
-from agent.stats import AgentCounters, DeadlineSchedule, Rolling
+from agent.slots import SlotCounter, SlotGrid
+from agent.stats import AgentCounters, Rolling
 
 
-def test_on_time_steps_keep_absolute_deadlines():
-    d = DeadlineSchedule(period_s=0.1, start_s=0.0)
-    assert d.done(0.01) == pytest.approx(0.1)
-    assert d.done(0.12) == pytest.approx(0.2)  # late start of a step does not drift the grid
-    assert d.missed == 0 and d.steps == 2
+def test_every_agent_computes_the_same_grid_from_the_epoch():
+    a, b = SlotGrid(100.0, 0.1), SlotGrid(100.0, 0.1, 0.4)
+    assert a == b
+    assert a.start_s(7) == pytest.approx(100.7) and a.compute_s(7) == pytest.approx(100.74)
+    assert a.next_slot(100.7) == 7 and a.next_slot(100.7001) == 8
+    assert a.next_slot(99.95) == 0  # a clock a little behind the epoch waits for slot 0
+    assert a.delta_s == pytest.approx(0.04)
 
 
-def test_overrun_counts_every_deadline_run_past():
-    d = DeadlineSchedule(period_s=0.1, start_s=0.0)
-    nxt = d.done(0.35)  # deadlines 0.1, 0.2, 0.3 passed while the step ran
-    assert d.missed == 3 and nxt == pytest.approx(0.4)
+def test_skipped_slots_are_counted_and_a_new_grid_starts_over():
+    c = SlotCounter()
+    for k in (5, 6, 9, 10):  # 7 and 8 run past
+        c.take(k)
+    assert c.steps == 4 and c.missed == 2
+    c.regrid()
+    c.take(0)
+    assert c.missed == 2
 
 
-def test_retime_and_bad_period():
-    d = DeadlineSchedule(0.1, 0.0)
-    d.retime(0.25, now_s=1.0)
-    assert d.next_s == pytest.approx(1.25)
-    with pytest.raises(ValueError):
-        DeadlineSchedule(0.0, 0.0)
-    with pytest.raises(ValueError):
-        d.retime(math.nan, 0.0)
+def test_bad_grids():
+    for period, fraction in ((0.0, 0.4), (math.nan, 0.4), (0.1, 0.0), (0.1, 0.95)):
+        with pytest.raises(ValueError):
+            SlotGrid(0.0, period, fraction)
 
 
 def test_rolling_percentiles():

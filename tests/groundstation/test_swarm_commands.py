@@ -86,6 +86,15 @@ def test_phis_that_do_not_sum_to_one_are_refused(swarm):
     assert r.returncode == 2 and "phi" in r.stderr
 
 
+def test_the_shield_is_switched_off_and_on_and_its_distance_checked(swarm):
+    for shield in ("off", "on"):
+        r = gs(swarm, "avoidance", "set", "--shield", shield)
+        assert r.returncode == 0 and f"shield={shield}" in r.stdout, r.stdout + r.stderr
+        assert f"running on {N}/{N} UAVs" in r.stdout
+    r = gs(swarm, "avoidance", "set", "--safety-distance", "-1")
+    assert r.returncode == 2 and "safety_distance_m" in r.stderr
+
+
 def test_an_agent_started_after_a_change_runs_it(swarm):
     swarm.kill_agent(N)
     r = gs(swarm, "formation", "set", "v", "--spacing", "6", "--vehicles", str(N))
@@ -184,8 +193,11 @@ def test_status_json_and_table_show_every_uav(swarm):
     r = gs(swarm, "status")
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    assert lines[0].split()[0] == "id" and len(lines) == N + 2
-    assert f"{N} reporting" in lines[-1]
+    assert lines[0].split()[0] == "id" and len(lines) == N + 3
+    assert f"{N} reporting" in lines[-2]
+    assert lines[-1].startswith("step T 250 ms, delta 100 ms"), lines[-1]  # sigma 0.5 s at speedup 2
+    timing = doc["step_timing"]
+    assert timing["agents"] == N and timing["period_s"] == pytest.approx(0.25)
 
 
 @pytest.mark.signals

@@ -145,10 +145,14 @@ def test_demo_meets_its_claims(kept_on_failure):
     assert summary["collisions"] == 0
     assert summary["min_separation_m"] >= summary["collision_distance_m"]
     assert summary["link_loss"]["configured_p"] == 0.0
-    # how the agents kept time, from their own stats: the demo's sigma 0.5 s at speedup 2
+    # how the agents kept time, from their own stats: the demo's sigma 0.5 s at speedup 2,
+    # stepped synchronously (summary["ok"] says so too): every state used in step k is of
+    # slot k, and was used at t_k + delta plus scheduling jitter
     timing = summary["agent_timing"]
-    assert timing["period_s"] == 0.25 and timing["missed_deadlines"] >= 0
-    assert 0 < timing["worst_loop_latency_p99_ms"] and 0 < timing["worst_neighbour_age_p99_s"]
+    assert timing["period_s"] == 0.25 and timing["delta_s"] == pytest.approx(0.1)
+    assert timing["synchronous"], timing["not_synchronous"]
+    assert timing["delta_s"] <= timing["worst_age_p99_s"] < 0.5 * timing["period_s"]
+    assert 0 < timing["worst_loop_latency_p99_ms"]
     assert summary["ok"]
     # what the run folder holds: logs of every process, the recording, figures
     processes = up.processes()
