@@ -66,6 +66,29 @@ def build_parser() -> ArgumentParser:
     return parser
 
 
+#: Tests only: shift this process's wall clock by this many seconds, as a host whose clock is
+#: off would be (tests/agent/test_clock_skew.py). Every reader of time.time() in the process
+#: (the slot grid, the vehicle's receive stamps, the bus's) sees the same skewed clock.
+CLOCK_OFFSET_ENV = "SWARM_AGENT_TEST_CLOCK_OFFSET_S"
+
+
+def _skew_clock() -> None:
+    import os
+    import time
+
+    text = os.environ.get(CLOCK_OFFSET_ENV)
+    if not text:
+        return
+    try:
+        offset_s = float(text)
+    except ValueError:
+        raise AgentError(f"{CLOCK_OFFSET_ENV}={text!r}: expected seconds") from None
+    if not (math.isfinite(offset_s) and abs(offset_s) < 3600.0):
+        raise AgentError(f"{CLOCK_OFFSET_ENV}={text!r}: expected seconds within an hour")
+    real = time.time
+    time.time = lambda: real() + offset_s
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -75,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     from agent.vehicle.urls import parse_url
 
     try:
+        _skew_clock()
         parse_url(args.vehicle)
         zconfig.client_config(args.zenoh)  # a bad endpoint or file fails here, clearly
         key = load_signing_key(args.signing_key) if args.signing_key else None

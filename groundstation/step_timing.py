@@ -22,9 +22,12 @@ MAX_LATE_SHARE = 0.05
 #: A state used later than delta plus this share of the rest of the period was used by a step
 #: that ran late (scheduling jitter of a loaded machine is a few milliseconds).
 MAX_AGE_OVER_DELTA_SHARE = 0.5
-#: A neighbour's state received this long before its slot's instant: its sender's clock is
-#: ahead (on one host, arrivals are never negative).
-SKEW_MS = 1.0
+#: A neighbour's state received before its slot's instant came from a clock ahead of the
+#: receiver's (on one host, arrivals are never negative). Up to this share of delta the slots'
+#: instants differ by little against the period and no state is made late by it
+#: (docs/architecture.md, "The synchronous step"); more is a run whose steps were not at one
+#: instant.
+MAX_SKEW_SHARE_OF_DELTA = 0.25
 
 
 @dataclass(frozen=True)
@@ -55,8 +58,10 @@ class StepTiming:
                 and self.worst_age_p99_s > self.delta_s + MAX_AGE_OVER_DELTA_SHARE * (self.period_s - self.delta_s)):
             out.append(f"states used {self.worst_age_p99_s * 1e3:.0f} ms after their slot (p99), "
                        f"delta {self.delta_s * 1e3:.0f} ms")
-        if self.min_arrival_ms is not None and self.min_arrival_ms < -SKEW_MS:
-            out.append(f"clock skew: a state came in {-self.min_arrival_ms:.1f} ms before its slot")
+        if (self.min_arrival_ms is not None and self.delta_s is not None
+                and -self.min_arrival_ms > MAX_SKEW_SHARE_OF_DELTA * self.delta_s * 1e3):
+            out.append(f"clock skew: a state came in {-self.min_arrival_ms:.0f} ms before its slot's "
+                       "instant by the receiver's clock")
         return tuple(out)
 
     @property

@@ -87,15 +87,16 @@ class Swarm:
 
     # --- processes -------------------------------------------------------------------
 
-    def _spawn(self, argv: list[str], log_name: str) -> subprocess.Popen:
+    def _spawn(self, argv: list[str], log_name: str, env: dict[str, str] | None = None) -> subprocess.Popen:
         err = open(self.logs / log_name, "a")
         proc = processes.popen(argv, stdout=subprocess.PIPE, stderr=err, text=True,
-                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                               env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
         err.close()
         self._procs.append(proc)
         return proc
 
-    def start(self) -> "Swarm":
+    def start(self, agent_env: dict[int, dict[str, str]] | None = None) -> "Swarm":
+        """``agent_env``: more environment for some agents, by UAV id."""
         self.router = self._spawn([_bin("groundstation"), "router", "--listen", self.endpoint], "router.log")
         _read_ready(self.router, r"^router ready on ", 1, READY_TIMEOUT_S, "router")
         home = ",".join(repr(c) for c in self.origin)
@@ -109,16 +110,18 @@ class Swarm:
         self.bus.on_states(self._on_state)
         self.bus.on_stats(self._on_stats)
         for uav_id in sorted(self.urls):
-            self.start_agent(uav_id, wait=False)
+            self.start_agent(uav_id, wait=False, env=(agent_env or {}).get(uav_id))
         for uav_id in sorted(self.urls):
             self.wait_agent_ready(uav_id)
         return self
 
-    def start_agent(self, uav_id: int, *, wait: bool = True) -> subprocess.Popen:
+    def start_agent(self, uav_id: int, *, wait: bool = True,
+                    env: dict[str, str] | None = None) -> subprocess.Popen:
+        """``env``: more environment for this agent (a skewed clock, say)."""
         proc = self._spawn(
             [_bin("swarm-agent"), "--id", str(uav_id), "--vehicle", self.urls[uav_id],
              "--zenoh", self.endpoint, "--swarm", self.name, "--speedup", str(self.speedup)],
-            f"agent-{uav_id}.log")
+            f"agent-{uav_id}.log", env)
         self.agents[uav_id] = proc
         if wait:
             self.wait_agent_ready(uav_id)
