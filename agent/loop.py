@@ -278,8 +278,11 @@ class ControlStep:
         held = infeasible = False
         if cfg.shield is not None:
             armed = sorted(j for j in bodies if bodies[j].state.armed)
+            # the command flies from now on: positions predicted that far past t_k (delta, or
+            # more when the step ran late), in vehicle seconds
+            ahead_s = max(grid.delta_s, now_s - t_k) * self.speedup
             v_cmd, held, infeasible = self._shield(cfg, x0, v0, v_cmd, [pos_now[j] for j in armed],
-                                                   [vel_now[j] for j in armed], sensed_obstacles)
+                                                   [vel_now[j] for j in armed], sensed_obstacles, ahead_s)
         self.v_ref = v_cmd
 
         vel = v_cmd if dim == 3 else np.array([v_cmd[0], v_cmd[1], 0.0])
@@ -289,17 +292,15 @@ class ControlStep:
         return StepOutput(vel, alt, self.avoiding, tuple(up_ids), u, held, infeasible)
 
     def _shield(self, cfg: ControllerConfig, x0, v0, v_cmd, others_pos, others_vel,
-                obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
-        """Row 0 of agent.maths.shield over this UAV and every armed UAV it knows of: the
-        command made safe, whether the shield changed it, and whether it had to brake.
-
-        The command flies from t_k + delta on (the vehicle flies the last one until then): the
-        positions are predicted delta ahead, in vehicle seconds."""
+                obstacles: Obstacles, ahead_s: float) -> tuple[np.ndarray, bool, bool]:
+        """Row 0 of agent.maths.shield over this UAV and every armed UAV it knows of (their
+        states of t_k): the command made safe, whether the shield changed it, and whether it
+        had to brake. ``ahead_s``: how long after t_k the command starts to fly (vehicle s)."""
         x = np.vstack([x0, *others_pos]) if others_pos else x0[None]
         v = np.vstack([v0, *others_vel]) if others_vel else v0[None]
         cmd = v.copy()
         cmd[0] = v_cmd  # the others' commands do not enter row 0
-        params = replace(cfg.shield, latency_s=cfg.step_delay_fraction * cfg.sigma_s)
+        params = replace(cfg.shield, latency_s=ahead_s)
         res = shield(x, v, cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m, params,
                      cfg.limits, cfg.sigma_s)
         held, infeasible = bool(res.intervened[0]), bool(res.infeasible[0])

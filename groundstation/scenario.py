@@ -45,6 +45,7 @@ import numpy as np
 
 from agent.bus import payloads as pl
 from agent.maths import shapes, topology
+from agent.maths.avoidance import AvoidanceParams
 from agent.maths.errors import MathsError
 from groundstation.errors import GroundStationError
 
@@ -131,6 +132,18 @@ class Scenario:
 
     def topology_setting(self, n: int) -> pl.TopologySetting:
         return _topology(self.topology, n, self.source)
+
+    def with_shield(self, on: bool) -> "Scenario":
+        """The scenario with the safety shield on or off (its avoidance setting, or the
+        defaults, otherwise unchanged)."""
+        if self.avoidance is not None:
+            avoidance = dataclasses.replace(self.avoidance, shield=on)
+        else:
+            defaults = dataclasses.asdict(AvoidanceParams())
+            avoidance = pl.AvoidanceSetting(shield=on, **{f.name: defaults[f.name] for f in
+                                                          dataclasses.fields(pl.AvoidanceSetting)
+                                                          if f.name in defaults})
+        return dataclasses.replace(self, avoidance=avoidance)
 
     def settings(self, n: int) -> list[pl.Setting]:
         """Every setting to send before the flight, in the order agents should apply them."""

@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link-loss", type=float, metavar="P",
                         help="override the scenario's per-link loss probability (0..1)")
     add_swarm_option(parser)
+    parser.add_argument("--shield", choices=("on", "off"), default=None,
+                        help="the safety shield after Algorithm 1 (default: the scenario's, on); "
+                             "off flies (17) as the paper has it")
     parser.add_argument("--runs-dir", default="runs", metavar="DIR",
                         help="where the run folder is made (default ./runs)")
     parser.add_argument("--free-ports", action="store_true",
@@ -142,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
     started_s = time.monotonic()
     _check_args(args)
     scenario = load_scenario(args.scenario) if args.scenario else load_scenario("demo")
+    if args.shield is not None:
+        scenario = scenario.with_shield(args.shield == "on")
     if args.attach:
         return _attach(args, scenario, started_s)
     n = args.vehicles or DEFAULT_VEHICLES

@@ -44,7 +44,9 @@ from agent.maths.avoidance import AvoidanceParams
 from agent.maths.geodesy import global_to_ned
 from agent.maths.shapes import paper_v
 from agent.settings import DEFAULT_LIMITS
+from agent.slots import DEFAULT_DELTA_FRACTION
 from groundstation.sim import Intruder, SimConfig, run_lockstep
+from tests.agent.lockstep_agreement import agreement, grid_of
 from tests.agent.swarm_harness import Swarm
 from tests.faults.vehicle_watch import VehicleWatch
 
@@ -172,6 +174,13 @@ def test_eleven_uavs_form_the_v_like_the_lockstep_simulator(swarm):
     assert gaps.max() < LOCKSTEP_TOLERANCE_M and gaps.mean() < LOCKSTEP_MEAN_TOLERANCE_M
     drift = np.linalg.norm(agent[-1].mean(axis=0) - agent[0].mean(axis=0))
     assert drift < 5.0, f"the formation centre moved {drift:.2f} m"
+    # and against the agents' own step in lock step with simvehicle's response (what is left
+    # is what the distributed system adds: latency, jitter, late states)
+    agr = agreement(swarm, history, grid_of(history, wall_s(SIGMA_S), DEFAULT_DELTA_FRACTION), t0, steps)
+    rms = agr.formation_error_rms(V)
+    print(f"formation error curve against the agents' lock step: {100 * rms:.1f} % RMS "
+          f"({agr.missing_states} slot states missing)")
+    assert rms < 0.2  # bench/bench_sync_agreement.py prints the figure (aim: 10 %)
     wait_formed(swarm, V, what="the V formed")
     paper = GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S)  # for the tests after
     swarm.publish(paper)
@@ -343,6 +352,12 @@ def test_intruder_passing_through_keeps_every_uav_clear(swarm):
     assert avoided  # the intruder came within c of some UAVs ...
     assert nearest_intruder > C0_M  # ... and none let it within c0
     assert nearest_uav > C0_M
+    # the same crossing flown by the agents' own step in lock step
+    agr = agreement(swarm, history, grid_of(history, wall_s(SIGMA_S), DEFAULT_DELTA_FRACTION), t0,
+                    int(crossing_sim_s / SIGMA_S) - 2, [track])
+    ref_avoided = agr.reference.avoided()
+    print(f"UAVs that avoided: {sorted(avoided)}; in the agents' lock step: {sorted(ref_avoided)}")
+    assert ref_avoided and len(avoided ^ ref_avoided) <= 2  # bench_sync_agreement prints it
     swarm.bus.clear_intruder("bird")
     wait_formed(swarm, WIDE_V, what="the wide V re-formed after the intruder")
 
