@@ -8,8 +8,8 @@ Natively each run is `groundstation up --vehicles 11 --scenario demo --json --fr
 (its own run folder under a temporary directory); the summary's `min_separation_m` and
 `closest_pair` are from the vehicles' telemetry (groundstation.separations), `agent_timing`
 from the agents' stats (groundstation.step_timing). With --compose N the demo is also flown N
-times by docker/compose.yaml (a Docker engine and the built images needed: docker/build.sh),
-read from the ground-station container's summary. Prints one row per run and one JSON line.
+times by docker/compose.yaml at the same speedup (a Docker engine and the image built by
+docker/build.sh needed), read from the ground-station container's summary. Prints one row per run and one JSON line.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -39,18 +40,33 @@ def native_run(speedup: float, shield: str) -> dict:
         return json.loads(lines[-1])
 
 
-def compose_run() -> dict:
-    env = {**os.environ, "COMPOSE_PROJECT_NAME": f"benchdemo{os.getpid()}"}
-    compose = ["docker", "compose", "-f", str(ROOT / "docker" / "compose.yaml")]
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def compose_run(speedup: float) -> dict:
+    """One `docker compose up` of docker/compose.yaml (as tests/docker/test_compose.py runs it:
+    its own project name and free published ports); the ground station's summary."""
+    project = f"benchdemo{os.getpid()}"
+    env = {**os.environ, "SWARM_SPEEDUP": f"{speedup:g}", "COMPOSE_PROJECT_NAME": project,
+           "SWARM_ROUTER_PORT": str(_free_port(socket.SOCK_STREAM)),
+           **{f"SWARM_VEHICLE_{i}_PORT": str(_free_port(socket.SOCK_DGRAM)) for i in range(1, 12)}}
+    compose = ["docker", "compose", "-p", project]
+    cwd = ROOT / "docker"
     try:
-        done = subprocess.run([*compose, "up", "--abort-on-container-exit", "--exit-code-from", "groundstation"],
-                              capture_output=True, text=True, timeout=UP_TIMEOUT_S, env=env)
-        lines = [line.split("|", 1)[-1].strip() for line in done.stdout.splitlines()]
-        docs = [line for line in lines if line.startswith("{") and '"min_separation_m"' in line]
-        return json.loads(docs[-1]) if docs else {"error": f"exit {done.returncode}: {done.stdout[-500:]}"}
+        up = subprocess.run([*compose, "up", "-d"], capture_output=True, text=True, timeout=600, env=env, cwd=cwd)
+        if up.returncode != 0:
+            return {"error": f"compose up exit {up.returncode}: {up.stderr[-500:]}"}
+        gs = f"{project}_groundstation_1"
+        subprocess.run(["docker", "wait", gs], capture_output=True, timeout=UP_TIMEOUT_S)
+        logs = subprocess.run(["docker", "logs", gs], capture_output=True, text=True, timeout=60)
+        docs = [line for line in logs.stdout.splitlines() if line.startswith("{")]
+        return json.loads(docs[-1]) if docs else {"error": f"no summary: {logs.stderr[-500:]}"}
     finally:
-        subprocess.run([*compose, "down", "--volumes", "--remove-orphans"], capture_output=True,
-                       timeout=120, env=env)
+        subprocess.run([*compose, "down", "--volumes", "--remove-orphans", "--timeout", "5"],
+                       capture_output=True, timeout=120, env=env, cwd=cwd)
 
 
 def row(kind: str, n: int, s: dict) -> str:
@@ -85,7 +101,7 @@ def main() -> int:
         results.append({"kind": "native", **s})
         print(row("native", n, s), flush=True)
     for n in range(1, args.compose + 1):
-        s = compose_run()
+        s = compose_run(args.speedup)
         results.append({"kind": "compose", **s})
         print(row("compose", n, s), flush=True)
     collided = [r for r in results if r.get("collisions")]
