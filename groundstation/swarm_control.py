@@ -227,11 +227,18 @@ def display_name(name_or_path: str) -> str:
     return name_or_path
 
 
+def describe(applied: Applied, what: str) -> list[str]:
+    """What the swarm now runs, as the lines ``report`` prints (the web view shows them too)."""
+    n, total = len(applied.applied), len(applied.members)
+    lines = [f"{applied.setting.KIND}: {what}; running on {n}/{total} UAVs"]
+    if applied.missing:
+        lines.append(f"{applied.setting.KIND}: not (yet) applied by UAV(s) "
+                     f"{', '.join(map(str, sorted(applied.missing)))}")
+    return lines
+
+
 def report(applied: Applied, what: str) -> int:
     """Print what the swarm now runs; the exit code (1 when some agent did not apply it)."""
-    n, total = len(applied.applied), len(applied.members)
-    print(f"{applied.setting.KIND}: {what}; running on {n}/{total} UAVs", flush=True)
-    if applied.missing:
-        print(f"{applied.setting.KIND}: not (yet) applied by UAV(s) "
-              f"{', '.join(map(str, sorted(applied.missing)))}", flush=True)
+    for line in describe(applied, what):
+        print(line, flush=True)
     return applied.exit_code

@@ -24,23 +24,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_swarm_options(s)
 
 
-def run(args: argparse.Namespace) -> int:
+def send_formation(swarm, shape: str, *, spacing_m: float, heading_deg: float = 0.0,
+                   alt_m: float | None = None, vehicles: int | None = None, force: bool = False,
+                   timeout_s: float):
+    """Send formation ``shape`` (a name or a file) to ``swarm`` (a SwarmControl): who runs
+    it (an Applied) and what it was, for ``report``. The CLI and the web view's buttons
+    (groundstation.web) both come here."""
     from agent.bus import payloads as pl
     from agent.maths import shapes
     from agent.maths.errors import MathsError
-    from groundstation.swarm_control import SettingRefused, display_name, report, swarm_control
+    from groundstation.swarm_control import SettingRefused, display_name
+
+    swarm.ensure_origin(timeout_s)  # the offsets are flown in the swarm frame
+    n = vehicles or swarm.n_uavs()
+    try:
+        offsets = shapes.rotate_heading(shapes.resolve_shape(shape, n, spacing_m), heading_deg)
+        setting = pl.FormationSetting(
+            offsets_ned_m=offsets, shape=display_name(shape), spacing_m=spacing_m,
+            heading_deg=heading_deg, alt_m=alt_m)
+    except (MathsError, pl.PayloadError) as exc:
+        raise SettingRefused(f"formation {shape!r}: {exc}") from None
+    applied = swarm.send(setting, force=force, timeout_s=timeout_s)
+    alt = f", at {alt_m:g} m" if alt_m is not None else ""
+    return applied, (f"{shape} of {n} UAVs, spacing {spacing_m:g} m, "
+                     f"heading {heading_deg:g} deg{alt}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from groundstation.swarm_control import report, swarm_control
 
     with swarm_control(args) as swarm:
-        swarm.ensure_origin(args.timeout)  # the offsets are flown in the swarm frame
-        n = args.vehicles or swarm.n_uavs()
-        try:
-            offsets = shapes.rotate_heading(shapes.resolve_shape(args.shape, n, args.spacing), args.heading)
-            setting = pl.FormationSetting(
-                offsets_ned_m=offsets, shape=display_name(args.shape), spacing_m=args.spacing,
-                heading_deg=args.heading, alt_m=args.alt)
-        except (MathsError, pl.PayloadError) as exc:
-            raise SettingRefused(f"formation {args.shape!r}: {exc}") from None
-        applied = swarm.send(setting, force=args.force, timeout_s=args.timeout)
-        alt = f", at {args.alt:g} m" if args.alt is not None else ""
-        return report(applied, f"{args.shape} of {n} UAVs, spacing {args.spacing:g} m, "
-                               f"heading {args.heading:g} deg{alt}")
+        return report(*send_formation(
+            swarm, args.shape, spacing_m=args.spacing, heading_deg=args.heading, alt_m=args.alt,
+            vehicles=args.vehicles, force=args.force, timeout_s=args.timeout))
