@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "links": "groundstation.commands.links",
     "intruder": "groundstation.commands.intruder",
     "status": "groundstation.commands.status",
+    "web": "groundstation.commands.web",
     "origin": "groundstation.commands.origin",
     "arm": "groundstation.commands.flight",
     "takeoff": "groundstation.commands.flight",

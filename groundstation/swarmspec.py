@@ -229,6 +229,15 @@ def recorder_service(vehicle_urls: Sequence[str], zenoh: str, *, out_dir: str, s
         RECORDER_READY)
 
 
+WEB_READY = r"^web view on http"
+
+
+def web_service(zenoh: str, *, swarm: str, listen: str) -> Service:
+    """The ground station's web view of the bus ``zenoh`` (groundstation.commands.web)."""
+    return Service("web", "web", ("groundstation", "web", "--zenoh", zenoh, "--swarm", swarm,
+                                  "--listen", listen), WEB_READY)
+
+
 def groundstation_service(n: int, net: Addressing, *, scenario: str, swarm: str,
                           speedup: str, secrets: SecretsLayout | None = None) -> Service:
     """The ground station's container: ``up --attach`` flies the scenario on the swarm it

@@ -84,6 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
                         help=f"how long each process may take to be ready (default "
                              f"{READY_TIMEOUT_S:.0f} s)")
+    parser.add_argument("--web-listen", default="127.0.0.1:8000", metavar="HOST:PORT",
+                        help="where the web view is served (default 127.0.0.1:8000; with "
+                             "--free-ports a free loopback port)")
+    parser.add_argument("--no-web", action="store_true", help="do not start the web view")
     parser.add_argument("--secure", action="store_true",
                         help="the secured bus (TLS, client certificates, passwords, access "
                              "control) and signed MAVLink links; the secrets are made in the "
@@ -187,6 +191,8 @@ def run(args: argparse.Namespace) -> int:
                 recorder = _start_recorder(
                     sup, args, [net.vehicle_url(i) for i in range(1, n + 1)], zenoh, run_dir,
                     origin, secrets)
+                if not args.no_web:
+                    _start_web(sup, args, zenoh, log)
                 print(f"{len(sup.children)} processes started in {time.monotonic() - t0:.1f} s; "
                       f"logs in {sup.log_dir}", file=log, flush=True)
                 bus = stack.enter_context(SwarmBus(zenoh, args.swarm))
@@ -213,6 +219,20 @@ def _start_recorder(sup, args, vehicle_urls: list[str], zenoh: str, run_dir: Pat
         origin=origin, speedup=f"{args.speedup:g}", secrets=secrets).process())
     sup.wait_ready([recorder], args.ready_timeout)
     return recorder
+
+
+def _start_web(sup, args, zenoh: str, log) -> None:
+    """The web view (`groundstation web`) of the swarm's bus, started and ready; its URL printed."""
+    from groundstation import swarmspec
+    from groundstation.commands.web import parse_listen
+
+    host, port = parse_listen(args.web_listen)
+    if args.free_ports:
+        port = free_ports(1, socket.SOCK_STREAM)[0]
+    web = sup.start(swarmspec.web_service(zenoh, swarm=args.swarm, listen=f"{host}:{port}").process())
+    sup.wait_ready([web], args.ready_timeout)
+    shown = f"[{host}]" if ":" in host else host
+    print(f"web view http://{shown}:{port}/", file=log, flush=True)
 
 
 def _attach(args: argparse.Namespace, scenario, started_s: float) -> int:

@@ -104,7 +104,7 @@ def ports_of(processes: list[dict]) -> tuple[list[int], list[int]]:
         if "--listen" in argv:
             value = argv[argv.index("--listen") + 1]
             port = int(value.rsplit(":", 1)[1])
-            (tcp if value.startswith("tcp/") else udp).append(port)
+            (tcp if value.startswith("tcp/") or p["name"] == "web" else udp).append(port)
     return udp, tcp
 
 
