@@ -1,7 +1,8 @@
 """`groundstation up`: start a local swarm and show its status, or fly a scenario and exit.
 
 Natively it starts a Zenoh router, N simvehicles and N agents (groundstation.swarmspec),
-each with its log in a new run folder, waits until every UAV reports on the bus, and then
+the recorder and the web view (`groundstation web`, its URL printed; ``--no-web`` leaves it
+out), each with its log in a new run folder, waits until every UAV reports on the bus, and then
 either shows the live status table until Ctrl-C / SIGTERM / ``--duration``, or flies
 ``--scenario`` and prints its summary. Leaving, it stops every process it started. A process
 that dies unexpectedly is restarted (like compose's restart policy) and counted.
@@ -87,7 +88,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web-listen", default="127.0.0.1:8000", metavar="HOST:PORT",
                         help="where the web view is served (default 127.0.0.1:8000; with "
                              "--free-ports a free loopback port)")
-    parser.add_argument("--no-web", action="store_true", help="do not start the web view")
+    parser.add_argument("--no-web", action="store_true",
+                        help="do not start the web view (--attach never starts one)")
     parser.add_argument("--secure", action="store_true",
                         help="the secured bus (TLS, client certificates, passwords, access "
                              "control) and signed MAVLink links; the secrets are made in the "

@@ -169,7 +169,8 @@ def test_ctrl_c_stops_everything(tmp_path):
     try:
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         processes = up.processes()
-        assert len(processes) == 1 + 3 + 3 + 1
+        assert len(processes) == 1 + 3 + 3 + 1 + 1  # router, vehicles, agents, recorder, web view
+        assert any(line.startswith("web view http://127.0.0.1:") for line in up.lines), up.stderr()
         assert all(not pid_gone(p["pid"]) for p in processes)
         up.proc.send_signal(signal.SIGINT)
         up.proc.wait(timeout=15)
@@ -214,12 +215,13 @@ def test_sigterm_stops_everything(tmp_path):
 
 def test_sigkilled_up_leaves_no_child_behind(tmp_path):
     # no clean-up by `up` itself: its children end by PR_SET_PDEATHSIG
-    up = Up(tmp_path, "--vehicles", "2")
+    up = Up(tmp_path, "--vehicles", "2", "--no-web")
     try:
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         listed = {p["pid"] for p in up.processes()}
         children = up.children()
         assert len(listed) == 1 + 2 + 2 + 1 and listed <= set(children), (listed, children)
+        assert "web" not in {p["name"] for p in up.processes()}  # --no-web
         up.proc.kill()
         assert up.proc.wait(timeout=15) == -signal.SIGKILL
         assert wait_until(lambda: not still_running(children), timeout_s=30), \
