@@ -1,7 +1,9 @@
 """Benchmark: does watching the swarm slow it? `groundstation up` with its web view, 0 and 10 viewers.
 
-Starts ``groundstation up --vehicles N --free-ports`` (which starts the web view), takes the
-swarm off and starts formation flight (bench_stack's ``fly``), then measures windows with a
+Starts ``groundstation up --vehicles N --free-ports`` (which starts the web view), sets the
+gains for a 10 Hz control period as bench_stack does (``check --gains auto``, ``gains set``:
+tight deadlines show a slow-down first), takes the swarm off and starts formation flight
+(bench_stack's ``fly``), then measures windows with a
 number of viewers each (default 0, 10, 0, 10: alternating, so that a change of the machine's
 load shows as a difference between rounds of the same count rather than as the viewers'
 cost). For each window:
@@ -42,7 +44,9 @@ import aiohttp  # noqa: E402
 
 from agent.bus.payloads import UavStats  # noqa: E402
 from agent.bus.session import SwarmBus  # noqa: E402
-from bench_stack import BenchError, Latest, UpRun, cpu_s, fly, load1  # noqa: E402
+from bench_stack import (  # noqa: E402
+    SIGMA_S, BenchError, Latest, UpRun, cpu_s, designed_gains, fly, groundstation, load1,
+)
 
 
 class Viewers:
@@ -148,7 +152,7 @@ def main() -> int:
     counts = [int(v) for v in args.viewers.split(",") if v]
     n = args.vehicles
     runs_dir = Path(tempfile.mkdtemp(prefix="bench-web-"))
-    print(f"bench_web: {n} UAVs, runs in {runs_dir}; load average {load1():.2f} on "
+    print(f"bench_web: {n} UAVs at {1 / SIGMA_S:g} Hz control, runs in {runs_dir}; load average {load1():.2f} on "
           f"{os.cpu_count()} cores at start", flush=True)
     ready_timeout_s = 60.0 + 2.0 * n
     up = UpRun(n, runs_dir, duration_s=ready_timeout_s + 600.0 + len(counts) * (args.window + 20),
@@ -160,6 +164,9 @@ def main() -> int:
         (web,) = [row for row in up.manifest() if row["name"] == "web"]
         url = f"http://{web['argv'][web['argv'].index('--listen') + 1]}/"
         endpoint = up.zenoh_endpoint()
+        k1, k2, _radius = designed_gains(n)
+        groundstation("gains", "set", f"{k1!r},{k2!r}", "--sigma", f"{SIGMA_S:g}",
+                      "--zenoh", endpoint, "--timeout", "60")
         flight = fly(endpoint, n, 60.0 + n, 30.0 + n / 2)
         print(f"flying: {flight}; web view {url}", flush=True)
         with SwarmBus(endpoint) as bus:
@@ -179,7 +186,7 @@ def main() -> int:
         print(f"bench_web failed: {error}", flush=True)
     finally:
         code = up.stop()
-    print(json.dumps({"bench": "web", "uavs": n, "cores": os.cpu_count(), "error": error,
+    print(json.dumps({"bench": "web", "uavs": n, "sigma_s": SIGMA_S, "cores": os.cpu_count(), "error": error,
                       "up_exit_code": code, "windows": results}))
     return 0 if error is None else 1
 

@@ -105,10 +105,10 @@ function drawAltitudes(uavs) {
   const alts = uavs.filter(u => u.alt !== null && u.alt !== undefined);
   const top = Math.max(10, ...alts.map(u => u.alt + 2));
   el("text", {x: 2, y: 12, class: "axis"}, strip).textContent = `${top.toFixed(0)} m`;
-  el("line", {x1: 0, y1: 590, x2: 70, y2: 590, class: "grid"}, strip);
+  el("line", {x1: 0, y1: 590, x2: 60, y2: 590, class: "grid"}, strip);
   alts.forEach((u, k) => {
     const y = 590 - (u.alt / top) * 570;
-    const x = 12 + (k % 4) * 14;
+    const x = 10 + (k % 4) * 13;
     el("circle", {cx: x, cy: y, r: 5, class: "alt-mark", fill: u.mode === "avoid" ? "#c2185b" : "#1f5fbf",
                   "data-id": u.id, "data-alt": u.alt}, strip);
     el("text", {x: x + 6, y: y + 4, class: "axis"}, strip).textContent = u.id;
@@ -208,6 +208,7 @@ function live() {
 async function command(body) {
   const reply = document.getElementById("reply");
   reply.textContent = `${body.action}: sending...`;
+  delete reply.dataset.ok;  // set again by this command's answer
   const headers = {"Content-Type": "application/json"};
   if (token) headers["X-Swarm-Token"] = token;
   try {
