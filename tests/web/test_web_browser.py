@@ -1,8 +1,10 @@
 """`groundstation web`, started by `groundstation up`, in a real headless browser against a
 running 3-UAV swarm: the page loads and shows the 3 UAVs, its takeoff and start buttons fly
-them (their markers move), the formation-error plot grows, a `formation set` from the CLI
-shows on the page within 2 s, and its land button lands the swarm, as the agents' states on
-the bus say. A screenshot stays in the run folder."""
+them (their markers move, their links show), the formation-error plot grows, a `formation
+set` from the CLI shows on the page within 2 s, an intruder shows with its track, and its land
+button lands the swarm, as the agents' states on the bus say. A screenshot stays in the run
+folder. Then `groundstation web --replay` of that run's recording: the slider moves the
+markers."""
 
 from __future__ import annotations
 
@@ -122,9 +124,22 @@ def test_live_page_flies_and_lands_a_swarm(kept_on_failure):
         wait_page(driver, "const r = document.querySelector('#settings tr[data-kind=formation]'); "
                   "return r && r.textContent.includes('shape=\"line\"');", 2.0, "the new formation")
         shown_s = time.monotonic() - finished_s
-        time.sleep(2.0)  # a picture of the swarm re-forming
-        shot = up.run_dir / "web.png"
-        driver.save_screenshot(str(shot))
+        assert page_value(driver, "return document.querySelectorAll('#map line.edge.used').length") >= 1
+
+        # an intruder shows with its radius and track while it crosses (the picture kept)
+        intruder = popen([console_script("groundstation"), "intruder", "inject", "--toward-swarm",
+                          "--from-distance", "25", "--speed", "3", "--radius", "1.5",
+                          "--speedup", SPEEDUP, "--zenoh", endpoint],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_page(driver, "return document.querySelectorAll('#map circle.intruder').length === 1 "
+                      "&& document.querySelector('#map polyline.track') !== null", SETTLE_S, "the intruder")
+            time.sleep(2.0)  # closer to the swarm, for the picture
+            shot = up.run_dir / "web.png"
+            driver.save_screenshot(str(shot))
+        finally:
+            assert stop(intruder) in (0, 143, -15), intruder.stderr.read()
+            intruder.stderr.close()
         assert shot.stat().st_size > 10_000
         if os.environ.get(SCREENSHOT_ENV):
             shutil.copyfile(shot, os.environ[SCREENSHOT_ENV])
