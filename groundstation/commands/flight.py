@@ -37,20 +37,26 @@ def _ids(text: str | None) -> tuple[int, ...]:
         raise SettingRefused(f"--ids {text!r}: expected UAV ids like 1,3,5") from None
 
 
-def send_flight(swarm, action: str, *, alt_m: float | None = None, ids: tuple[int, ...] = (),
-                force: bool = False, timeout_s: float):
-    """Send flight ``action`` to ``swarm`` (a SwarmControl): who runs it (an Applied) and
-    what it was, for ``report``. The CLI and the web view's buttons (groundstation.web) both
-    come here."""
+def flight_setting(action: str, *, alt_m: float | None = None, ids: tuple[int, ...] = ()):
+    """The ``flight`` setting of ``action``, checked before any bus is opened."""
     from agent.bus import payloads as pl
     from groundstation.swarm_control import SettingRefused
 
     if action == "takeoff" and alt_m is None:
         raise SettingRefused("takeoff needs --alt M")
     try:
-        setting = pl.FlightSetting(action=action, alt_m=alt_m if action == "takeoff" else None, ids=ids)
+        return pl.FlightSetting(action=action, alt_m=alt_m if action == "takeoff" else None, ids=ids)
     except pl.PayloadError as exc:
         raise SettingRefused(f"{action}: {exc}") from None
+
+
+def send_flight(swarm, setting, *, force: bool = False, timeout_s: float):
+    """Send a ``flight_setting`` to ``swarm`` (a SwarmControl): who runs it (an Applied) and
+    what it was, for ``report``. The CLI and the web view's buttons (groundstation.web) both
+    come here."""
+    from groundstation.swarm_control import SettingRefused
+
+    action = setting.action
     if action == "start":  # formation flight is in the swarm frame
         swarm.ensure_origin(timeout_s)
     if setting.ids:
@@ -61,16 +67,13 @@ def send_flight(swarm, action: str, *, alt_m: float | None = None, ids: tuple[in
         swarm.members &= frozenset(setting.ids)
     applied = swarm.send(setting, force=force, timeout_s=timeout_s)
     who = "UAVs " + ",".join(map(str, setting.ids)) if setting.ids else "every UAV"
-    alt = f" to {alt_m:g} m" if action == "takeoff" else ""
+    alt = f" to {setting.alt_m:g} m" if action == "takeoff" else ""
     return applied, f"{action}{alt} for {who}"
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.swarm_control import SettingRefused, report, swarm_control
+    from groundstation.swarm_control import report, swarm_control
 
-    if args.command == "takeoff" and args.alt is None:
-        raise SettingRefused("takeoff needs --alt M")
-    ids = _ids(args.ids)
+    setting = flight_setting(args.command, alt_m=args.alt, ids=_ids(args.ids))
     with swarm_control(args) as swarm:
-        return report(*send_flight(swarm, args.command, alt_m=args.alt, ids=ids,
-                                   force=args.force, timeout_s=args.timeout))
+        return report(*send_flight(swarm, setting, force=args.force, timeout_s=args.timeout))

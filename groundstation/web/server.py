@@ -67,7 +67,7 @@ class CommandError(GroundStationError, ValueError):
 def run_command(bus_args: argparse.Namespace, body: dict) -> tuple[bool, list[str]]:
     """One button's command, through the CLI's code, on a bus session of its own: whether
     every agent runs it, and the lines the CLI would print. Blocking (a worker thread)."""
-    from groundstation.commands.flight import send_flight
+    from groundstation.commands.flight import flight_setting, send_flight
     from groundstation.commands.formation import send_formation
     from groundstation.swarm_control import describe, swarm_control
 
@@ -76,9 +76,9 @@ def run_command(bus_args: argparse.Namespace, body: dict) -> tuple[bool, list[st
         alt = body.get("alt_m", TAKEOFF_ALT_M)
         if action == "takeoff" and (isinstance(alt, bool) or not isinstance(alt, (int, float))):
             raise CommandError(f"alt_m must be a number, got {alt!r}")
+        setting = flight_setting(action, alt_m=float(alt) if action == "takeoff" else None)
         with swarm_control(bus_args) as swarm:
-            applied, what = send_flight(swarm, action, timeout_s=COMMAND_TIMEOUT_S,
-                                        alt_m=float(alt) if action == "takeoff" else None)
+            applied, what = send_flight(swarm, setting, timeout_s=COMMAND_TIMEOUT_S)
         return applied.exit_code == 0, describe(applied, what)
     if action == "formation":
         shape = body.get("shape")
