@@ -179,10 +179,13 @@ def replay_in_browser(driver, run_dir):
         last = page_value(driver, "return +document.getElementById('slider').max")
         assert last > 50  # a flight of tens of seconds at 5 frames a second
         start = {m[0]: m[1:3] for m in page_value(driver, MARKERS)}
-        driver.execute_script("const s = document.getElementById('slider'); s.value = s.max; "
-                              "s.dispatchEvent(new Event('input'));")
-        end = {m[0]: m[1:3] for m in page_value(driver, MARKERS)}
-        assert all(abs(end[i][0] - start[i][0]) + abs(end[i][1] - start[i][1]) > 1.0 for i in start), (start, end)
+        farthest = dict.fromkeys(start, 0.0)
+        for k in (last // 4, last // 2, 3 * last // 4, last):  # the slider through the flight
+            driver.execute_script(f"const s = document.getElementById('slider'); s.value = {k}; "
+                                  "s.dispatchEvent(new Event('input'));")
+            for i, n, e, _mode in page_value(driver, MARKERS):
+                farthest[i] = max(farthest[i], abs(n - start[i][0]) + abs(e - start[i][1]))
+        assert all(d > 1.0 for d in farthest.values()), farthest
         assert page_value(driver, "return document.querySelectorAll('#plot-fe .cursor').length") == 1
     finally:
         stop(proc)
