@@ -232,6 +232,7 @@ class SwarmView:
         uavs = [{
             "id": s.id, "pos": _vec(s.pos_ned_m), "vel": _vec(s.vel_ned_mps),
             "cmd_vel": _vec(s.cmd_vel_ned_mps), "slot": ghost.get(s.id), "mode": s.mode,
+            "shielded": s.shielded,
             "armed": s.armed, "flight_mode": s.flight_mode, "autopilot": s.autopilot,
             "alt": _finite(s.relative_alt_m) if s.pos_ned_m is None else _finite(-s.pos_ned_m[2]),
             "healthy": s.healthy, "present": s.id in self.members, "neighbours": list(s.neighbours),

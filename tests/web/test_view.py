@@ -48,7 +48,8 @@ def test_a_frame_of_a_flying_swarm():
     formation = pl.FormationSetting(offsets_ned_m=[(0, -4), (0, 0), (0, 4)], shape="line")
     view.on_setting(formation, T0)
     for i, e in ((1, -4.0), (2, 0.0), (3, 4.0)):
-        view.on_state(state(i, (0.0, e, -10.0), revisions={"formation": formation.revision}), T0)
+        view.on_state(state(i, (0.0, e, -10.0), revisions={"formation": formation.revision},
+                            shielded=i == 3), T0)
     for used in (10, 20):  # two reports of UAV 2: its link to 1 carries states, to 3 drops them
         view.on_stats(stats(2, [pl.LinkStat(peer_id=1, used=used), pl.LinkStat(peer_id=3, dropped=used)]), T0)
     view.on_intruder(pl.IntruderTrack(name="bird", pos_ned_m=(20, 0, -10), vel_ned_mps=(-1, 0, 0),
@@ -56,6 +57,7 @@ def test_a_frame_of_a_flying_swarm():
     frame = view.frame(T0 + 1)
     assert [u["id"] for u in frame["uavs"]] == [1, 2, 3]
     assert frame["uavs"][0]["slot"] == [0.0, -4.0, -10.0] and frame["uavs"][0]["alt"] == 10.0
+    assert [u["shielded"] for u in frame["uavs"]] == [False, False, True]  # held by the shield
     assert frame["figures"]["formation_error_m"] == 0.0
     assert frame["figures"]["min_separation_m"] == 4.0
     assert {(e["a"], e["b"]): e["state"] for e in frame["edges"]} == {(1, 2): "used", (2, 3): "dropped"}

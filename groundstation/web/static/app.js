@@ -81,7 +81,8 @@ function drawMap(frame) {
       el("circle", {cx: gx, cy: gy, r: 6, class: "ghost", "data-id": u.id}, map);
     }
     const [x, y] = xy(u.pos);
-    const g = el("g", {class: "uav" + (u.mode === "avoid" ? " avoid" : "") + (u.present === false ? " absent" : ""),
+    const g = el("g", {class: "uav" + (u.mode === "avoid" ? " avoid" : "") + (u.shielded ? " shielded" : "")
+                       + (u.present === false ? " absent" : ""),
                        "data-id": u.id, "data-n": u.pos[0], "data-e": u.pos[1], "data-mode": u.mode}, map);
     if (u.mode === "avoid" && frame.avoid_radius_m)
       el("circle", {cx: x, cy: y, r: frame.avoid_radius_m * s, class: "avoid-ring"}, g);
@@ -94,7 +95,8 @@ function drawMap(frame) {
       el("line", {x1: x, y1: y, x2: vx, y2: vy, class: "vel"}, g);
     }
     el("circle", {cx: x, cy: y, r: 7, class: "body"}, g);
-    el("text", {x: x + 9, y: y + 4}, g).textContent = `${u.id} ${u.mode}`;
+    if (u.shielded) el("circle", {cx: x, cy: y, r: 11, class: "shield-ring"}, g);
+    el("text", {x: x + 9, y: y + 4}, g).textContent = `${u.id} ${u.mode}${u.shielded ? " +shield" : ""}`;
   }
   drawAltitudes(frame.uavs);
 }
