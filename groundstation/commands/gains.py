@@ -17,6 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     for q in (s, a):
         q.add_argument("--sigma", type=float, default=None, metavar="S",
                        help="control period sigma in seconds (default: what the swarm runs)")
+        q.add_argument("--step-delay", type=float, default=None, metavar="F",
+                       help="when in each period the synchronous step is computed, as a share of "
+                            "it after the slot's states go out (default: what the swarm runs, 0.4)")
         add_swarm_options(q)
 
 
@@ -45,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         for s in sorted(swarm.current.values(), key=lambda s: s.revision):
             probe.offer(s)
         sigma = args.sigma if args.sigma is not None else probe.config.sigma_s
+        delay = args.step_delay if args.step_delay is not None else probe.config.step_delay_fraction
         w = probe.config.w
         try:
             if args.action == "auto":
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
                 k1, k2, _radius = stability.design_gains([np.asarray(w)], sigma)
             else:
                 k1, k2 = _parse_gains(args.gains)
-            setting = pl.GainsSetting(k1=k1, k2=k2, sigma_s=sigma)
+            setting = pl.GainsSetting(k1=k1, k2=k2, sigma_s=sigma, step_delay_fraction=delay)
         except (MathsError, pl.PayloadError) as exc:
             raise SettingRefused(f"gains: {exc}") from None
         applied = swarm.send(setting, force=args.force, timeout_s=args.timeout)
@@ -64,4 +68,4 @@ def run(args: argparse.Namespace) -> int:
             steps = f"{a.steps_to_1000x:.0f}" if a.steps_to_1000x is not None and np.isfinite(a.steps_to_1000x) else "never"
             detail = (f"; spectral radius {a.spectral_radius:.4f}, paper condition "
                       f"{'met' if a.paper_condition else 'not met'}, 1000x in {steps} steps")
-        return report(applied, f"k1={k1:.4g}, k2={k2:.4g}, sigma={sigma:g} s{detail}")
+        return report(applied, f"k1={k1:.4g}, k2={k2:.4g}, sigma={sigma:g} s, step delay {delay:g} T{detail}")

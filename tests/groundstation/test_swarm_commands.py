@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -64,6 +65,18 @@ def test_gains_auto_designs_stable_gains_that_every_agent_runs(swarm):
     assert "spectral radius" in r.stdout and f"running on {N}/{N}" in r.stdout
     radius = float(r.stdout.split("spectral radius ")[1].split(",")[0])
     assert radius < 1.0
+
+
+def test_the_step_delay_goes_with_the_gains_and_is_checked(swarm):
+    r = gs(swarm, "gains", "set", "0.4,0.39", "--sigma", "0.5", "--step-delay", "0.3")
+    assert r.returncode == 0 and "step delay 0.3 T" in r.stdout, r.stdout + r.stderr
+    t0 = time.time()
+    swarm.wait_for(lambda _, st: all(st[i].stamp_s > t0 and st[i].step_delay_s == pytest.approx(0.3 * 0.25)
+                                     for i in range(1, N + 1)), 30, "every agent computing at 0.3 T")
+    r = gs(swarm, "gains", "set", "0.4,0.39", "--step-delay", "0.95")
+    assert r.returncode == 2 and "step_delay_fraction" in r.stderr
+    r = gs(swarm, "gains", "set", "0.4,0.39", "--step-delay", "0.4")
+    assert r.returncode == 0, r.stderr
 
 
 def test_bad_shape_and_bad_topology_file_are_refused(swarm, tmp_path):
