@@ -35,6 +35,7 @@ from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile, masked_adjacency
+from agent.maths.neighbours import NeighbourIndex
 from agent.maths.shield import ShieldParams, shield
 from agent.maths.stability import MODELS, laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
@@ -257,14 +258,15 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         else:
             w_t = masked_adjacency(config.links, w_run, link_i, link_j, t, x)
         links_up[t] = (w_t.count_nonzero() if sparse.issparse(w_t) else np.count_nonzero(w_t)) / links_total
+        neighbours = NeighbourIndex(x)  # one k-d tree a step, for the controller and the shield
         step = control_step(x, v, f, w_t, avoid, obstacles, config.gains, config.avoidance,
-                            config.limits, config.sigma, rng)
+                            config.limits, config.sigma, rng, neighbours=neighbours)
         avoid = step.avoid
         avoid_log[t] = avoid
         v_cmd = step.v_cmd
         if shield_params is not None:
             safe = shield(x, v, v_cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m,
-                          shield_params, shield_limits, config.sigma)
+                          shield_params, shield_limits, config.sigma, neighbours=neighbours)
             v_cmd, shield_active[t], shield_infeasible[t] = safe.v_cmd, safe.intervened, safe.infeasible
         x = x + config.sigma * (v if config.model == "paper" else v_cmd)
         v = v_cmd

@@ -25,6 +25,7 @@ from agent.maths.avoidance import AvoidanceParams, avoidance_input, crowded, kee
 from agent.maths.errors import ParameterError
 from agent.maths.formation import formation_input
 from agent.maths.limits import VehicleLimits, clamp_velocity
+from agent.maths.neighbours import NeighbourIndex
 
 
 @dataclass(frozen=True)
@@ -88,10 +89,13 @@ def select_avoid(prev_avoid, obstacle_dist_m, c_m: float, hysteresis_m: float) -
 
 def control_step(x, v, f, w, prev_avoid, obstacles: Obstacles | None, gains,
                  avoid_params: AvoidanceParams | None, limits: VehicleLimits | None,
-                 sigma: float, rng: np.random.Generator | None, noise=None) -> StepResult:
+                 sigma: float, rng: np.random.Generator | None, noise=None,
+                 neighbours: NeighbourIndex | None = None) -> StepResult:
     """One control step of Algorithm 1 for every row of x, v (N, dim).
 
     ``avoid_params=None`` or no obstacles runs the formation controller everywhere.
+    ``neighbours``: an index of x (agent.maths.neighbours) to share with the caller (the
+    lock-step simulator hands the same one to the shield); one is built here if not given.
     """
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
@@ -105,17 +109,18 @@ def control_step(x, v, f, w, prev_avoid, obstacles: Obstacles | None, gains,
         avoid = near = np.zeros(n, dtype=bool)
     else:
         prev = np.zeros(n, dtype=bool) if prev_avoid is None else prev_avoid
-        near = crowded(x, v, avoid_params)
+        neighbours = neighbours if neighbours is not None else NeighbourIndex(x)
+        near = crowded(x, v, avoid_params, neighbours)
         evade = select_avoid(prev, dist, avoid_params.c_m, avoid_params.hysteresis_m)
         avoid = evade | near
         if evade.any():
             rows = np.flatnonzero(evade)
             u_avoid = avoidance_input(x, v, w, obstacles.pos_m, obstacles.vel_mps,
                                       obstacles.radius_m, avoid_params, rng, noise=noise,
-                                      rows=rows, sigma=sigma)
+                                      rows=rows, sigma=sigma, neighbours=neighbours)
             u[rows] = u_avoid[rows]
         only_near = near & ~evade
         if only_near.any():
-            u[only_near] = keep_clear(x, v, u, avoid_params)[only_near]
+            u[only_near] = keep_clear(x, v, u, avoid_params, neighbours)[only_near]
     v_cmd = clamp_velocity(v, v + sigma * u, sigma, limits, x)
     return StepResult(v_cmd=v_cmd, u=u, avoid=avoid, obstacle_dist_m=dist, crowded=near)

@@ -67,10 +67,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from agent.maths.errors import ParameterError
 from agent.maths.formation import as_adjacency
+from agent.maths.neighbours import NeighbourIndex, velocity_spread
 from agent.maths.vectors import cap_length, unit
 
 TWO_PI = 2.0 * math.pi
@@ -250,16 +250,29 @@ def _circular_union(group: np.ndarray, lo: np.ndarray, width: np.ndarray, n_grou
     return comp_g[ok], comp_s[ok], comp_e[ok], full
 
 
-def _sensed_pairs(x: np.ndarray, rows: np.ndarray, params: AvoidanceParams):
+def _sensed_pairs(x: np.ndarray, rows: np.ndarray, params: AvoidanceParams,
+                  neighbours: NeighbourIndex | None = None):
     """(focal row, other row, distance) for the nearest ``max_sensed`` other UAVs within
     ``sense_radius_m`` of each focal row."""
-    k = min(params.max_sensed + 1, len(x))
-    dist, idx = cKDTree(x).query(x[rows], k=k, distance_upper_bound=params.sense_radius_m)
-    dist, idx = dist.reshape(len(rows), k), idx.reshape(len(rows), k)
-    focal = np.repeat(rows, k)
-    other, dist = idx.ravel(), dist.ravel()
-    keep = np.isfinite(dist) & (other != focal)  # misses come back as inf / len(x)
-    return focal[keep], other[keep], dist[keep]
+    index = neighbours if neighbours is not None else NeighbourIndex(x)
+    return index.nearest(rows, params.sense_radius_m, params.max_sensed)
+
+
+def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
+                  neighbours: NeighbourIndex | None = None):
+    """(focal, other) of every UAV's sensed pairs (the ``max_sensed`` nearest within
+    ``sense_radius_m``) that can come inside c0 within the look-ahead, in the order of
+    :func:`_sensed_pairs` (by focal row, then distance), with possibly some that cannot. A
+    pair closing at most at D (the swarm's velocity spread) over a horizon of at most
+    max(lookahead_s, D / accel_mps2) (:func:`threat_horizon`) closes at most that horizon
+    times D: farther pairs never count, so only the pairs within that radius are listed
+    (mostly a few metres instead of the whole sensing radius)."""
+    index = neighbours if neighbours is not None else NeighbourIndex(x)
+    spread = velocity_spread(v)
+    horizon = max(params.lookahead_s, spread / params.accel_mps2) if params.lookahead_s > 0 else 0.0
+    reach = (params.c0_m + spread * horizon) * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair
+    focal, other, _ = index.sensed(min(reach, params.sense_radius_m), params.max_sensed)
+    return focal, other
 
 
 def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s):
@@ -290,8 +303,9 @@ def threat_horizon(rel_pos: np.ndarray, rel_vel: np.ndarray, params: AvoidancePa
     return np.maximum(params.lookahead_s, closing / params.accel_mps2)
 
 
-def crowded(x, v, params: AvoidanceParams) -> np.ndarray:
-    """(N,) bool: UAVs with a sensed UAV inside c0 now or within the look-ahead (as a_i3 sees it)."""
+def crowded(x, v, params: AvoidanceParams, neighbours: NeighbourIndex | None = None) -> np.ndarray:
+    """(N,) bool: UAVs with a sensed UAV inside c0 now or within the look-ahead (as a_i3 sees it).
+    ``neighbours``: the step's index of x (built here if not given)."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     n = len(x)
@@ -300,7 +314,7 @@ def crowded(x, v, params: AvoidanceParams) -> np.ndarray:
         return out
     # the UAVs a_i3 can push away from: the sensed ones (a threat beyond the sensing radius
     # would switch a UAV to (17) with nothing in it to act on)
-    i, j, _ = _sensed_pairs(x, np.arange(n), params)
+    i, j = _threat_pairs(x, v, params, neighbours)
     rel_pos, rel_vel = x[i] - x[j], v[i] - v[j]
     _, dist, _ = closest_approach(rel_pos, rel_vel, threat_horizon(rel_pos, rel_vel, params))
     out[i[dist < params.c0_m]] = True
@@ -450,12 +464,14 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     return unit(push)
 
 
-def keep_clear(x, v, u_formation, params: AvoidanceParams) -> np.ndarray:
+def keep_clear(x, v, u_formation, params: AvoidanceParams,
+               neighbours: NeighbourIndex | None = None) -> np.ndarray:
     """(N, dim): the formation input, capped to the acceleration limit, plus a_i3 at the
     acceleration limit, the sum scaled like (17): for UAVs with no obstacle near but another
     UAV inside c0, so they keep re-forming while they clear each other."""
     x = np.asarray(x, dtype=float)
-    focal, other, _ = _sensed_pairs(x, np.arange(len(x)), params)
+    v = np.asarray(v, dtype=float)
+    focal, other = _threat_pairs(x, v, params, neighbours)
     a3 = repulsion_direction(x, v, params, focal, other)
     s = a3 + _without_component_against(
         cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
@@ -464,11 +480,12 @@ def keep_clear(x, v, u_formation, params: AvoidanceParams) -> np.ndarray:
 
 def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
                     params: AvoidanceParams, rng: np.random.Generator | None,
-                    noise=None, rows=None, sigma: float = 1.0) -> np.ndarray:
+                    noise=None, rows=None, sigma: float = 1.0,
+                    neighbours: NeighbourIndex | None = None) -> np.ndarray:
     """Control inputs u (N, dim) of (17) for the UAVs in ``rows`` (all by default; other rows
     are zero). Obstacles are (M, dim) positions and velocities and (M,) radii (M may be 0).
     ``noise`` (N, dim) overrides the random unit vectors drawn from ``rng``; ``sigma`` is the
-    control period over which a_i2 turns the velocity."""
+    control period over which a_i2 turns the velocity; ``neighbours`` the step's index of x."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     w = as_adjacency(w)
@@ -485,7 +502,7 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     n_nbrs = np.asarray((w_rows != 0).sum(axis=1)).reshape(-1)
     align = np.divide(w_rows @ unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
-    focal, other, _ = _sensed_pairs(x, rows, params)
+    focal, other, _ = _sensed_pairs(x, rows, params, neighbours)
     projection = projection_term(x, focal, other, params.body_radius_m)[rows]
     if noise is not None:
         e = unit(np.asarray(noise, dtype=float).reshape(n, dim)[rows])

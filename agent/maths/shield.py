@@ -63,8 +63,9 @@ as the constraints w0 violates; the optimum over a working set is the nearest fe
 among the closed-form nearest points of its faces (every subset of at most dim constraints,
 as an affine set and cut with the acceleration sphere); constraints that point violates join
 and the step repeats (a relaxation's optimum that is feasible is the optimum). Only rows with
-a violated constraint are solved; the pair list comes from one k-d tree query, limited to
-pairs near enough to bind at the speeds flown. Measured on this 2-core machine (load average
+a violated constraint are solved; the pair list comes from the step's neighbour index
+(agent.maths.neighbours, the one the controller used), limited to pairs near enough to bind
+at the velocity spread flown. Measured on this 2-core machine (load average
 15), 2-D, 50 UAVs a call each with 1-6 random constraints, all violated-or-near: this solver
 16.7 ms a call; clarabel 0.11.1 (SOCP, the ball exact; one solve a UAV) 57.3 ms and answers
 up to 1.7e-5 m/s apart (median 5.9e-9); scipy SLSQP 249 ms, agreeing with this solver to
@@ -80,10 +81,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from agent.maths.errors import ParameterError
 from agent.maths.limits import VehicleLimits, clamp_velocity
+from agent.maths.neighbours import NeighbourIndex, velocity_spread
 from agent.maths.vectors import unit
 
 FEASIBLE_TOL = 1e-9  # m/s: a constraint this close counts as holding (rounding of the solves)
@@ -154,11 +155,15 @@ class Constraints:
 
 
 def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
-                        limits: VehicleLimits, sigma: float, step_mps: float | None = None) -> Constraints:
+                        limits: VehicleLimits, sigma: float, step_mps: float | None = None,
+                        neighbours: NeighbourIndex | None = None) -> Constraints:
     """Every UAV's constraints: one per UAV pair (each UAV its share) and one per intruder (the
     UAV all) within the sensing radius and near enough to bind: no command within ``step_mps`` of
     the velocities (default: the acceleration bound's step) can break a constraint left out
-    (share h' >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing."""
+    (share h' >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing.
+    A pair's relative velocity is bounded by the swarm's velocity spread (a swarm cruising
+    together has a small one), so the pairs are those within a few metres at cruise.
+    ``neighbours``: the step's index of x (agent.maths.neighbours), built here if not given."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     n, dim = x.shape
@@ -169,11 +174,12 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     step = a * sigma if step_mps is None else max(step_mps, a * sigma)
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
     fastest = float(np.max(np.linalg.norm(v, axis=1), initial=0.0))
-    radius = min(sense, ds + float(_reach_m(2 * fastest + step / params.share, a, react, latency, 2 * fastest)))
+    spread = velocity_spread(v)  # ||v_i - v_j|| <= spread: the closing speed now, and d^ >= d - latency spread
+    radius = min(sense, ds + float(_reach_m(spread + step / params.share, a, react, latency, spread)))
+    radius = radius * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair that binds
 
-    pairs = cKDTree(x).query_pairs(radius, output_type="ndarray").reshape(-1, 2) if n > 1 \
-        else np.zeros((0, 2), int)
-    i, j = pairs[:, 0], pairs[:, 1]
+    index = neighbours if neighbours is not None else NeighbourIndex(x)
+    i, j, _ = index.pairs(radius)
     dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
     e = unit(dp)
     h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, a, react) + np.sum(e * (v[i] - v[j]), axis=1)
@@ -316,16 +322,17 @@ def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
 
 
 def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
-           limits: VehicleLimits, sigma: float) -> ShieldResult:
+           limits: VehicleLimits, sigma: float, neighbours: NeighbourIndex | None = None) -> ShieldResult:
     """The command v_cmd (N, dim) of Algorithm 1 made safe (module docstring). Row i depends
-    only on UAV i and what it senses, so an agent's local call gives its row of the full one."""
+    only on UAV i and what it senses, so an agent's local call gives its row of the full one.
+    ``neighbours``: the step's index of x (the one control_step used), built here if not given."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     v_cmd = np.asarray(v_cmd, dtype=float)
     step_cap = limits.max_accel_mps2 * sigma
     change = float(np.max(np.linalg.norm(v_cmd - v, axis=1), initial=0.0))
     cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma,
-                               step_mps=change)
+                               step_mps=change, neighbours=neighbours)
     w, solved, changed = solve_halfspace_qp(v_cmd, cons, v, step_cap)
     if not changed.any():
         return ShieldResult(v_cmd, changed, np.zeros(len(x), dtype=bool))

@@ -1,0 +1,93 @@
+"""One neighbour index per control step: the UAV pairs within a distance, from one k-d tree.
+
+The avoidance controller's crowding check and a_i3, its projection term and the safety
+shield's pair constraints each need the UAVs near each UAV, each within its own radius. A
+:class:`NeighbourIndex` builds the k-d tree of the positions once and keeps the pair list of
+the largest radius asked so far, so the smaller radii filter it instead of searching again.
+The lock-step simulator builds one per step and hands it to control_step and the shield; a
+caller that passes none gets one built on the spot (the same numbers).
+
+Why pairs within a radius and not the k nearest: the radii that matter (where a pair can
+come inside c0 within the look-ahead, or where a shield constraint can bind at the speeds
+flown) are mostly a few metres, and a k-d tree lists the pairs within a few metres of 1000
+UAVs ten times faster than it finds each UAV's 25 nearest within the sensing radius.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def velocity_spread(v) -> float:
+    """A bound on ||v_i - v_j|| over all pairs (N, dim): twice the largest distance from the
+    centre of the velocities' bounding box, or twice the fastest speed if that is smaller.
+    A swarm cruising together has a small spread however fast it flies."""
+    v = np.asarray(v, dtype=float)
+    if len(v) == 0:
+        return 0.0
+    mid = 0.5 * (v.max(axis=0) + v.min(axis=0))
+    spread = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v - mid, v - mid))))
+    fastest = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+    return min(spread, fastest)
+
+
+class NeighbourIndex:
+    """The pairs of rows of x (N, dim) within a radius, and the nearest rows of chosen rows."""
+
+    def __init__(self, x) -> None:
+        self.x = np.asarray(x, dtype=float)
+        self._tree: cKDTree | None = None
+        self._radius = -np.inf
+        self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros(0))
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.x)
+        return self._tree
+
+    def pairs(self, radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(i, j, distance) of every pair i < j at most ``radius_m`` apart, sorted by (i, j)."""
+        if radius_m > self._radius:
+            found = self.tree.query_pairs(radius_m, output_type="ndarray").reshape(-1, 2) \
+                if len(self.x) > 1 and np.isfinite(radius_m) else self._all_pairs()
+            found = found[np.lexsort((found[:, 1], found[:, 0]))]
+            i, j = found[:, 0], found[:, 1]
+            d = self.x[i] - self.x[j]
+            self._pairs = (i, j, np.sqrt(np.einsum("ij,ij->i", d, d)))
+            self._radius = radius_m
+        i, j, dist = self._pairs
+        if radius_m < self._radius:
+            keep = dist <= radius_m
+            return i[keep], j[keep], dist[keep]
+        return i, j, dist
+
+    def _all_pairs(self) -> np.ndarray:
+        i, j = np.triu_indices(len(self.x), k=1)
+        return np.stack([i, j], axis=1)
+
+    def sensed(self, radius_m: float, max_sensed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(focal, other, distance): for every row, the ``max_sensed`` nearest other rows within
+        ``radius_m``, ordered by focal row, then by distance (as a k-nearest query gives them)."""
+        i, j, dist = self.pairs(radius_m)
+        focal = np.concatenate([i, j])
+        other = np.concatenate([j, i])
+        dist = np.concatenate([dist, dist])
+        order = np.lexsort((dist, focal))
+        focal, other, dist = focal[order], other[order], dist[order]
+        first = np.searchsorted(focal, focal, side="left")
+        keep = np.arange(len(focal)) - first < max_sensed
+        return focal[keep], other[keep], dist[keep]
+
+    def nearest(self, rows, radius_m: float, max_sensed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(focal, other, distance): the ``max_sensed`` nearest other rows within ``radius_m`` of
+        each of ``rows``, ordered by the rows given, then by distance."""
+        rows = np.asarray(rows, dtype=int).reshape(-1)
+        k = min(max_sensed + 1, len(self.x))
+        dist, idx = self.tree.query(self.x[rows], k=k, distance_upper_bound=radius_m)
+        dist, idx = dist.reshape(len(rows), k), idx.reshape(len(rows), k)
+        focal = np.repeat(rows, k)
+        other, dist = idx.ravel(), dist.ravel()
+        keep = np.isfinite(dist) & (other != focal)  # misses come back as inf / len(x)
+        return focal[keep], other[keep], dist[keep]
