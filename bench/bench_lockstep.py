@@ -1,19 +1,24 @@
-"""Steps per second of the lock-step simulator's step, N = 11, 100, 1000 UAVs.
+"""Steps per second of the lock-step simulator's step, N = 11, 100, 1000, 5000 UAVs.
 
-Usage: python bench/bench_lockstep.py [--seconds S]
+Usage: python bench/bench_lockstep.py [--seconds S] [--sizes 11,100,1000,5000]
 
 "formation" is one Algorithm 1 step for every UAV (control_step without avoidance) plus the
 double-integrator update; "avoidance" adds the avoidance parameters and an intruder crossing
-the swarm (every UAV checks its distance to the intruder and its look-ahead crowding through a
-k-d tree; the UAVs within c run (17) with the projection term over the UAVs they sense, again
-through a k-d tree, never all pairs); "all avoiding" runs (17) for every UAV; "full run" is
-run_lockstep with its per-step metrics (N >= 64 steps with a sparse W). Rates are per second
-of this process's CPU time, so a loaded machine slows the run, not the figures.
+the swarm (every UAV checks its distance to the intruder and its look-ahead crowding; the UAVs
+within c run (17) with the projection term over the UAVs they sense), all through one
+neighbour index per step (agent.maths.neighbours), never all pairs; "+ shield" passes that
+command through the safety shield (agent.maths.shield) with the same index, as run_lockstep
+does; "all avoiding" runs (17) for every UAV; "full run" is run_lockstep of the intruder
+scenario with its per-step metrics (N >= 64 steps with a sparse W), shield off and on.
+"us/UAV" is the avoidance-with-shield step's CPU time per UAV. Rates are per second of this
+process's CPU time, so a loaded machine slows the run, not the figures (but a busy machine's
+caches and memory bandwidth still slow them somewhat: read them next to the load average).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -21,7 +26,10 @@ from scipy import sparse
 
 from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams, avoidance_input
+from agent.maths.limits import VehicleLimits
+from agent.maths.neighbours import NeighbourIndex
 from agent.maths.shapes import make_shape
+from agent.maths.shield import ShieldParams, shield
 from agent.maths.stability import design_gains
 from agent.maths.topology import make_topology
 from groundstation.sim import SPARSE_FROM_N, build_config, run_lockstep
@@ -56,36 +64,59 @@ def bench(n: int, seconds: float) -> dict:
         step = control_step(state["x"], state["v"], f, w_step, None, None, gains, None, None, 0.5, rng)
         state["x"], state["v"] = state["x"] + 0.5 * state["v"], step.v_cmd
 
-    def avoidance():
-        step = control_step(x, v, f, w_step, state["avoid"], intruder, gains, params, None, 0.5, rng)
+    limits = VehicleLimits(max_speed_mps=8.0, max_accel_mps2=4.0)  # the intruder scenario's
+    shield_params = ShieldParams(safety_distance_m=2 * params.body_radius_m, latency_s=0.5)
+
+    def avoidance(with_shield: bool):
+        neighbours = NeighbourIndex(x)
+        step = control_step(x, v, f, w_step, state["avoid"], intruder, gains, params, limits, 0.5, rng,
+                            neighbours=neighbours)
         state["avoid"] = step.avoid
         state["n_avoid"] = int(step.avoid.sum())
+        if with_shield:
+            safe = shield(x, v, step.v_cmd, intruder.pos_m, intruder.vel_mps, intruder.radius_m,
+                          shield_params, limits, 0.5, neighbours=neighbours)
+            state["n_held"] = int(safe.intervened.sum())
 
     def all_avoiding():
         avoidance_input(x, v, w_step, intruder.pos_m, intruder.vel_mps, intruder.radius_m, params, rng, sigma=0.5)
 
     out = {"formation": rate(formation, seconds)}
     state["x"], state["v"] = x, v
-    out["avoidance"] = rate(avoidance, seconds)
-    out["avoiding_uavs"] = state["n_avoid"]
+    out["avoidance"] = rate(lambda: avoidance(False), seconds)
+    out["+ shield"] = rate(lambda: avoidance(True), seconds)
+    out["avoiding_uavs"], out["held_uavs"] = state["n_avoid"], state["n_held"]
     out["all avoiding"] = rate(all_avoiding, seconds)
     steps = 50
-    cfg = build_config("intruder", f, w, 0.5, gains, steps, seed=0)
-    start = time.process_time()
-    run_lockstep(cfg)
-    out["full run"] = steps / (time.process_time() - start)
+    for name, with_shield in (("full run", False), ("full run + shield", True)):
+        cfg = build_config("intruder", f, w, 0.5, gains, steps, seed=0,
+                           shield=shield_params if with_shield else None)
+        start = time.process_time()
+        run_lockstep(cfg)
+        out[name] = steps / (time.process_time() - start)
     return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
+    parser.add_argument("--sizes", default="11,100,1000,5000", help="swarm sizes, comma-separated")
     args = parser.parse_args()
-    print(f"{'N':>6} {'formation':>12} {'avoidance':>12} {'(avoiding)':>11} {'all avoiding':>13} {'full run':>10}   steps/s")
-    for n in (11, 100, 1000):
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+    except ValueError:
+        parser.error(f"--sizes must be whole numbers separated by commas, got {args.sizes!r}")
+    if any(n < 2 for n in sizes) or not args.seconds > 0:
+        parser.error("every size must be at least 2 and --seconds positive")
+    print(f"load average at start: {' '.join(f'{a:.2f}' for a in os.getloadavg())}")
+    print(f"{'N':>6} {'formation':>10} {'avoidance':>10} {'+ shield':>9} {'(avoiding':>9} {'held)':>6} "
+          f"{'all avoiding':>13} {'full run':>9} {'+ shield':>9} {'us/UAV':>7}   steps/s")
+    for n in sizes:
         r = bench(n, args.seconds)
-        print(f"{n:>6} {r['formation']:>12.0f} {r['avoidance']:>12.0f} {r['avoiding_uavs']:>11} "
-              f"{r['all avoiding']:>13.0f} {r['full run']:>10.0f}")
+        print(f"{n:>6} {r['formation']:>10.0f} {r['avoidance']:>10.0f} {r['+ shield']:>9.0f} "
+              f"{r['avoiding_uavs']:>9} {r['held_uavs']:>6} {r['all avoiding']:>13.0f} {r['full run']:>9.0f} "
+              f"{r['full run + shield']:>9.0f} {1e6 / (r['+ shield'] * n):>7.1f}", flush=True)
+    print(f"load average at end: {' '.join(f'{a:.2f}' for a in os.getloadavg())}")
 
 
 if __name__ == "__main__":

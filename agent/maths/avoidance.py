@@ -260,19 +260,28 @@ def _sensed_pairs(x: np.ndarray, rows: np.ndarray, params: AvoidanceParams,
 
 def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
                   neighbours: NeighbourIndex | None = None):
-    """(focal, other) of every UAV's sensed pairs (the ``max_sensed`` nearest within
-    ``sense_radius_m``) that can come inside c0 within the look-ahead, in the order of
-    :func:`_sensed_pairs` (by focal row, then distance), with possibly some that cannot. A
-    pair closing at most at D (the swarm's velocity spread) over a horizon of at most
-    max(lookahead_s, D / accel_mps2) (:func:`threat_horizon`) closes at most that horizon
-    times D: farther pairs never count, so only the pairs within that radius are listed
-    (mostly a few metres instead of the whole sensing radius)."""
+    """(focal, other) of every sensed pair (other among focal's ``max_sensed`` nearest within
+    ``sense_radius_m``) that can come inside c0 within the look-ahead, with possibly some that
+    cannot, in no particular order. A pair with relative velocity dv closes at most |dv| over
+    a horizon of at most max(lookahead_s, |dv| / accel_mps2) (:func:`threat_horizon`), so a
+    pair farther apart than c0 plus that never counts: the search goes out to that radius at
+    the swarm's velocity spread (mostly a few metres instead of the whole sensing radius),
+    and each pair found is kept within its own."""
     index = neighbours if neighbours is not None else NeighbourIndex(x)
-    spread = velocity_spread(v)
-    horizon = max(params.lookahead_s, spread / params.accel_mps2) if params.lookahead_s > 0 else 0.0
-    reach = (params.c0_m + spread * horizon) * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair
-    focal, other, _ = index.sensed(min(reach, params.sense_radius_m), params.max_sensed)
-    return focal, other
+    key = ("threat pairs", params, v.tobytes())  # crowded and keep_clear of one step ask alike
+    if key in index.memo:
+        return index.memo[key]
+
+    def reach(dv):  # the rounding margin never drops a pair that counts
+        horizon = np.maximum(params.lookahead_s, dv / params.accel_mps2) if params.lookahead_s > 0 else 0.0
+        return (params.c0_m + dv * horizon) * (1.0 + 1e-9) + 1e-9
+
+    radius = min(float(reach(velocity_spread(v))), params.sense_radius_m)
+    focal, other, dist = index.sensed(radius, params.max_sensed)
+    dv = v[focal] - v[other]
+    keep = dist <= reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
+    index.memo[key] = focal[keep], other[keep]
+    return index.memo[key]
 
 
 def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s):

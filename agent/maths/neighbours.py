@@ -40,6 +40,8 @@ class NeighbourIndex:
         self._tree: cKDTree | None = None
         self._radius = -np.inf
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros(0))
+        self._kth: dict[tuple[float, int], np.ndarray] = {}
+        self.memo: dict = {}  # what the step's users derive from the index and ask for twice
 
     @property
     def tree(self) -> cKDTree:
@@ -48,11 +50,15 @@ class NeighbourIndex:
         return self._tree
 
     def pairs(self, radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(i, j, distance) of every pair i < j at most ``radius_m`` apart, sorted by (i, j)."""
+        """(i, j, distance) of every pair i < j at most ``radius_m`` apart (in the k-d tree's
+        order, the same for the same positions)."""
         if radius_m > self._radius:
-            found = self.tree.query_pairs(radius_m, output_type="ndarray").reshape(-1, 2) \
-                if len(self.x) > 1 and np.isfinite(radius_m) else self._all_pairs()
-            found = found[np.lexsort((found[:, 1], found[:, 0]))]
+            if len(self.x) < 2:
+                found = np.zeros((0, 2), dtype=int)
+            elif np.isfinite(radius_m):
+                found = self.tree.query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
+            else:
+                found = np.stack(np.triu_indices(len(self.x), k=1), axis=1)
             i, j = found[:, 0], found[:, 1]
             d = self.x[i] - self.x[j]
             self._pairs = (i, j, np.sqrt(np.einsum("ij,ij->i", d, d)))
@@ -63,21 +69,43 @@ class NeighbourIndex:
             return i[keep], j[keep], dist[keep]
         return i, j, dist
 
-    def _all_pairs(self) -> np.ndarray:
-        i, j = np.triu_indices(len(self.x), k=1)
-        return np.stack([i, j], axis=1)
+    def kth_distance(self, radius_m: float, k: int) -> np.ndarray:
+        """(N,): each row's distance to its k-th nearest other row if that is within
+        ``radius_m``, else inf. A pair (i, j) within the radius is among i's k nearest
+        others exactly when its distance is at most i's k-th distance (ties aside)."""
+        key = (float(radius_m), int(k))
+        if key not in self._kth:
+            n = len(self.x)
+            i, j, d = self.pairs(radius_m)
+            focal = np.concatenate([i, j])
+            dist = np.concatenate([d, d])
+            counts = np.bincount(focal, minlength=n)
+            out = np.full(n, np.inf)
+            rows = np.flatnonzero(counts >= k)  # only these have a k-th within the radius
+            if len(rows):
+                sel = (counts >= k)[focal]
+                focal, dist = focal[sel], dist[sel]
+                # group by row (a radix sort when the row numbers fit 16 bits), pad, partition
+                order = np.argsort(focal.astype(np.int16) if n < 2 ** 15 else focal, kind="stable")
+                focal, dist = focal[order], dist[order]
+                slot = np.full(n, -1)
+                slot[rows] = np.arange(len(rows))
+                per_row = counts[rows]
+                pos = np.arange(len(focal)) - np.repeat(np.cumsum(per_row) - per_row, per_row)
+                pad = np.full((len(rows), int(per_row.max())), np.inf)
+                pad[slot[focal], pos] = dist
+                out[rows] = np.partition(pad, k - 1, axis=1)[:, k - 1]
+            self._kth[key] = out
+        return self._kth[key]
 
     def sensed(self, radius_m: float, max_sensed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(focal, other, distance): for every row, the ``max_sensed`` nearest other rows within
-        ``radius_m``, ordered by focal row, then by distance (as a k-nearest query gives them)."""
+        """(focal, other, distance): for every row, its ``max_sensed`` nearest other rows that
+        are within ``radius_m`` (both directions of each pair; in no particular order)."""
         i, j, dist = self.pairs(radius_m)
         focal = np.concatenate([i, j])
         other = np.concatenate([j, i])
         dist = np.concatenate([dist, dist])
-        order = np.lexsort((dist, focal))
-        focal, other, dist = focal[order], other[order], dist[order]
-        first = np.searchsorted(focal, focal, side="left")
-        keep = np.arange(len(focal)) - first < max_sensed
+        keep = dist <= self.kth_distance(radius_m, max_sensed)[focal]
         return focal[keep], other[keep], dist[keep]
 
     def nearest(self, rows, radius_m: float, max_sensed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -174,12 +174,17 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     step = a * sigma if step_mps is None else max(step_mps, a * sigma)
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
     fastest = float(np.max(np.linalg.norm(v, axis=1), initial=0.0))
-    spread = velocity_spread(v)  # ||v_i - v_j|| <= spread: the closing speed now, and d^ >= d - latency spread
-    radius = min(sense, ds + float(_reach_m(spread + step / params.share, a, react, latency, spread)))
-    radius = radius * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair that binds
 
+    def reach(dv):  # a pair whose relative speed is dv (its closing speed now, and d^ >= d - latency dv)
+        out = ds + _reach_m(dv + step / params.share, a, react, latency, dv)
+        return out * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair that binds
+
+    # out to the reach at the swarm's velocity spread, then each pair within its own
     index = neighbours if neighbours is not None else NeighbourIndex(x)
-    i, j, _ = index.pairs(radius)
+    i, j, dist = index.pairs(min(sense, float(reach(velocity_spread(v)))))
+    dv = v[i] - v[j]
+    keep = dist <= reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
+    i, j = i[keep], j[keep]
     dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
     e = unit(dp)
     h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, a, react) + np.sum(e * (v[i] - v[j]), axis=1)
