@@ -277,10 +277,12 @@ def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
         return (params.c0_m + dv * horizon) * (1.0 + 1e-9) + 1e-9
 
     radius = min(float(reach(velocity_spread(v))), params.sense_radius_m)
-    focal, other, dist = index.sensed(radius, params.max_sensed)
-    dv = v[focal] - v[other]
+    i, j, dist = index.pairs(radius)
+    dv = v[i] - v[j]
     keep = dist <= reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
-    index.memo[key] = focal[keep], other[keep]
+    focal, other, dist = np.concatenate([i[keep], j[keep]]), np.concatenate([j[keep], i[keep]]), np.tile(dist[keep], 2)
+    sensed = dist <= index.kth_distance(radius, params.max_sensed)[focal]
+    index.memo[key] = focal[sensed], other[sensed]
     return index.memo[key]
 
 

@@ -98,16 +98,6 @@ class NeighbourIndex:
             self._kth[key] = out
         return self._kth[key]
 
-    def sensed(self, radius_m: float, max_sensed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(focal, other, distance): for every row, its ``max_sensed`` nearest other rows that
-        are within ``radius_m`` (both directions of each pair; in no particular order)."""
-        i, j, dist = self.pairs(radius_m)
-        focal = np.concatenate([i, j])
-        other = np.concatenate([j, i])
-        dist = np.concatenate([dist, dist])
-        keep = dist <= self.kth_distance(radius_m, max_sensed)[focal]
-        return focal[keep], other[keep], dist[keep]
-
     def nearest(self, rows, radius_m: float, max_sensed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(focal, other, distance): the ``max_sensed`` nearest other rows within ``radius_m`` of
         each of ``rows``, ordered by the rows given, then by distance."""

@@ -162,7 +162,8 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     the velocities (default: the acceleration bound's step) can break a constraint left out
     (share h' >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing.
     A pair's relative velocity is bounded by the swarm's velocity spread (a swarm cruising
-    together has a small one), so the pairs are those within a few metres at cruise.
+    together has a small one), so the pairs are searched within a few metres at cruise, and
+    each constraint that cannot break is left out too.
     ``neighbours``: the step's index of x (agent.maths.neighbours), built here if not given."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
@@ -189,6 +190,9 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     e = unit(dp)
     h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, a, react) + np.sum(e * (v[i] - v[j]), axis=1)
     take = np.where(h > 0, params.share * h, h)  # halves of the slack, all of a deficit
+    # e.(w - v) >= -take cannot break for a w within the step of v when take >= step
+    binds = take < step * (1.0 + 1e-9) + 1e-9
+    i, j, e, take = i[binds], j[binds], e[binds], take[binds]
     # i: e.w_i >= e.v_i - take; j (normal -e): -e.w_j >= -e.v_j - take
     owner = [i, j]
     normal = [e, -e]
@@ -206,6 +210,8 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
         e = unit(dp)
         gap = np.linalg.norm(dp, axis=1) - (o_rad[oi] + ds / 2)
         h = max_closing_speed(gap, a, react) + np.sum(e * (v[ui] - o_vel[oi]), axis=1)
+        binds = h < step * (1.0 + 1e-9) + 1e-9
+        ui, e, h = ui[binds], e[binds], h[binds]
         owner.append(ui)
         normal.append(e)
         bound.append(np.sum(e * v[ui], axis=1) - h)
