@@ -67,11 +67,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from agent.maths.errors import ParameterError
 from agent.maths.formation import as_adjacency
 from agent.maths.neighbours import NeighbourIndex, velocity_spread
-from agent.maths.vectors import cap_length, unit
+from agent.maths.vectors import cap_length, row_dot, row_norm, unit
 
 TWO_PI = 2.0 * math.pi
 #: a_i3 weighs each threat by 1 / (time to its closest approach), at most 1 / URGENT_S
@@ -133,7 +134,7 @@ def _side_vector(direction: np.ndarray) -> np.ndarray:
     side = np.zeros_like(direction)
     side[..., 0] = -direction[..., 1]
     side[..., 1] = direction[..., 0]
-    norm = np.linalg.norm(side, axis=-1, keepdims=True)
+    norm = row_norm(side)[..., None]
     fallback = np.zeros_like(direction)
     fallback[..., 0] = 1.0
     return np.where(norm > 1e-9, side / np.maximum(norm, 1e-300), fallback)
@@ -146,7 +147,7 @@ def obstacle_distance(x, obstacle_pos, obstacle_radius_m) -> np.ndarray:
     if len(pos) == 0:
         return np.full(len(x), np.inf)
     radius = np.broadcast_to(np.asarray(obstacle_radius_m, dtype=float), (len(pos),))
-    dist = np.linalg.norm(x[:, None, :] - pos[None, :, :], axis=2) - radius[None, :]
+    dist = row_norm(x[:, None, :] - pos[None, :, :]) - radius[None, :]
     return dist.min(axis=1)
 
 
@@ -159,14 +160,14 @@ def _escape_terms(x, obstacle_pos, obstacle_vel, obstacle_radius_m, c_m: float, 
     vel = np.asarray(obstacle_vel, dtype=float).reshape(-1, dim)
     radius = np.broadcast_to(np.asarray(obstacle_radius_m, dtype=float), (len(pos),))
     rel = x[:, None, :] - pos[None, :, :]  # (N, M, dim) obstacle -> UAV
-    dist = np.linalg.norm(rel, axis=2)
+    dist = row_norm(rel)
     rel_vel = vel[None, :, :] - (0.0 if v is None else np.asarray(v, dtype=float)[:, None, :])
     heading = np.broadcast_to(unit(rel_vel), rel.shape)
     side = _side_vector(heading)
     away = np.where(dist[..., None] > 1e-9, rel / np.maximum(dist, 1e-300)[..., None], side)
-    along = np.sum(rel * heading, axis=2, keepdims=True)
+    along = row_dot(rel, heading)[..., None]
     lateral = rel - along * heading
-    lat_norm = np.linalg.norm(lateral, axis=2, keepdims=True)
+    lat_norm = row_norm(lateral)[..., None]
     lateral = np.where(lat_norm > 1e-6, lateral / np.maximum(lat_norm, 1e-300), side)
     direction = unit(np.where(along > 0, lateral, away))
     within = (dist - radius[None, :]) < c_m
@@ -204,7 +205,7 @@ def escape_input(x, v, obstacle_pos, obstacle_vel, obstacle_radius_m, params: "A
         return np.zeros_like(x), np.zeros_like(x)
     direction, rel_vel, within = _escape_terms(x, obstacle_pos, obstacle_vel, obstacle_radius_m,
                                                params.c_m, v)
-    opening = -np.sum(rel_vel * direction, axis=2)
+    opening = -row_dot(rel_vel, direction)
     deficit = np.where(within, np.maximum(params.escape_speed_mps - opening, 0.0), 0.0)
     push = np.sum(direction * deficit[..., None], axis=1) / (sigma * params.accel_mps2)
     return cap_length(push, 1.0), _escape_sum(direction, within)
@@ -289,12 +290,12 @@ def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
 def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s):
     """Relative position (P, dim) at the closest approach within [0, horizon_s] (a number or one
     per pair) of pairs moving at constant relative velocity, its length, and its time (P,)."""
-    speed2 = np.sum(rel_vel * rel_vel, axis=1)
-    t = np.divide(-np.sum(rel_pos * rel_vel, axis=1), speed2, out=np.zeros(len(speed2)),
+    speed2 = row_dot(rel_vel, rel_vel)
+    t = np.divide(-row_dot(rel_pos, rel_vel), speed2, out=np.zeros(len(speed2)),
                   where=speed2 > 1e-12)
     t = np.clip(t, 0.0, horizon_s)
     closest = rel_pos + rel_vel * t[:, None]
-    return closest, np.linalg.norm(closest, axis=1), t
+    return closest, row_norm(closest), t
 
 
 def threat_horizon(rel_pos: np.ndarray, rel_vel: np.ndarray, params: AvoidanceParams) -> np.ndarray:
@@ -309,8 +310,8 @@ def threat_horizon(rel_pos: np.ndarray, rel_vel: np.ndarray, params: AvoidancePa
     fire more often there."""
     if params.lookahead_s <= 0:
         return np.zeros(len(rel_pos))
-    dist = np.linalg.norm(rel_pos, axis=1)
-    closing = np.maximum(-np.sum(rel_pos * rel_vel, axis=1) / np.maximum(dist, 1e-9), 0.0)
+    dist = row_norm(rel_pos)
+    closing = np.maximum(-row_dot(rel_pos, rel_vel) / np.maximum(dist, 1e-9), 0.0)
     return np.maximum(params.lookahead_s, closing / params.accel_mps2)
 
 
@@ -345,7 +346,7 @@ def projection_term_2d(x, focal, other, body_radius_m: float) -> np.ndarray:
     if len(focal) == 0:
         return out
     rel = x[other] - x[focal]
-    dist = np.linalg.norm(rel, axis=1)
+    dist = row_norm(rel)
     centre = np.arctan2(rel[:, 1], rel[:, 0])  # angle from north towards east
     half = _shadow_half_angle(dist, body_radius_m)
     g, start, end, _ = _circular_union(focal, centre - half, 2.0 * half, n)
@@ -361,7 +362,7 @@ def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     use_y = np.abs(axis[:, 0]) > 0.9
     helper[~use_y, 0] = 1.0
     helper[use_y, 1] = 1.0
-    e1 = unit(helper - np.sum(helper * axis, axis=1, keepdims=True) * axis)
+    e1 = unit(helper - row_dot(helper, axis)[..., None] * axis)
     return e1, np.cross(axis, e1)
 
 
@@ -376,7 +377,7 @@ def projection_term_3d(x, focal, other, body_radius_m: float) -> np.ndarray:
     order = np.argsort(focal, kind="stable")
     focal, other = focal[order], other[order]
     rel = x[other] - x[focal]
-    dist = np.linalg.norm(rel, axis=1)
+    dist = row_norm(rel)
     axis = rel / np.maximum(dist, 1e-12)[:, None]
     alpha = _shadow_half_angle(dist, body_radius_m)
     e1, e2 = _basis(axis)
@@ -393,9 +394,9 @@ def projection_term_3d(x, focal, other, body_radius_m: float) -> np.ndarray:
     p, q = p[keep], q[keep]
 
     # the points of circle p inside cap q satisfy A + B cos(phi - phi0) > cos(alpha_q)
-    a_coef = cos_a[p] * np.sum(axis[p] * axis[q], axis=1)
-    bx = sin_a[p] * np.sum(e1[p] * axis[q], axis=1)
-    by = sin_a[p] * np.sum(e2[p] * axis[q], axis=1)
+    a_coef = cos_a[p] * row_dot(axis[p], axis[q])
+    bx = sin_a[p] * row_dot(e1[p], axis[q])
+    by = sin_a[p] * row_dot(e2[p], axis[q])
     b_coef = np.hypot(bx, by)
     threshold = np.divide(cos_a[q] - a_coef, b_coef, out=np.full(len(p), np.inf), where=b_coef > 1e-12)
     concentric_inside = (b_coef <= 1e-12) & (a_coef > cos_a[q])
@@ -441,7 +442,7 @@ def projection_term(x, focal, other, body_radius_m: float) -> np.ndarray:
 def _without_component_against(vec: np.ndarray, safe: np.ndarray) -> np.ndarray:
     """vec without its component opposite to the unit (or zero) vectors ``safe``: a lower
     priority term may steer sideways but never undo the safety term."""
-    against = np.minimum(np.sum(vec * safe, axis=-1, keepdims=True), 0.0)
+    against = np.minimum(row_dot(vec, safe)[..., None], 0.0)
     return vec - against * safe
 
 
@@ -486,7 +487,7 @@ def keep_clear(x, v, u_formation, params: AvoidanceParams,
     a3 = repulsion_direction(x, v, params, focal, other)
     s = a3 + _without_component_against(
         cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
-    return s * (params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0))
+    return s * (params.accel_mps2 / np.maximum(row_norm(s)[..., None], 1.0))
 
 
 def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
@@ -510,7 +511,12 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
                               params, sigma)
 
     w_rows = w[rows]
-    n_nbrs = np.asarray((w_rows != 0).sum(axis=1)).reshape(-1)
+    if sparse.issparse(w_rows):  # count the links without building a boolean sparse matrix
+        w_rows = sparse.csr_matrix(w_rows)
+        entry_row = np.repeat(np.arange(len(rows)), np.diff(w_rows.indptr))
+        n_nbrs = np.bincount(entry_row[w_rows.data != 0], minlength=len(rows))
+    else:
+        n_nbrs = np.count_nonzero(w_rows, axis=1)
     align = np.divide(w_rows @ unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
     focal, other, _ = _sensed_pairs(x, rows, params, neighbours)
@@ -525,7 +531,7 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
         e = np.zeros((len(rows), dim))
     heading = unit(params.phi_a * align + params.phi_p * projection + params.phi_n * e)
     v_rows = v[rows]
-    speed = np.linalg.norm(v_rows, axis=1, keepdims=True)
+    speed = row_norm(v_rows)[..., None]
     a2 = cap_length((speed * heading - v_rows) / (sigma * params.accel_mps2), 1.0)
 
     a3 = repulsion_direction(x, v, params, focal, other)[rows]
@@ -533,6 +539,6 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     # aligning never turns a UAV back towards an obstacle, even one it already leaves fast enough
     a2 = _without_component_against(_without_component_against(a2, escape), a3)
     s = a3 + _without_component_against(a1, a3) + a2
-    scale = params.accel_mps2 / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1.0)
+    scale = params.accel_mps2 / np.maximum(row_norm(s)[..., None], 1.0)
     u[rows] = s * scale
     return u

@@ -85,7 +85,7 @@ import numpy as np
 from agent.maths.errors import ParameterError
 from agent.maths.limits import VehicleLimits, clamp_velocity
 from agent.maths.neighbours import NeighbourIndex, velocity_spread
-from agent.maths.vectors import unit
+from agent.maths.vectors import row_dot, row_norm, unit
 
 FEASIBLE_TOL = 1e-9  # m/s: a constraint this close counts as holding (rounding of the solves)
 MARGIN_M = 1e-6  # kept beyond the safety distance, so that rounding never ends a pair just inside
@@ -174,7 +174,7 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     ds = params.safety_distance_m + MARGIN_M
     step = a * sigma if step_mps is None else max(step_mps, a * sigma)
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
-    fastest = float(np.max(np.linalg.norm(v, axis=1), initial=0.0))
+    fastest = float(np.max(row_norm(v), initial=0.0))
 
     def reach(dv):  # a pair whose relative speed is dv (its closing speed now, and d^ >= d - latency dv)
         out = ds + _reach_m(dv + step / params.share, a, react, latency, dv)
@@ -188,7 +188,7 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     i, j = i[keep], j[keep]
     dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
     e = unit(dp)
-    h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, a, react) + np.sum(e * (v[i] - v[j]), axis=1)
+    h = max_closing_speed(row_norm(dp) - ds, a, react) + row_dot(e, (v[i] - v[j]))
     take = np.where(h > 0, params.share * h, h)  # halves of the slack, all of a deficit
     # e.(w - v) >= -take cannot break for a w within the step of v when take >= step
     binds = take < step * (1.0 + 1e-9) + 1e-9
@@ -196,25 +196,25 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     # i: e.w_i >= e.v_i - take; j (normal -e): -e.w_j >= -e.v_j - take
     owner = [i, j]
     normal = [e, -e]
-    bound = [np.sum(e * v[i], axis=1) - take, -np.sum(e * v[j], axis=1) - take]
+    bound = [row_dot(e, v[i]) - take, -row_dot(e, v[j]) - take]
 
     o_pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
     if len(o_pos):
         o_vel = np.asarray(obstacle_vel, dtype=float).reshape(o_pos.shape)
         o_rad = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(o_pos),))
-        centre = np.linalg.norm(x[:, None, :] - o_pos[None], axis=2)
-        o_speed = np.linalg.norm(o_vel, axis=1)
+        centre = row_norm(x[:, None, :] - o_pos[None])
+        o_speed = row_norm(o_vel)
         reach = ds / 2 + _reach_m(fastest + o_speed + step, a, react, latency, fastest + o_speed)
         ui, oi = np.nonzero((centre - o_rad[None] < np.minimum(sense, reach)[None]))
         dp = (x[ui] + latency * v[ui]) - (o_pos[oi] + latency * o_vel[oi])
         e = unit(dp)
-        gap = np.linalg.norm(dp, axis=1) - (o_rad[oi] + ds / 2)
-        h = max_closing_speed(gap, a, react) + np.sum(e * (v[ui] - o_vel[oi]), axis=1)
+        gap = row_norm(dp) - (o_rad[oi] + ds / 2)
+        h = max_closing_speed(gap, a, react) + row_dot(e, (v[ui] - o_vel[oi]))
         binds = h < step * (1.0 + 1e-9) + 1e-9
         ui, e, h = ui[binds], e[binds], h[binds]
         owner.append(ui)
         normal.append(e)
-        bound.append(np.sum(e * v[ui], axis=1) - h)
+        bound.append(row_dot(e, v[ui]) - h)
     return Constraints(np.concatenate(owner).astype(int), np.concatenate(normal).reshape(-1, dim),
                        np.concatenate(bound))
 
@@ -258,7 +258,7 @@ def _solve_working_set(w0, centre, cap, normal, bound, member):
         on_sphere = q + np.sqrt(np.maximum(rho2, 0.0))[..., None] * unit(flat - q)
         for w, ok in ((flat, usable), (on_sphere, usable & (rho2 >= 0))):
             slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
-            inside = np.linalg.norm(w - centre[:, None, :], axis=2) <= cap * (1 + 1e-12)
+            inside = row_norm(w - centre[:, None, :]) <= cap * (1 + 1e-12)
             ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
             dist = np.where(ok, np.sum((w - w0[:, None, :]) ** 2, axis=2), np.inf)
             s = np.argmin(dist, axis=1)
@@ -297,7 +297,7 @@ def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
     w0 = np.asarray(w0, dtype=float)
     centre = np.asarray(centre, dtype=float)
     n = len(w0)
-    slack0 = np.sum(cons.normal * w0[cons.owner], axis=1) - cons.bound
+    slack0 = row_dot(cons.normal, w0[cons.owner]) - cons.bound
     violated = slack0 < 0
     changed = np.zeros(n, dtype=bool)
     changed[cons.owner[violated]] = True
@@ -341,7 +341,7 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
     v = np.asarray(v, dtype=float)
     v_cmd = np.asarray(v_cmd, dtype=float)
     step_cap = limits.max_accel_mps2 * sigma
-    change = float(np.max(np.linalg.norm(v_cmd - v, axis=1), initial=0.0))
+    change = float(np.max(row_norm(v_cmd - v), initial=0.0))
     cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma,
                                step_mps=change, neighbours=neighbours)
     w, solved, changed = solve_halfspace_qp(v_cmd, cons, v, step_cap)
@@ -349,7 +349,7 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
         return ShieldResult(v_cmd, changed, np.zeros(len(x), dtype=bool))
     rows = np.flatnonzero(changed)
     w[rows] = clamp_velocity(v[rows], w[rows], sigma, limits, x[rows])
-    slack = np.sum(cons.normal * w[cons.owner], axis=1) - cons.bound
+    slack = row_dot(cons.normal, w[cons.owner]) - cons.bound
     broken = np.zeros(len(x), dtype=bool)
     broken[cons.owner[slack < -FEASIBLE_TOL]] = True
     infeasible = changed & (~solved | broken)
@@ -358,14 +358,14 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
         # much holding the current velocity would violate each), moving towards nothing sensed
         # faster than now (e.(w - v) >= min(need, 0): always feasible, w = v meets it), so
         # that the other UAV of each pair, meeting its own constraint, keeps the pair apart
-        hold = np.sum(cons.normal * v[cons.owner], axis=1) - cons.bound
+        hold = row_dot(cons.normal, v[cons.owner]) - cons.bound
         weight = np.where(hold < 0, -hold, 0.0) + np.where(slack < 0, -slack, 0.0) * 1e-6
         push = np.zeros_like(v)
         np.add.at(push, cons.owner, cons.normal * weight[:, None])
         target = v + step_cap * unit(push)
         keep = infeasible[cons.owner]
         relaxed = Constraints(cons.owner[keep], cons.normal[keep],
-                              np.minimum(cons.bound[keep], np.sum(cons.normal * v[cons.owner], axis=1)[keep]))
+                              np.minimum(cons.bound[keep], row_dot(cons.normal, v[cons.owner])[keep]))
         brake, _, _ = solve_halfspace_qp(target, relaxed, v, step_cap)
         rows = np.flatnonzero(infeasible)
         w[rows] = clamp_velocity(v[rows], brake[rows], sigma, limits, x[rows])
