@@ -29,7 +29,7 @@ from agent.maths.avoidance import AvoidanceParams, avoidance_input
 from agent.maths.limits import VehicleLimits
 from agent.maths.neighbours import NeighbourIndex
 from agent.maths.shapes import make_shape
-from agent.maths.shield import ShieldParams, shield
+from agent.maths.shield import ShieldParams, pair_search_radius_m, shield
 from agent.maths.stability import design_gains
 from agent.maths.topology import make_topology
 from groundstation.sim import SPARSE_FROM_N, build_config, run_lockstep
@@ -69,6 +69,8 @@ def bench(n: int, seconds: float) -> dict:
 
     def avoidance(with_shield: bool):
         neighbours = NeighbourIndex(x)
+        if with_shield:  # as run_lockstep: the shield's pairs first, the controller's nearer ones from them
+            neighbours.pairs(pair_search_radius_m(v, shield_params, limits, 0.5))
         step = control_step(x, v, f, w_step, state["avoid"], intruder, gains, params, limits, 0.5, rng,
                             neighbours=neighbours)
         state["avoid"] = step.avoid

@@ -36,7 +36,7 @@ from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile, masked_adjacency
 from agent.maths.neighbours import NeighbourIndex
-from agent.maths.shield import ShieldParams, shield
+from agent.maths.shield import ShieldParams, pair_search_radius_m, shield
 from agent.maths.stability import MODELS, laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
 from agent.maths.topology import validate_adjacency
@@ -259,6 +259,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
             w_t = masked_adjacency(config.links, w_run, link_i, link_j, t, x)
         links_up[t] = (w_t.count_nonzero() if sparse.issparse(w_t) else np.count_nonzero(w_t)) / links_total
         neighbours = NeighbourIndex(x)  # one k-d tree a step, for the controller and the shield
+        if shield_params is not None:  # the shield's pairs reach farthest: one search serves both
+            neighbours.pairs(pair_search_radius_m(v, shield_params, shield_limits, config.sigma))
         step = control_step(x, v, f, w_t, avoid, obstacles, config.gains, config.avoidance,
                             config.limits, config.sigma, rng, neighbours=neighbours)
         avoid = step.avoid

@@ -145,6 +145,29 @@ def _reach_m(closing_mps, accel_mps2, react_s: float, latency_s: float, own_mps)
     return latency_s * own_mps + react_s * closing_mps + closing_mps ** 2 / (2 * accel_mps2)
 
 
+def pair_reach_m(rel_speed_mps, params: ShieldParams, limits: VehicleLimits, sigma: float,
+                 step_mps: float | None = None):
+    """Beyond this distance a pair whose relative speed is ``rel_speed_mps`` (its closing speed
+    now at most, and the predicted distance d^ >= d - latency times it) has no constraint that
+    a command within ``step_mps`` of the velocities can break (see barrier_constraints)."""
+    latency = sigma if params.latency_s is None else params.latency_s
+    a = limits.max_accel_mps2
+    step = a * sigma if step_mps is None else max(step_mps, a * sigma)
+    dv = np.asarray(rel_speed_mps, dtype=float)
+    out = params.safety_distance_m + MARGIN_M + _reach_m(dv + step / params.share, a, sigma + params.lag_s,
+                                                         latency, dv)
+    return out * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair that binds
+
+
+def pair_search_radius_m(v, params: ShieldParams, limits: VehicleLimits, sigma: float,
+                         step_mps: float | None = None) -> float:
+    """How far barrier_constraints looks for pairs: the reach at the swarm's velocity spread,
+    within the sensing radius. The lock-step simulator asks its neighbour index for these
+    pairs first, so that the controller's nearer pairs come from the same search."""
+    sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
+    return min(sense, float(pair_reach_m(velocity_spread(v), params, limits, sigma, step_mps)))
+
+
 @dataclass(frozen=True, eq=False)
 class Constraints:
     """Half-spaces normal.w >= bound, one per row, owned by UAV ``owner``."""
@@ -176,15 +199,11 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
     fastest = float(np.max(row_norm(v), initial=0.0))
 
-    def reach(dv):  # a pair whose relative speed is dv (its closing speed now, and d^ >= d - latency dv)
-        out = ds + _reach_m(dv + step / params.share, a, react, latency, dv)
-        return out * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair that binds
-
     # out to the reach at the swarm's velocity spread, then each pair within its own
     index = neighbours if neighbours is not None else NeighbourIndex(x)
-    i, j, dist = index.pairs(min(sense, float(reach(velocity_spread(v)))))
+    i, j, dist = index.pairs(pair_search_radius_m(v, params, limits, sigma, step_mps))
     dv = v[i] - v[j]
-    keep = dist <= reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
+    keep = dist <= pair_reach_m(row_norm(dv), params, limits, sigma, step_mps)
     i, j = i[keep], j[keep]
     dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
     e = unit(dp)
