@@ -72,7 +72,7 @@ from scipy import sparse
 from agent.maths.errors import ParameterError
 from agent.maths.formation import as_adjacency
 from agent.maths.neighbours import NeighbourIndex, velocity_spread
-from agent.maths.vectors import cap_length, row_dot, row_norm, unit
+from agent.maths.vectors import cap_length, row_dot, row_norm, sum_rows_by, unit
 
 TWO_PI = 2.0 * math.pi
 #: a_i3 weighs each threat by 1 / (time to its closest approach), at most 1 / URGENT_S
@@ -352,7 +352,7 @@ def projection_term_2d(x, focal, other, body_radius_m: float) -> np.ndarray:
     g, start, end, _ = _circular_union(focal, centre - half, 2.0 * half, n)
     edge_g = np.concatenate([g, g])
     edge_angle = np.concatenate([start, end])
-    np.add.at(out, edge_g, np.stack([np.cos(edge_angle), np.sin(edge_angle)], axis=1))
+    out = sum_rows_by(edge_g, np.stack([np.cos(edge_angle), np.sin(edge_angle)], axis=1), n)
     count = np.bincount(edge_g, minlength=n)
     return np.divide(out, count[:, None], out=out, where=count[:, None] > 0)
 
@@ -424,7 +424,7 @@ def projection_term_3d(x, focal, other, body_radius_m: float) -> np.ndarray:
     # arc length element: sin(alpha) dphi
     weighted = vec * sin_a[:, None]
     length = np.maximum(measure, 0.0) * sin_a
-    np.add.at(out, focal, weighted)
+    out = sum_rows_by(focal, weighted, n)
     total = np.bincount(focal, weights=length, minlength=n)
     return np.divide(out, total[:, None], out=out, where=total[:, None] > 1e-15)
 
@@ -471,9 +471,7 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     # slow one ahead and one behind) equal weights cancel braking against being pushed on,
     # and the demo's forming had queues of UAVs closing on each other at 2.5 m/s.
     urgency = 1.0 / np.maximum(t_closest[close], URGENT_S)
-    push = np.zeros_like(x)
-    np.add.at(push, focal[close], unit(away) * urgency[:, None])
-    return unit(push)
+    return unit(sum_rows_by(focal[close], unit(away) * urgency[:, None], len(x)))
 
 
 def keep_clear(x, v, u_formation, params: AvoidanceParams,
@@ -510,14 +508,13 @@ def avoidance_input(x, v, w, obstacle_pos, obstacle_vel, obstacle_radius_m,
     a1, escape = escape_input(x[rows], v[rows], obstacle_pos, obstacle_vel, obstacle_radius_m,
                               params, sigma)
 
-    w_rows = w[rows]
-    if sparse.issparse(w_rows):  # count the links without building a boolean sparse matrix
-        w_rows = sparse.csr_matrix(w_rows)
-        entry_row = np.repeat(np.arange(len(rows)), np.diff(w_rows.indptr))
-        n_nbrs = np.bincount(entry_row[w_rows.data != 0], minlength=len(rows))
+    if sparse.issparse(w):  # the whole product and link count: cheaper than slicing rows out
+        w = sparse.csr_matrix(w)
+        entry_row = np.repeat(np.arange(n), np.diff(w.indptr))
+        n_nbrs = np.bincount(entry_row[w.data != 0], minlength=n)[rows]
     else:
-        n_nbrs = np.count_nonzero(w_rows, axis=1)
-    align = np.divide(w_rows @ unit(v), n_nbrs[:, None], out=np.zeros((len(rows), dim)),
+        n_nbrs = np.count_nonzero(w[rows], axis=1)
+    align = np.divide(np.asarray(w @ unit(v))[rows], n_nbrs[:, None], out=np.zeros((len(rows), dim)),
                       where=n_nbrs[:, None] > 0)
     focal, other, _ = _sensed_pairs(x, rows, params, neighbours)
     projection = projection_term(x, focal, other, params.body_radius_m)[rows]

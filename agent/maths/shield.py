@@ -85,7 +85,7 @@ import numpy as np
 from agent.maths.errors import ParameterError
 from agent.maths.limits import VehicleLimits, clamp_velocity
 from agent.maths.neighbours import NeighbourIndex, velocity_spread
-from agent.maths.vectors import row_dot, row_norm, unit
+from agent.maths.vectors import row_dot, row_norm, sum_rows_by, unit
 
 FEASIBLE_TOL = 1e-9  # m/s: a constraint this close counts as holding (rounding of the solves)
 MARGIN_M = 1e-6  # kept beyond the safety distance, so that rounding never ends a pair just inside
@@ -377,14 +377,14 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
         # much holding the current velocity would violate each), moving towards nothing sensed
         # faster than now (e.(w - v) >= min(need, 0): always feasible, w = v meets it), so
         # that the other UAV of each pair, meeting its own constraint, keeps the pair apart
-        hold = row_dot(cons.normal, v[cons.owner]) - cons.bound
-        weight = np.where(hold < 0, -hold, 0.0) + np.where(slack < 0, -slack, 0.0) * 1e-6
-        push = np.zeros_like(v)
-        np.add.at(push, cons.owner, cons.normal * weight[:, None])
-        target = v + step_cap * unit(push)
+        # (only the braking UAVs' constraints: the other rows of target are never read)
         keep = infeasible[cons.owner]
-        relaxed = Constraints(cons.owner[keep], cons.normal[keep],
-                              np.minimum(cons.bound[keep], row_dot(cons.normal, v[cons.owner])[keep]))
+        owner, normal, bound = cons.owner[keep], cons.normal[keep], cons.bound[keep]
+        held = row_dot(normal, v[owner])
+        hold, late = held - bound, slack[keep]
+        weight = np.where(hold < 0, -hold, 0.0) + np.where(late < 0, -late, 0.0) * 1e-6
+        target = v + step_cap * unit(sum_rows_by(owner, normal * weight[:, None], len(v)))
+        relaxed = Constraints(owner, normal, np.minimum(bound, held))
         brake, _, _ = solve_halfspace_qp(target, relaxed, v, step_cap)
         rows = np.flatnonzero(infeasible)
         w[rows] = clamp_velocity(v[rows], brake[rows], sigma, limits, x[rows])

@@ -30,3 +30,14 @@ def cap_length(vec: np.ndarray, cap: float) -> np.ndarray:
     """Each row shortened to at most ``cap`` (direction kept)."""
     norm = row_norm(vec)[..., None]
     return vec * np.minimum(1.0, cap / np.maximum(norm, 1e-300))
+
+
+def sum_rows_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """The rows of values (K, dim) summed per ``index`` (K,) into (n, dim): np.add.at into
+    zeros, in the same order, through np.bincount, which is many times faster."""
+    values = np.asarray(values, dtype=float)
+    index = np.asarray(index, dtype=np.intp)
+    out = np.zeros((n, values.shape[1]))
+    for d in range(values.shape[1]):  # (bincount of nothing is of ints)
+        out[:, d] = np.bincount(index, weights=values[:, d], minlength=n)
+    return out
