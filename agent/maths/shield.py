@@ -76,6 +76,7 @@ UAVs in the V 0.5 ms when nothing binds; 1000 UAVs on a 3 m grid 8 ms when nothi
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -238,12 +239,13 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
                        np.concatenate(bound))
 
 
-def _combos(k: int, dim: int) -> list[np.ndarray]:
+@functools.lru_cache(maxsize=None)
+def _combos(k: int, dim: int) -> tuple[np.ndarray, ...]:
     out = []
     for m in range(0, min(k, dim) + 1):
         combos = list(itertools.combinations(range(k), m))
         out.append(np.array(combos, dtype=int).reshape(len(combos), m))
-    return out
+    return tuple(out)
 
 
 def _solve_working_set(w0, centre, cap, normal, bound, member):
@@ -262,29 +264,43 @@ def _solve_working_set(w0, centre, cap, normal, bound, member):
         m = combo.shape[1]
         nc = normal[:, combo]  # (R, S, m, dim)
         usable = member[:, combo].all(axis=2)  # (R, S)
-        gram = nc @ np.swapaxes(nc, 2, 3)  # (R, S, m, m)
-        usable &= np.abs(np.linalg.det(gram)) > 1e-10 if m else True
-        gram = np.where(usable[..., None, None], gram, np.eye(m))
         bc = bound[:, combo]
+        if m == 0:
+            def project(y):  # the whole space: y itself
+                return y[:, None, :]
+        elif m == 1:  # one plane: lambda = (b - n.y) / n.n, without a batched solve
+            gram = np.einsum("rsmd,rsmd->rsm", nc, nc)  # (R, S, 1)
+            usable &= gram[..., 0] > 1e-10
+            gram = np.where(usable[..., None], gram, 1.0)
 
-        def project(y):  # y (R, dim) onto each combo's affine set -> (R, S, dim)
-            lam = np.linalg.solve(gram, (bc - np.einsum("rsmd,rd->rsm", nc, y))[..., None])[..., 0]
-            return y[:, None, :] + np.einsum("rsm,rsmd->rsd", lam, nc)
+            def project(y):
+                lam = (bc - np.einsum("rsmd,rd->rsm", nc, y)) / gram
+                return y[:, None, :] + lam * nc[:, :, 0, :]
+        else:
+            gram = nc @ np.swapaxes(nc, 2, 3)  # (R, S, m, m)
+            usable &= np.abs(np.linalg.det(gram)) > 1e-10
+            gram = np.where(usable[..., None, None], gram, np.eye(m))
 
-        flat = project(w0)
+            def project(y):  # y (R, dim) onto each combo's affine set -> (R, S, dim)
+                lam = np.linalg.solve(gram, (bc - np.einsum("rsmd,rd->rsm", nc, y))[..., None])[..., 0]
+                return y[:, None, :] + np.einsum("rsm,rsmd->rsd", lam, nc)
+
+        flat = np.broadcast_to(project(w0), (r, len(combo), dim))
         q = project(centre)
-        rho2 = cap ** 2 - np.sum((q - centre[:, None, :]) ** 2, axis=2)
+        rho2 = cap ** 2 - row_dot(q - centre[:, None, :], q - centre[:, None, :])
         on_sphere = q + np.sqrt(np.maximum(rho2, 0.0))[..., None] * unit(flat - q)
-        for w, ok in ((flat, usable), (on_sphere, usable & (rho2 >= 0))):
-            slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
-            inside = row_norm(w - centre[:, None, :]) <= cap * (1 + 1e-12)
-            ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
-            dist = np.where(ok, np.sum((w - w0[:, None, :]) ** 2, axis=2), np.inf)
-            s = np.argmin(dist, axis=1)
-            d = dist[np.arange(r), s]
-            better = d < best
-            best = np.where(better, d, best)
-            w_best[better] = w[better, s[better]]
+        # both kinds of candidate at once, the flat ones first (a tie keeps the flat one)
+        w = np.concatenate([flat, on_sphere], axis=1)
+        ok = np.concatenate([usable, usable & (rho2 >= 0)], axis=1)
+        slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
+        inside = row_norm(w - centre[:, None, :]) <= cap * (1 + 1e-12)
+        ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
+        dist = np.where(ok, row_dot(w - w0[:, None, :], w - w0[:, None, :]), np.inf)
+        s = np.argmin(dist, axis=1)
+        d = dist[np.arange(r), s]
+        better = d < best
+        best = np.where(better, d, best)
+        w_best[better] = w[better, s[better]]
     return w_best, np.isfinite(best)
 
 
