@@ -233,17 +233,17 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
     hit_intruder = np.zeros((n, m), dtype=bool)
     avoid = np.zeros(n, dtype=bool)
 
-    def record(t: int, obstacles: Obstacles) -> None:
+    def record(t: int, obstacles: Obstacles, neighbours: NeighbourIndex) -> None:
         positions[t], velocities[t] = x, v
         intruder_pos[t] = obstacles.pos_m
         err[t] = metrics.formation_error(x, f)
         vdis[t] = metrics.velocity_disagreement(v)
         agg[t] = metrics.aggregation_coefficient(x)
-        sep[t] = metrics.min_separation(x)
-        pairs = metrics.close_pairs(x, config.collision_distance_m)
+        sep[t] = metrics.min_separation(x, neighbours)
+        pairs = metrics.close_pairs(x, config.collision_distance_m, neighbours)
         close_codes.append(pairs[:, 0] * n + pairs[:, 1])
         if shield_params is not None:
-            pairs = metrics.close_pairs(x, shield_params.safety_distance_m)
+            pairs = metrics.close_pairs(x, shield_params.safety_distance_m, neighbours)
             safety_codes.append(pairs[:, 0] * n + pairs[:, 1])
         if m:
             surface = np.linalg.norm(x[:, None, :] - obstacles.pos_m[None], axis=2) - obstacles.radius_m
@@ -252,15 +252,15 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
 
     for t in range(steps):
         obstacles = _intruder_state(config.intruders, t * config.sigma, dim)
-        record(t, obstacles)
+        # one k-d tree a step, for the controller, the shield and the metrics
+        neighbours = NeighbourIndex(x)
+        if shield_params is not None:  # the shield's pairs reach farthest: one search serves all
+            neighbours.pairs(pair_search_radius_m(v, shield_params, shield_limits, config.sigma))
         if w_of_slot is not None:
             w_t = np.asarray(w_of_slot(t), dtype=float)
         else:
             w_t = masked_adjacency(config.links, w_run, link_i, link_j, t, x)
         links_up[t] = (w_t.count_nonzero() if sparse.issparse(w_t) else np.count_nonzero(w_t)) / links_total
-        neighbours = NeighbourIndex(x)  # one k-d tree a step, for the controller and the shield
-        if shield_params is not None:  # the shield's pairs reach farthest: one search serves both
-            neighbours.pairs(pair_search_radius_m(v, shield_params, shield_limits, config.sigma))
         step = control_step(x, v, f, w_t, avoid, obstacles, config.gains, config.avoidance,
                             config.limits, config.sigma, rng, neighbours=neighbours)
         avoid = step.avoid
@@ -270,9 +270,10 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
             safe = shield(x, v, v_cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m,
                           shield_params, shield_limits, config.sigma, neighbours=neighbours)
             v_cmd, shield_active[t], shield_infeasible[t] = safe.v_cmd, safe.intervened, safe.infeasible
+        record(t, obstacles, neighbours)  # x(t), v(t), with the pairs the step searched
         x = x + config.sigma * (v if config.model == "paper" else v_cmd)
         v = v_cmd
-    record(steps, _intruder_state(config.intruders, steps * config.sigma, dim))
+    record(steps, _intruder_state(config.intruders, steps * config.sigma, dim), NeighbourIndex(x))
 
     return SimResult(
         config=config, time_s=np.arange(steps + 1) * config.sigma, positions=positions,

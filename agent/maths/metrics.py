@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from agent.maths.neighbours import NeighbourIndex
+
 
 def _spread(y: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((y - y.mean(axis=0)) ** 2, axis=1))))
@@ -31,10 +33,16 @@ def aggregation_coefficient(x) -> float:
     return float(np.linalg.norm(x - x.mean(axis=0)) / len(x))
 
 
-def min_separation(x) -> float:
+def min_separation(x, neighbours: NeighbourIndex | None = None) -> float:
+    """``neighbours``: an index of x (agent.maths.neighbours) whose pairs already searched
+    answer it when one lies within their radius (the simulator's step has one)."""
     x = np.asarray(x, dtype=float)
     if len(x) < 2:
         return float("inf")
+    if neighbours is not None:
+        dist = neighbours.searched_pairs()[2]
+        if len(dist):  # the nearest pair is within the radius searched
+            return float(dist.min())
     dist, _ = cKDTree(x).query(x, k=2)
     return float(dist[:, 1].min())
 
@@ -47,9 +55,14 @@ def min_distance(x, points) -> float:
     return float(np.min(dist))
 
 
-def close_pairs(x, distance_m: float) -> np.ndarray:
-    """UAV index pairs (i < j) closer than ``distance_m``, as (P, 2)."""
+def close_pairs(x, distance_m: float, neighbours: NeighbourIndex | None = None) -> np.ndarray:
+    """UAV index pairs (i < j) closer than ``distance_m``, as (P, 2); ``neighbours``: an
+    index of x to take them from."""
     x = np.asarray(x, dtype=float)
+    if neighbours is not None:
+        i, j, d = neighbours.pairs(distance_m)
+        close = d < distance_m
+        return np.stack([i[close], j[close]], axis=1).reshape(-1, 2)
     pairs = cKDTree(x).query_pairs(distance_m, output_type="ndarray")
     if len(pairs):
         d = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)

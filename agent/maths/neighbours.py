@@ -69,6 +69,10 @@ class NeighbourIndex:
             return i[keep], j[keep], dist[keep]
         return i, j, dist
 
+    def searched_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs of the largest radius searched so far (none before a search)."""
+        return self._pairs
+
     def kth_distance(self, radius_m: float, k: int) -> np.ndarray:
         """(N,): each row's distance to its k-th nearest other row if that is within
         ``radius_m``, else inf. A pair (i, j) within the radius is among i's k nearest
