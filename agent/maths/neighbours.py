@@ -45,6 +45,9 @@ class NeighbourIndex:
 
     @property
     def tree(self) -> cKDTree:
+        # the default (balanced) tree: a k-nearest query breaks ties by the tree's order, and
+        # this one's is the order the controllers had before the index (an exact grid, as the
+        # intruder scenario starts in, is all ties); a faster-built tree flew differently
         if self._tree is None:
             self._tree = cKDTree(self.x)
         return self._tree
@@ -76,7 +79,8 @@ class NeighbourIndex:
     def kth_distance(self, radius_m: float, k: int) -> np.ndarray:
         """(N,): each row's distance to its k-th nearest other row if that is within
         ``radius_m``, else inf. A pair (i, j) within the radius is among i's k nearest
-        others exactly when its distance is at most i's k-th distance (ties aside)."""
+        others exactly when its distance is at most i's k-th distance (where several are
+        tied at the k-th distance, as on an exact grid, all of them are)."""
         key = (float(radius_m), int(k))
         if key not in self._kth:
             n = len(self.x)
