@@ -17,6 +17,11 @@ With ``SimConfig.shield`` set, every step's command passes through the safety sh
 the paper's behaviour. The shield predicts one period ahead under model (1) (x(t+1) is
 already decided) and none under "commanded" (x(t+1) depends on the command); it brakes within
 the config's limits, or agent.settings.DEFAULT_LIMITS where the scenario has none (IV-A, IV-B).
+
+Each step builds one neighbour index of the positions (agent.maths.neighbours): one k-d tree
+whose pair search, out to where a shield constraint or a crowding threat can count at the
+swarm's velocity spread, serves the controller, the shield and the metrics. The cost per
+UAV-step stays flat with the swarm's size (bench/bench_lockstep.py).
 """
 
 from __future__ import annotations
