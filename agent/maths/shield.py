@@ -203,12 +203,14 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     # out to the reach at the swarm's velocity spread, then each pair within its own
     index = neighbours if neighbours is not None else NeighbourIndex(x)
     i, j, dist = index.pairs(pair_search_radius_m(v, params, limits, sigma, step_mps))
-    dv = v[i] - v[j]
-    keep = dist <= pair_reach_m(row_norm(dv), params, limits, sigma, step_mps)
-    i, j = i[keep], j[keep]
-    dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
-    e = unit(dp)
-    h = max_closing_speed(row_norm(dp) - ds, a, react) + row_dot(e, (v[i] - v[j]))
+    v_i, v_j = v[i], v[j]
+    keep = dist <= pair_reach_m(row_norm(v_i - v_j), params, limits, sigma, step_mps)
+    i, j, v_i, v_j = i[keep], j[keep], v_i[keep], v_j[keep]
+    dp = (x[i] + latency * v_i) - (x[j] + latency * v_j)
+    gap = row_norm(dp)
+    e = np.divide(dp, gap[:, None], out=np.zeros_like(dp), where=gap[:, None] > 1e-12)  # unit(dp)
+    along_i, along_j = row_dot(e, v_i), row_dot(e, v_j)
+    h = max_closing_speed(gap - ds, a, react) + (along_i - along_j)
     take = np.where(h > 0, params.share * h, h)  # halves of the slack, all of a deficit
     # e.(w - v) >= -take cannot break for a w within the step of v when take >= step
     binds = take < step * (1.0 + 1e-9) + 1e-9
@@ -216,7 +218,7 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     # i: e.w_i >= e.v_i - take; j (normal -e): -e.w_j >= -e.v_j - take
     owner = [i, j]
     normal = [e, -e]
-    bound = [row_dot(e, v[i]) - take, -row_dot(e, v[j]) - take]
+    bound = [along_i[binds] - take, -along_j[binds] - take]
 
     o_pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
     if len(o_pos):
@@ -384,6 +386,8 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
         return ShieldResult(v_cmd, changed, np.zeros(len(x), dtype=bool))
     rows = np.flatnonzero(changed)
     w[rows] = clamp_velocity(v[rows], w[rows], sigma, limits, x[rows])
+    mine = changed[cons.owner]  # from here on only the changed UAVs' constraints are read
+    cons = Constraints(cons.owner[mine], cons.normal[mine], cons.bound[mine])
     slack = row_dot(cons.normal, w[cons.owner]) - cons.bound
     broken = np.zeros(len(x), dtype=bool)
     broken[cons.owner[slack < -FEASIBLE_TOL]] = True
