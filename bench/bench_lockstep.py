@@ -12,7 +12,9 @@ does; "all avoiding" runs (17) for every UAV; "full run" is run_lockstep of the 
 scenario with its per-step metrics (N >= 64 steps with a sparse W), shield off and on.
 "us/UAV" is the avoidance-with-shield step's CPU time per UAV. Rates are per second of this
 process's CPU time, so a loaded machine slows the run, not the figures (but a busy machine's
-caches and memory bandwidth still slow them somewhat: read them next to the load average).
+caches and the cores' other hyper-threads still slow them somewhat: read them next to the load
+average). The step rates are the best of 5 windows (see rate), "(mean)" the mean over all five
+for the avoidance step with the shield; the full runs are one run of 50 steps each.
 """
 
 from __future__ import annotations
@@ -35,16 +37,28 @@ from agent.maths.topology import make_topology
 from groundstation.sim import SPARSE_FROM_N, build_config, run_lockstep
 
 
-def rate(fn, seconds: float) -> float:
-    """Calls per second of this process's CPU time (other load on the machine does not count)."""
+WINDOWS = 5
+
+
+def rate(fn, seconds: float) -> tuple[float, float]:
+    """Calls per second of this process's CPU time (other load on the machine does not count):
+    the best of WINDOWS windows of seconds / WINDOWS each, and the whole time's mean. A CPU
+    second on a shared machine still varies (the other processes share the caches and the
+    cores' other hyper-threads): the best window is the least disturbed, as timeit takes the
+    minimum of its repeats."""
     fn()  # warm up
-    count, start = 0, time.process_time()
-    while True:
-        fn()
-        count += 1
-        elapsed = time.process_time() - start
-        if elapsed >= seconds and count >= 3:
-            return count / elapsed
+    best, total_count, total_s = 0.0, 0, 0.0
+    for _ in range(WINDOWS):
+        count, start = 0, time.process_time()
+        while True:
+            fn()
+            count += 1
+            elapsed = time.process_time() - start
+            if elapsed >= seconds / WINDOWS and count >= 3:
+                break
+        best = max(best, count / elapsed)
+        total_count, total_s = total_count + count, total_s + elapsed
+    return best, total_count / total_s
 
 
 def bench(n: int, seconds: float) -> dict:
@@ -83,12 +97,12 @@ def bench(n: int, seconds: float) -> dict:
     def all_avoiding():
         avoidance_input(x, v, w_step, intruder.pos_m, intruder.vel_mps, intruder.radius_m, params, rng, sigma=0.5)
 
-    out = {"formation": rate(formation, seconds)}
+    out = {"formation": rate(formation, seconds)[0]}
     state["x"], state["v"] = x, v
-    out["avoidance"] = rate(lambda: avoidance(False), seconds)
-    out["+ shield"] = rate(lambda: avoidance(True), seconds)
+    out["avoidance"] = rate(lambda: avoidance(False), seconds)[0]
+    out["+ shield"], out["+ shield mean"] = rate(lambda: avoidance(True), seconds)
     out["avoiding_uavs"], out["held_uavs"] = state["n_avoid"], state["n_held"]
-    out["all avoiding"] = rate(all_avoiding, seconds)
+    out["all avoiding"] = rate(all_avoiding, seconds)[0]
     steps = 50
     for name, with_shield in (("full run", False), ("full run + shield", True)):
         cfg = build_config("intruder", f, w, 0.5, gains, steps, seed=0,
@@ -111,13 +125,13 @@ def main() -> None:
     if any(n < 2 for n in sizes) or not args.seconds > 0:
         parser.error("every size must be at least 2 and --seconds positive")
     print(f"load average at start: {' '.join(f'{a:.2f}' for a in os.getloadavg())}")
-    print(f"{'N':>6} {'formation':>10} {'avoidance':>10} {'+ shield':>9} {'(avoiding':>9} {'held)':>6} "
-          f"{'all avoiding':>13} {'full run':>9} {'+ shield':>9} {'us/UAV':>7}   steps/s")
+    print(f"{'N':>6} {'formation':>10} {'avoidance':>10} {'+ shield':>9} {'(mean)':>7} {'(avoiding':>9} "
+          f"{'held)':>6} {'all avoiding':>13} {'full run':>9} {'+ shield':>9} {'us/UAV':>7}   steps/s")
     for n in sizes:
         r = bench(n, args.seconds)
         print(f"{n:>6} {r['formation']:>10.0f} {r['avoidance']:>10.0f} {r['+ shield']:>9.0f} "
-              f"{r['avoiding_uavs']:>9} {r['held_uavs']:>6} {r['all avoiding']:>13.0f} {r['full run']:>9.0f} "
-              f"{r['full run + shield']:>9.0f} {1e6 / (r['+ shield'] * n):>7.1f}", flush=True)
+              f"{r['+ shield mean']:>7.0f} {r['avoiding_uavs']:>9} {r['held_uavs']:>6} {r['all avoiding']:>13.0f} "
+              f"{r['full run']:>9.0f} {r['full run + shield']:>9.0f} {1e6 / (r['+ shield'] * n):>7.1f}", flush=True)
     print(f"load average at end: {' '.join(f'{a:.2f}' for a in os.getloadavg())}")
 
 
