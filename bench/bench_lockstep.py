@@ -84,7 +84,7 @@ def bench(n: int, seconds: float) -> dict:
     def avoidance(with_shield: bool):
         neighbours = NeighbourIndex(x)
         if with_shield:  # as run_lockstep: the shield's pairs first, the controller's nearer ones from them
-            neighbours.pairs(pair_search_radius_m(v, shield_params, limits, 0.5))
+            neighbours.pairs(pair_search_radius_m(v, shield_params, limits, 0.5, neighbours=neighbours))
         step = control_step(x, v, f, w_step, state["avoid"], intruder, gains, params, limits, 0.5, rng,
                             neighbours=neighbours)
         state["avoid"] = step.avoid

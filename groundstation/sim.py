@@ -260,7 +260,8 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
         # one k-d tree a step, for the controller, the shield and the metrics
         neighbours = NeighbourIndex(x)
         if shield_params is not None:  # the shield's pairs reach farthest: one search serves all
-            neighbours.pairs(pair_search_radius_m(v, shield_params, shield_limits, config.sigma))
+            neighbours.pairs(pair_search_radius_m(v, shield_params, shield_limits, config.sigma,
+                                                  neighbours=neighbours))
         if w_of_slot is not None:
             w_t = np.asarray(w_of_slot(t), dtype=float)
         else:

@@ -71,7 +71,7 @@ from scipy import sparse
 
 from agent.maths.errors import ParameterError
 from agent.maths.formation import as_adjacency
-from agent.maths.neighbours import NeighbourIndex, velocity_spread
+from agent.maths.neighbours import NeighbourIndex
 from agent.maths.vectors import cap_length, row_dot, row_norm, sum_rows_by, unit
 
 TWO_PI = 2.0 * math.pi
@@ -277,7 +277,7 @@ def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
         horizon = np.maximum(params.lookahead_s, dv / params.accel_mps2) if params.lookahead_s > 0 else 0.0
         return (params.c0_m + dv * horizon) * (1.0 + 1e-9) + 1e-9
 
-    radius = min(float(reach(velocity_spread(v))), params.sense_radius_m)
+    radius = min(float(reach(index.velocity_spread(v))), params.sense_radius_m)
     i, j, dist = index.pairs(radius)
     dv = v[i] - v[j]
     keep = dist <= reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))

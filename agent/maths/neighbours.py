@@ -72,6 +72,14 @@ class NeighbourIndex:
             return i[keep], j[keep], dist[keep]
         return i, j, dist
 
+    def velocity_spread(self, v) -> float:
+        """:func:`velocity_spread` of v, once per step for the controller and the shield."""
+        v = np.asarray(v, dtype=float)
+        key = ("velocity spread", v.tobytes())
+        if key not in self.memo:
+            self.memo[key] = velocity_spread(v)
+        return self.memo[key]
+
     def searched_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pairs of the largest radius searched so far (none before a search)."""
         return self._pairs

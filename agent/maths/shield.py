@@ -161,12 +161,13 @@ def pair_reach_m(rel_speed_mps, params: ShieldParams, limits: VehicleLimits, sig
 
 
 def pair_search_radius_m(v, params: ShieldParams, limits: VehicleLimits, sigma: float,
-                         step_mps: float | None = None) -> float:
+                         step_mps: float | None = None, neighbours: NeighbourIndex | None = None) -> float:
     """How far barrier_constraints looks for pairs: the reach at the swarm's velocity spread,
     within the sensing radius. The lock-step simulator asks its neighbour index for these
     pairs first, so that the controller's nearer pairs come from the same search."""
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
-    return min(sense, float(pair_reach_m(velocity_spread(v), params, limits, sigma, step_mps)))
+    spread = neighbours.velocity_spread(v) if neighbours is not None else velocity_spread(v)
+    return min(sense, float(pair_reach_m(spread, params, limits, sigma, step_mps)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,7 +203,7 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
 
     # out to the reach at the swarm's velocity spread, then each pair within its own
     index = neighbours if neighbours is not None else NeighbourIndex(x)
-    i, j, dist = index.pairs(pair_search_radius_m(v, params, limits, sigma, step_mps))
+    i, j, dist = index.pairs(pair_search_radius_m(v, params, limits, sigma, step_mps, index))
     v_i, v_j = v[i], v[j]
     keep = dist <= pair_reach_m(row_norm(v_i - v_j), params, limits, sigma, step_mps)
     i, j, v_i, v_j = i[keep], j[keep], v_i[keep], v_j[keep]
@@ -310,8 +311,9 @@ def _padded(rows: np.ndarray, owner: np.ndarray, values: list[np.ndarray]):
     """Group constraint rows by owner into (R, K) arrays (R = len(rows), rows[r] the owner)."""
     where = np.full(owner.max(initial=-1) + 1 if len(owner) else 0, -1)
     where[rows] = np.arange(len(rows))
-    keep = np.flatnonzero(np.isin(owner, rows))
-    slot_of = where[owner[keep]]
+    slot_all = where[owner]  # -1 for the constraints of other rows
+    keep = np.flatnonzero(slot_all >= 0)
+    slot_of = slot_all[keep]
     order = np.argsort(slot_of, kind="stable")
     keep, slot_of = keep[order], slot_of[order]
     starts = np.searchsorted(slot_of, np.arange(len(rows)))
