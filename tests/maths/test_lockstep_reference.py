@@ -10,6 +10,7 @@ these few steps no switching decision falls within rounding of its threshold.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -100,6 +101,29 @@ def test_one_step_and_the_shield_match_the_reference(recorded, case):
 @pytest.mark.parametrize("case", RUN_CASES, ids=[c[0] for c in RUN_CASES])
 def test_short_runs_match_the_reference(recorded, case):
     check(recorded, case[0], run_case(*case))
+
+
+# `groundstation sim --scenario intruder -n 1000 --shape grid --steps 100 --gains 0.1,0.5 --json`
+# as 40c7c62 printed it (10 s there, 2.5 s here)
+THOUSAND_AT_40C7C62 = {
+    "final_formation_error": 45.933990037808584, "final_velocity_disagreement": 1.0910731892487837,
+    "min_separation_m": 1.0815709724192855, "min_intruder_distance_m": -0.5233504666946298,
+    "max_aggregation": 3.053747737007229, "collisions": 1, "uav_collisions": 0, "intruder_collisions": 1,
+    "avoiding_steps": 98, "pairs_below_safety_distance": 0, "shield_interventions": 4840,
+    "shield_infeasible_steps": 17}
+
+
+def test_a_thousand_uavs_fly_the_intruder_scenario_as_before(capsys):
+    from groundstation.cli import main
+
+    assert main(["sim", "--scenario", "intruder", "-n", "1000", "--shape", "grid", "--steps", "100",
+                 "--gains", "0.1,0.5", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    for key, want in THOUSAND_AT_40C7C62.items():
+        if isinstance(want, int):
+            assert got[key] == want, key
+        else:  # 100 steps of 1000 UAVs: the rounding of the pair order grows to ~1e-8
+            assert got[key] == pytest.approx(want, rel=1e-6, abs=1e-9), key
 
 
 if __name__ == "__main__":  # record the reference (only at the commit the docstring names)
