@@ -130,8 +130,9 @@ def main() -> None:
     for n in sizes:
         r = bench(n, args.seconds)
         print(f"{n:>6} {r['formation']:>10.0f} {r['avoidance']:>10.0f} {r['+ shield']:>9.0f} "
-              f"{r['+ shield mean']:>7.0f} {r['avoiding_uavs']:>9} {r['held_uavs']:>6} {r['all avoiding']:>13.0f} "
-              f"{r['full run']:>9.0f} {r['full run + shield']:>9.0f} {1e6 / (r['+ shield'] * n):>7.1f}", flush=True)
+              f"{r['+ shield mean']:>7.0f} {r['avoiding_uavs']:>9} {r['held_uavs']:>6} "
+              f"{r['all avoiding']:>13.0f} {r['full run']:>9.0f} {r['full run + shield']:>9.0f} "
+              f"{1e6 / (r['+ shield'] * n):>7.1f}", flush=True)
     print(f"load average at end: {' '.join(f'{a:.2f}' for a in os.getloadavg())}")
 
 

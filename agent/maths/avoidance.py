@@ -279,9 +279,9 @@ def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
 
     radius = min(float(reach(index.velocity_spread(v))), params.sense_radius_m)
     i, j, dist = index.pairs(radius)
-    dv = v[i] - v[j]
-    keep = dist <= reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
-    focal, other, dist = np.concatenate([i[keep], j[keep]]), np.concatenate([j[keep], i[keep]]), np.tile(dist[keep], 2)
+    keep = dist <= reach(row_norm(v[i] - v[j]))
+    i, j, dist = i[keep], j[keep], dist[keep]
+    focal, other, dist = np.concatenate([i, j]), np.concatenate([j, i]), np.concatenate([dist, dist])
     sensed = dist <= index.kth_distance(radius, params.max_sensed)[focal]
     index.memo[key] = focal[sensed], other[sensed]
     return index.memo[key]
