@@ -69,9 +69,10 @@ at the velocity spread flown. Measured on this 2-core machine (load average
 15), 2-D, 50 UAVs a call each with 1-6 random constraints, all violated-or-near: this solver
 16.7 ms a call; clarabel 0.11.1 (SOCP, the ball exact; one solve a UAV) 57.3 ms and answers
 up to 1.7e-5 m/s apart (median 5.9e-9); scipy SLSQP 249 ms, agreeing with this solver to
-1.1e-14 m/s. osqp would need the ball as a polytope. No dependency added. A whole call: 11
-UAVs in the V 0.5 ms when nothing binds; 1000 UAVs on a 3 m grid 8 ms when nothing binds,
-181 ms with random velocities (445 held).
+1.1e-14 m/s. osqp would need the ball as a polytope. No dependency added. A whole call
+(2026-12-21, load average 5, best of 5 CPU-time windows): 11 UAVs in the V cruising 0.15 ms;
+1000 UAVs on a 3 m grid cruising together 1.0 ms (9.1 ms before the neighbour index), 25 ms
+with velocities uniform in +-2 m/s per axis (594 held; 64 ms before).
 """
 
 from __future__ import annotations
