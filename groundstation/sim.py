@@ -17,6 +17,11 @@ With ``SimConfig.shield`` set, every step's command passes through the safety sh
 the paper's behaviour. The shield predicts one period ahead under model (1) (x(t+1) is
 already decided) and none under "commanded" (x(t+1) depends on the command); it brakes within
 the config's limits, or agent.settings.DEFAULT_LIMITS where the scenario has none (IV-A, IV-B).
+
+Each step builds one neighbour index of the positions (agent.maths.neighbours): one k-d tree
+whose pair search, out to where a shield constraint or a crowding threat can count at the
+swarm's velocity spread, serves the controller, the shield and the metrics. The cost per
+UAV-step stays flat with the swarm's size (bench/bench_lockstep.py).
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ from agent.maths.algorithm1 import Gains, Obstacles, control_step
 from agent.maths.avoidance import AvoidanceParams
 from agent.maths.limits import VehicleLimits
 from agent.maths.links import LinkProfile, masked_adjacency
-from agent.maths.shield import ShieldParams, shield
+from agent.maths.neighbours import NeighbourIndex
+from agent.maths.shield import ShieldParams, pair_search_radius_m, shield
 from agent.maths.stability import MODELS, laplacian_spectrum, spectral_radius
 from agent.maths.topology import edges as topology_edges
 from agent.maths.topology import validate_adjacency
@@ -232,17 +238,17 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
     hit_intruder = np.zeros((n, m), dtype=bool)
     avoid = np.zeros(n, dtype=bool)
 
-    def record(t: int, obstacles: Obstacles) -> None:
+    def record(t: int, obstacles: Obstacles, neighbours: NeighbourIndex) -> None:
         positions[t], velocities[t] = x, v
         intruder_pos[t] = obstacles.pos_m
         err[t] = metrics.formation_error(x, f)
         vdis[t] = metrics.velocity_disagreement(v)
         agg[t] = metrics.aggregation_coefficient(x)
-        sep[t] = metrics.min_separation(x)
-        pairs = metrics.close_pairs(x, config.collision_distance_m)
+        sep[t] = metrics.min_separation(x, neighbours)
+        pairs = metrics.close_pairs(x, config.collision_distance_m, neighbours)
         close_codes.append(pairs[:, 0] * n + pairs[:, 1])
         if shield_params is not None:
-            pairs = metrics.close_pairs(x, shield_params.safety_distance_m)
+            pairs = metrics.close_pairs(x, shield_params.safety_distance_m, neighbours)
             safety_codes.append(pairs[:, 0] * n + pairs[:, 1])
         if m:
             surface = np.linalg.norm(x[:, None, :] - obstacles.pos_m[None], axis=2) - obstacles.radius_m
@@ -251,24 +257,29 @@ def run_lockstep(config: SimConfig, w_of_slot=None) -> SimResult:
 
     for t in range(steps):
         obstacles = _intruder_state(config.intruders, t * config.sigma, dim)
-        record(t, obstacles)
+        # one k-d tree a step, for the controller, the shield and the metrics
+        neighbours = NeighbourIndex(x)
+        if shield_params is not None:  # the shield's pairs reach farthest: one search serves all
+            neighbours.pairs(pair_search_radius_m(v, shield_params, shield_limits, config.sigma,
+                                                  neighbours=neighbours))
         if w_of_slot is not None:
             w_t = np.asarray(w_of_slot(t), dtype=float)
         else:
             w_t = masked_adjacency(config.links, w_run, link_i, link_j, t, x)
         links_up[t] = (w_t.count_nonzero() if sparse.issparse(w_t) else np.count_nonzero(w_t)) / links_total
         step = control_step(x, v, f, w_t, avoid, obstacles, config.gains, config.avoidance,
-                            config.limits, config.sigma, rng)
+                            config.limits, config.sigma, rng, neighbours=neighbours)
         avoid = step.avoid
         avoid_log[t] = avoid
         v_cmd = step.v_cmd
         if shield_params is not None:
             safe = shield(x, v, v_cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m,
-                          shield_params, shield_limits, config.sigma)
+                          shield_params, shield_limits, config.sigma, neighbours=neighbours)
             v_cmd, shield_active[t], shield_infeasible[t] = safe.v_cmd, safe.intervened, safe.infeasible
+        record(t, obstacles, neighbours)  # x(t), v(t), with the pairs the step searched
         x = x + config.sigma * (v if config.model == "paper" else v_cmd)
         v = v_cmd
-    record(steps, _intruder_state(config.intruders, steps * config.sigma, dim))
+    record(steps, _intruder_state(config.intruders, steps * config.sigma, dim), NeighbourIndex(x))
 
     return SimResult(
         config=config, time_s=np.arange(steps + 1) * config.sigma, positions=positions,

@@ -63,28 +63,31 @@ as the constraints w0 violates; the optimum over a working set is the nearest fe
 among the closed-form nearest points of its faces (every subset of at most dim constraints,
 as an affine set and cut with the acceleration sphere); constraints that point violates join
 and the step repeats (a relaxation's optimum that is feasible is the optimum). Only rows with
-a violated constraint are solved; the pair list comes from one k-d tree query, limited to
-pairs near enough to bind at the speeds flown. Measured on this 2-core machine (load average
+a violated constraint are solved; the pair list comes from the step's neighbour index
+(agent.maths.neighbours, the one the controller used), limited to pairs near enough to bind
+at the velocity spread flown. Measured on this 2-core machine (load average
 15), 2-D, 50 UAVs a call each with 1-6 random constraints, all violated-or-near: this solver
 16.7 ms a call; clarabel 0.11.1 (SOCP, the ball exact; one solve a UAV) 57.3 ms and answers
 up to 1.7e-5 m/s apart (median 5.9e-9); scipy SLSQP 249 ms, agreeing with this solver to
-1.1e-14 m/s. osqp would need the ball as a polytope. No dependency added. A whole call: 11
-UAVs in the V 0.5 ms when nothing binds; 1000 UAVs on a 3 m grid 8 ms when nothing binds,
-181 ms with random velocities (445 held).
+1.1e-14 m/s. osqp would need the ball as a polytope. No dependency added. A whole call
+(2026-12-21, load average 5, best of 5 CPU-time windows): 11 UAVs in the V cruising 0.15 ms;
+1000 UAVs on a 3 m grid cruising together 1.0 ms (9.1 ms before the neighbour index), 25 ms
+with velocities uniform in +-2 m/s per axis (594 held; 64 ms before).
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from agent.maths.errors import ParameterError
 from agent.maths.limits import VehicleLimits, clamp_velocity
-from agent.maths.vectors import unit
+from agent.maths.neighbours import NeighbourIndex, velocity_spread
+from agent.maths.vectors import row_dot, row_norm, sum_rows_by, unit
 
 FEASIBLE_TOL = 1e-9  # m/s: a constraint this close counts as holding (rounding of the solves)
 MARGIN_M = 1e-6  # kept beyond the safety distance, so that rounding never ends a pair just inside
@@ -144,6 +147,30 @@ def _reach_m(closing_mps, accel_mps2, react_s: float, latency_s: float, own_mps)
     return latency_s * own_mps + react_s * closing_mps + closing_mps ** 2 / (2 * accel_mps2)
 
 
+def pair_reach_m(rel_speed_mps, params: ShieldParams, limits: VehicleLimits, sigma: float,
+                 step_mps: float | None = None):
+    """Beyond this distance a pair whose relative speed is ``rel_speed_mps`` (its closing speed
+    now at most, and the predicted distance d^ >= d - latency times it) has no constraint that
+    a command within ``step_mps`` of the velocities can break (see barrier_constraints)."""
+    latency = sigma if params.latency_s is None else params.latency_s
+    a = limits.max_accel_mps2
+    step = a * sigma if step_mps is None else max(step_mps, a * sigma)
+    dv = np.asarray(rel_speed_mps, dtype=float)
+    out = params.safety_distance_m + MARGIN_M + _reach_m(dv + step / params.share, a, sigma + params.lag_s,
+                                                         latency, dv)
+    return out * (1.0 + 1e-9) + 1e-9  # rounding never drops a pair that binds
+
+
+def pair_search_radius_m(v, params: ShieldParams, limits: VehicleLimits, sigma: float,
+                         step_mps: float | None = None, neighbours: NeighbourIndex | None = None) -> float:
+    """How far barrier_constraints looks for pairs: the reach at the swarm's velocity spread,
+    within the sensing radius. The lock-step simulator asks its neighbour index for these
+    pairs first, so that the controller's nearer pairs come from the same search."""
+    sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
+    spread = neighbours.velocity_spread(v) if neighbours is not None else velocity_spread(v)
+    return min(sense, float(pair_reach_m(spread, params, limits, sigma, step_mps)))
+
+
 @dataclass(frozen=True, eq=False)
 class Constraints:
     """Half-spaces normal.w >= bound, one per row, owned by UAV ``owner``."""
@@ -154,11 +181,16 @@ class Constraints:
 
 
 def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
-                        limits: VehicleLimits, sigma: float, step_mps: float | None = None) -> Constraints:
+                        limits: VehicleLimits, sigma: float, step_mps: float | None = None,
+                        neighbours: NeighbourIndex | None = None) -> Constraints:
     """Every UAV's constraints: one per UAV pair (each UAV its share) and one per intruder (the
     UAV all) within the sensing radius and near enough to bind: no command within ``step_mps`` of
     the velocities (default: the acceleration bound's step) can break a constraint left out
-    (share h' >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing."""
+    (share h' >= step for a pair, h' >= step for an intruder), so leaving them out changes nothing.
+    A pair's relative velocity is bounded by the swarm's velocity spread (a swarm cruising
+    together has a small one), so the pairs are searched within a few metres at cruise, and
+    each constraint that cannot break is left out too.
+    ``neighbours``: the step's index of x (agent.maths.neighbours), built here if not given."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     n, dim = x.shape
@@ -168,46 +200,56 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     ds = params.safety_distance_m + MARGIN_M
     step = a * sigma if step_mps is None else max(step_mps, a * sigma)
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
-    fastest = float(np.max(np.linalg.norm(v, axis=1), initial=0.0))
-    radius = min(sense, ds + float(_reach_m(2 * fastest + step / params.share, a, react, latency, 2 * fastest)))
+    fastest = float(np.max(row_norm(v), initial=0.0))
 
-    pairs = cKDTree(x).query_pairs(radius, output_type="ndarray").reshape(-1, 2) if n > 1 \
-        else np.zeros((0, 2), int)
-    i, j = pairs[:, 0], pairs[:, 1]
-    dp = (x[i] + latency * v[i]) - (x[j] + latency * v[j])
-    e = unit(dp)
-    h = max_closing_speed(np.linalg.norm(dp, axis=1) - ds, a, react) + np.sum(e * (v[i] - v[j]), axis=1)
+    # out to the reach at the swarm's velocity spread, then each pair within its own
+    index = neighbours if neighbours is not None else NeighbourIndex(x)
+    i, j, dist = index.pairs(pair_search_radius_m(v, params, limits, sigma, step_mps, index))
+    v_i, v_j = v[i], v[j]
+    keep = dist <= pair_reach_m(row_norm(v_i - v_j), params, limits, sigma, step_mps)
+    i, j, v_i, v_j = i[keep], j[keep], v_i[keep], v_j[keep]
+    dp = (x[i] + latency * v_i) - (x[j] + latency * v_j)
+    gap = row_norm(dp)
+    e = np.divide(dp, gap[:, None], out=np.zeros_like(dp), where=gap[:, None] > 1e-12)  # unit(dp)
+    along_i, along_j = row_dot(e, v_i), row_dot(e, v_j)
+    h = max_closing_speed(gap - ds, a, react) + (along_i - along_j)
     take = np.where(h > 0, params.share * h, h)  # halves of the slack, all of a deficit
+    # e.(w - v) >= -take cannot break for a w within the step of v when take >= step
+    binds = take < step * (1.0 + 1e-9) + 1e-9
+    i, j, e, take = i[binds], j[binds], e[binds], take[binds]
     # i: e.w_i >= e.v_i - take; j (normal -e): -e.w_j >= -e.v_j - take
     owner = [i, j]
     normal = [e, -e]
-    bound = [np.sum(e * v[i], axis=1) - take, -np.sum(e * v[j], axis=1) - take]
+    bound = [along_i[binds] - take, -along_j[binds] - take]
 
     o_pos = np.asarray(obstacle_pos, dtype=float).reshape(-1, dim)
     if len(o_pos):
         o_vel = np.asarray(obstacle_vel, dtype=float).reshape(o_pos.shape)
         o_rad = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(o_pos),))
-        centre = np.linalg.norm(x[:, None, :] - o_pos[None], axis=2)
-        o_speed = np.linalg.norm(o_vel, axis=1)
+        centre = row_norm(x[:, None, :] - o_pos[None])
+        o_speed = row_norm(o_vel)
         reach = ds / 2 + _reach_m(fastest + o_speed + step, a, react, latency, fastest + o_speed)
         ui, oi = np.nonzero((centre - o_rad[None] < np.minimum(sense, reach)[None]))
         dp = (x[ui] + latency * v[ui]) - (o_pos[oi] + latency * o_vel[oi])
         e = unit(dp)
-        gap = np.linalg.norm(dp, axis=1) - (o_rad[oi] + ds / 2)
-        h = max_closing_speed(gap, a, react) + np.sum(e * (v[ui] - o_vel[oi]), axis=1)
+        gap = row_norm(dp) - (o_rad[oi] + ds / 2)
+        h = max_closing_speed(gap, a, react) + row_dot(e, (v[ui] - o_vel[oi]))
+        binds = h < step * (1.0 + 1e-9) + 1e-9
+        ui, e, h = ui[binds], e[binds], h[binds]
         owner.append(ui)
         normal.append(e)
-        bound.append(np.sum(e * v[ui], axis=1) - h)
+        bound.append(row_dot(e, v[ui]) - h)
     return Constraints(np.concatenate(owner).astype(int), np.concatenate(normal).reshape(-1, dim),
                        np.concatenate(bound))
 
 
-def _combos(k: int, dim: int) -> list[np.ndarray]:
+@functools.lru_cache(maxsize=None)
+def _combos(k: int, dim: int) -> tuple[np.ndarray, ...]:
     out = []
     for m in range(0, min(k, dim) + 1):
         combos = list(itertools.combinations(range(k), m))
         out.append(np.array(combos, dtype=int).reshape(len(combos), m))
-    return out
+    return tuple(out)
 
 
 def _solve_working_set(w0, centre, cap, normal, bound, member):
@@ -226,29 +268,43 @@ def _solve_working_set(w0, centre, cap, normal, bound, member):
         m = combo.shape[1]
         nc = normal[:, combo]  # (R, S, m, dim)
         usable = member[:, combo].all(axis=2)  # (R, S)
-        gram = nc @ np.swapaxes(nc, 2, 3)  # (R, S, m, m)
-        usable &= np.abs(np.linalg.det(gram)) > 1e-10 if m else True
-        gram = np.where(usable[..., None, None], gram, np.eye(m))
         bc = bound[:, combo]
+        if m == 0:
+            def project(y):  # the whole space: y itself
+                return y[:, None, :]
+        elif m == 1:  # one plane: lambda = (b - n.y) / n.n, without a batched solve
+            gram = np.einsum("rsmd,rsmd->rsm", nc, nc)  # (R, S, 1)
+            usable &= gram[..., 0] > 1e-10
+            gram = np.where(usable[..., None], gram, 1.0)
 
-        def project(y):  # y (R, dim) onto each combo's affine set -> (R, S, dim)
-            lam = np.linalg.solve(gram, (bc - np.einsum("rsmd,rd->rsm", nc, y))[..., None])[..., 0]
-            return y[:, None, :] + np.einsum("rsm,rsmd->rsd", lam, nc)
+            def project(y):
+                lam = (bc - np.einsum("rsmd,rd->rsm", nc, y)) / gram
+                return y[:, None, :] + lam * nc[:, :, 0, :]
+        else:
+            gram = nc @ np.swapaxes(nc, 2, 3)  # (R, S, m, m)
+            usable &= np.abs(np.linalg.det(gram)) > 1e-10
+            gram = np.where(usable[..., None, None], gram, np.eye(m))
 
-        flat = project(w0)
+            def project(y):  # y (R, dim) onto each combo's affine set -> (R, S, dim)
+                lam = np.linalg.solve(gram, (bc - np.einsum("rsmd,rd->rsm", nc, y))[..., None])[..., 0]
+                return y[:, None, :] + np.einsum("rsm,rsmd->rsd", lam, nc)
+
+        flat = np.broadcast_to(project(w0), (r, len(combo), dim))
         q = project(centre)
-        rho2 = cap ** 2 - np.sum((q - centre[:, None, :]) ** 2, axis=2)
+        rho2 = cap ** 2 - row_dot(q - centre[:, None, :], q - centre[:, None, :])
         on_sphere = q + np.sqrt(np.maximum(rho2, 0.0))[..., None] * unit(flat - q)
-        for w, ok in ((flat, usable), (on_sphere, usable & (rho2 >= 0))):
-            slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
-            inside = np.linalg.norm(w - centre[:, None, :], axis=2) <= cap * (1 + 1e-12)
-            ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
-            dist = np.where(ok, np.sum((w - w0[:, None, :]) ** 2, axis=2), np.inf)
-            s = np.argmin(dist, axis=1)
-            d = dist[np.arange(r), s]
-            better = d < best
-            best = np.where(better, d, best)
-            w_best[better] = w[better, s[better]]
+        # both kinds of candidate at once, the flat ones first (a tie keeps the flat one)
+        w = np.concatenate([flat, on_sphere], axis=1)
+        ok = np.concatenate([usable, usable & (rho2 >= 0)], axis=1)
+        slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
+        inside = row_norm(w - centre[:, None, :]) <= cap * (1 + 1e-12)
+        ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
+        dist = np.where(ok, row_dot(w - w0[:, None, :], w - w0[:, None, :]), np.inf)
+        s = np.argmin(dist, axis=1)
+        d = dist[np.arange(r), s]
+        better = d < best
+        best = np.where(better, d, best)
+        w_best[better] = w[better, s[better]]
     return w_best, np.isfinite(best)
 
 
@@ -256,8 +312,9 @@ def _padded(rows: np.ndarray, owner: np.ndarray, values: list[np.ndarray]):
     """Group constraint rows by owner into (R, K) arrays (R = len(rows), rows[r] the owner)."""
     where = np.full(owner.max(initial=-1) + 1 if len(owner) else 0, -1)
     where[rows] = np.arange(len(rows))
-    keep = np.flatnonzero(np.isin(owner, rows))
-    slot_of = where[owner[keep]]
+    slot_all = where[owner]  # -1 for the constraints of other rows
+    keep = np.flatnonzero(slot_all >= 0)
+    slot_of = slot_all[keep]
     order = np.argsort(slot_of, kind="stable")
     keep, slot_of = keep[order], slot_of[order]
     starts = np.searchsorted(slot_of, np.arange(len(rows)))
@@ -280,7 +337,7 @@ def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
     w0 = np.asarray(w0, dtype=float)
     centre = np.asarray(centre, dtype=float)
     n = len(w0)
-    slack0 = np.sum(cons.normal * w0[cons.owner], axis=1) - cons.bound
+    slack0 = row_dot(cons.normal, w0[cons.owner]) - cons.bound
     violated = slack0 < 0
     changed = np.zeros(n, dtype=bool)
     changed[cons.owner[violated]] = True
@@ -316,22 +373,25 @@ def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
 
 
 def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: ShieldParams,
-           limits: VehicleLimits, sigma: float) -> ShieldResult:
+           limits: VehicleLimits, sigma: float, neighbours: NeighbourIndex | None = None) -> ShieldResult:
     """The command v_cmd (N, dim) of Algorithm 1 made safe (module docstring). Row i depends
-    only on UAV i and what it senses, so an agent's local call gives its row of the full one."""
+    only on UAV i and what it senses, so an agent's local call gives its row of the full one.
+    ``neighbours``: the step's index of x (the one control_step used), built here if not given."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     v_cmd = np.asarray(v_cmd, dtype=float)
     step_cap = limits.max_accel_mps2 * sigma
-    change = float(np.max(np.linalg.norm(v_cmd - v, axis=1), initial=0.0))
+    change = float(np.max(row_norm(v_cmd - v), initial=0.0))
     cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma,
-                               step_mps=change)
+                               step_mps=change, neighbours=neighbours)
     w, solved, changed = solve_halfspace_qp(v_cmd, cons, v, step_cap)
     if not changed.any():
         return ShieldResult(v_cmd, changed, np.zeros(len(x), dtype=bool))
     rows = np.flatnonzero(changed)
     w[rows] = clamp_velocity(v[rows], w[rows], sigma, limits, x[rows])
-    slack = np.sum(cons.normal * w[cons.owner], axis=1) - cons.bound
+    mine = changed[cons.owner]  # from here on only the changed UAVs' constraints are read
+    cons = Constraints(cons.owner[mine], cons.normal[mine], cons.bound[mine])
+    slack = row_dot(cons.normal, w[cons.owner]) - cons.bound
     broken = np.zeros(len(x), dtype=bool)
     broken[cons.owner[slack < -FEASIBLE_TOL]] = True
     infeasible = changed & (~solved | broken)
@@ -340,14 +400,14 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
         # much holding the current velocity would violate each), moving towards nothing sensed
         # faster than now (e.(w - v) >= min(need, 0): always feasible, w = v meets it), so
         # that the other UAV of each pair, meeting its own constraint, keeps the pair apart
-        hold = np.sum(cons.normal * v[cons.owner], axis=1) - cons.bound
-        weight = np.where(hold < 0, -hold, 0.0) + np.where(slack < 0, -slack, 0.0) * 1e-6
-        push = np.zeros_like(v)
-        np.add.at(push, cons.owner, cons.normal * weight[:, None])
-        target = v + step_cap * unit(push)
+        # (only the braking UAVs' constraints: the other rows of target are never read)
         keep = infeasible[cons.owner]
-        relaxed = Constraints(cons.owner[keep], cons.normal[keep],
-                              np.minimum(cons.bound[keep], np.sum(cons.normal * v[cons.owner], axis=1)[keep]))
+        owner, normal, bound = cons.owner[keep], cons.normal[keep], cons.bound[keep]
+        held = row_dot(normal, v[owner])
+        hold, late = held - bound, slack[keep]
+        weight = np.where(hold < 0, -hold, 0.0) + np.where(late < 0, -late, 0.0) * 1e-6
+        target = v + step_cap * unit(sum_rows_by(owner, normal * weight[:, None], len(v)))
+        relaxed = Constraints(owner, normal, np.minimum(bound, held))
         brake, _, _ = solve_halfspace_qp(target, relaxed, v, step_cap)
         rows = np.flatnonzero(infeasible)
         w[rows] = clamp_velocity(v[rows], brake[rows], sigma, limits, x[rows])
