@@ -4,9 +4,8 @@ same numbers as the implementation before it, on fixed seeds.
 ``lockstep_reference.json`` holds digests of the outputs of the code at 40c7c62 (before the
 neighbour index), written by ``python tests/maths/test_lockstep_reference.py`` there: for each
 boolean array the indices that are true, for each float array its shape and PROJECTIONS
-seeded random projections (a change of any element beyond rounding moves them; the tolerance
-is the same per-element bound carried through the projection), so the tree holds text, not a
-binary of recorded arrays. The single steps
+seeded random projections (ATOL below says how small a change they catch), so the tree holds
+text, not a binary of recorded arrays. The single steps
 (control_step, then the shield, on seeded crowded states) must agree to rounding; the short
 runs of run_lockstep too: rounding differs (the pair lists come in another order), and over
 these few steps no switching decision falls within rounding of its threshold.
@@ -32,7 +31,11 @@ from groundstation.sim import build_config, run_lockstep
 
 FIXTURE = Path(__file__).with_name("lockstep_reference.json")
 PROJECTIONS = 8
-ATOL = 1e-9  # per element
+#: Per element. The new code's outputs differ from 40c7c62's by at most 2.6e-13 (measured
+#: against the arrays themselves before they were reduced to digests: the pair lists come in
+#: another order); the bound, carried through a projection (ATOL x the sum of its |weights|),
+#: still catches a change of about 1e-8 in a single element of the largest array.
+ATOL = 1e-12
 LIMITS = VehicleLimits(max_speed_mps=8.0, max_accel_mps2=4.0)
 # (name, N, dim, spread of the velocities m/s, grid spacing m): the grids as the bench flies
 # them, plus a faster and a 3-D crowd so that many UAVs avoid and the shield binds often
