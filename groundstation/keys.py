@@ -109,7 +109,8 @@ class SecretsLayout:
     def groundstation_config(self) -> Path:
         return self.client_config(GROUNDSTATION_USER)
 
-    def signing_key(self, uav_id: int) -> Path:
+    def signing_key(self, uav_id: int | str) -> Path:
+        """UAV ``uav_id``'s MAVLink signing key (a str: a pattern such as ``{sysid}``)."""
         return self.root / "mavlink" / f"uav-{uav_id}.key"
 
 

@@ -37,6 +37,11 @@ ZENOH_PORT = 7447
 HOME_SPACING_M = 5.0
 HOME_BEHIND_M = 10.0
 DEFAULT_SWARM = "default"
+# how the simulated vehicles of a swarm are run (swarm_services)
+ONE_PROCESS = "one"
+PER_UAV = "per-uav"
+VEHICLE_PROCESSES = (ONE_PROCESS, PER_UAV)
+VEHICLES_SERVICE = "vehicles"
 COMPOSE_IMAGE = "swarm-stack:latest"
 COMPOSE_SPEEDUP = "${SWARM_SPEEDUP:-1}"  # compose substitutes it; the same for every service
 # docker/compose.secure.yaml: the secrets made in docker/secrets, seen at /secrets
@@ -157,11 +162,50 @@ def _signing(secrets: SecretsLayout | None, uav_id: int) -> tuple[str, ...]:
     return () if secrets is None else ("--signing-key", str(secrets.signing_key(uav_id)))
 
 
+def _home_arg(home: tuple[float, float, float]) -> str:
+    return "--home=" + ",".join(repr(c) for c in home)
+
+
+def _vehicle_service(uav_id: int, net: Addressing, home, speedup: str, seed: int,
+                     secrets: SecretsLayout | None) -> Service:
+    """Vehicle ``uav_id`` as a simvehicle process of its own."""
+    return Service(
+        f"vehicle-{uav_id}", "vehicle",
+        ("simvehicle", "--instance", str(uav_id - 1), "--sysid", str(uav_id),
+         "--listen", net.vehicle_listen_url(uav_id), _home_arg(home), "--speedup", speedup,
+         "--seed", str(seed + uav_id), *_signing(secrets, uav_id)),
+        VEHICLE_READY,
+        # the probe's heartbeat is unsigned, and a signed vehicle rightly ignores it
+        healthcheck=None if secrets else _probe(
+            "mavlink", f"udpout://127.0.0.1:{net.vehicle_ports[uav_id - 1]}"),
+        secrets=() if secrets is None else (secrets.signing_key(uav_id),))
+
+
+def _vehicles_service(n: int, net: Addressing, homes, speedup: str, seed: int,
+                      secrets: SecretsLayout | None) -> Service:
+    """Vehicles 1..n in one simvehicle process (``--count``), each still its own MAVLink
+    system on its own port, at its own home, signing with its own key. It prints a ready
+    line per vehicle once every socket is bound: the last one's means all are ready."""
+    listens = [f"--listen={net.vehicle_listen_url(i)}" for i in range(1, n + 1)]
+    # simvehicle puts each vehicle's sysid for "{sysid}" (its command line's SYSID_FIELD)
+    signing = () if secrets is None else ("--signing-key", str(secrets.signing_key("{sysid}")))
+    return Service(
+        VEHICLES_SERVICE, "vehicle",
+        ("simvehicle", "--count", str(n), "--sysid", "1", *listens, *map(_home_arg, homes),
+         "--speedup", speedup, "--seed", str(seed), *signing),
+        rf"^simvehicle ready sysid={n} ",
+        secrets=() if secrets is None else tuple(secrets.signing_key(i) for i in range(1, n + 1)))
+
+
 def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, float, float]],
                    swarm: str = DEFAULT_SWARM, speedup: str = "1", seed: int = 1,
-                   secrets: SecretsLayout | None = None) -> list[Service]:
+                   secrets: SecretsLayout | None = None,
+                   vehicle_processes: str = PER_UAV) -> list[Service]:
     """Router, vehicles 1..n (vehicle i at ``homes[i-1]``) and agents 1..n, each with its
-    command line; with ``secrets``, on the secured bus and signed MAVLink links."""
+    command line; with ``secrets``, on the secured bus and signed MAVLink links.
+    ``vehicle_processes``: ONE_PROCESS runs every vehicle in one simvehicle process (the
+    service VEHICLES_SERVICE: ten times cheaper per vehicle than a process each), PER_UAV one
+    process per vehicle (``vehicle-<i>``: a test can kill one; compose's containers)."""
     if not 1 <= n <= len(net.vehicle_ports):
         raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
     if secrets is None:
@@ -176,18 +220,16 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
     services = [router]
     if len(homes) != n:
         raise GroundStationError(f"{n} vehicles, but {len(homes)} home positions")
-    for uav_id, home in zip(range(1, n + 1), homes):
-        services.append(Service(
-            f"vehicle-{uav_id}", "vehicle",
-            ("simvehicle", "--instance", str(uav_id - 1), "--sysid", str(uav_id),
-             "--listen", net.vehicle_listen_url(uav_id),
-             "--home=" + ",".join(repr(c) for c in home), "--speedup", speedup,
-             "--seed", str(seed + uav_id), *_signing(secrets, uav_id)),
-            VEHICLE_READY,
-            # the probe's heartbeat is unsigned, and a signed vehicle rightly ignores it
-            healthcheck=None if secrets else _probe(
-                "mavlink", f"udpout://127.0.0.1:{net.vehicle_ports[uav_id - 1]}"),
-            secrets=() if secrets is None else (secrets.signing_key(uav_id),)))
+    if vehicle_processes == ONE_PROCESS:
+        services.append(_vehicles_service(n, net, homes, speedup, seed, secrets))
+    elif vehicle_processes == PER_UAV:
+        services += [_vehicle_service(uav_id, net, home, speedup, seed, secrets)
+                     for uav_id, home in zip(range(1, n + 1), homes)]
+    else:
+        raise GroundStationError(f"vehicle processes {vehicle_processes!r}: use one of "
+                                 f"{', '.join(VEHICLE_PROCESSES)}")
+    vehicle_of = {uav_id: VEHICLES_SERVICE if vehicle_processes == ONE_PROCESS else f"vehicle-{uav_id}"
+                  for uav_id in range(1, n + 1)}
     for uav_id in range(1, n + 1):
         zenoh = net.zenoh_endpoint if secrets is None else str(secrets.agent_config(uav_id))
         services.append(Service(
@@ -196,7 +238,7 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
              "--zenoh", zenoh, "--swarm", swarm, "--speedup", speedup,
              *_signing(secrets, uav_id)),
             AGENT_READY,
-            depends_on=("router", f"vehicle-{uav_id}"),
+            depends_on=("router", vehicle_of[uav_id]),
             healthcheck=_probe("presence", "--zenoh", zenoh, "--swarm", swarm,
                                "--id", str(uav_id)),
             secrets=() if secrets is None else (

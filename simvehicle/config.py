@@ -13,6 +13,7 @@ DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's CMAC field
 BASE_PORT = 14560
 PORT_STRIDE = 10
 SPACING_EAST_M = 5.0   # vehicles of one --count stand in a row, this far apart
+SYSID_FIELD = "{sysid}"  # in a --signing-key path: replaced by each vehicle's sysid
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """`groundstation up`: start a local swarm and show its status, or fly a scenario and exit.
 
-Natively it starts a Zenoh router, N simvehicles and N agents (groundstation.swarmspec),
+Natively it starts a Zenoh router, N simulated vehicles (in one simvehicle process, or one
+process each with ``--vehicle-processes per-uav``) and N agents (groundstation.swarmspec),
 each with its log in a new run folder, waits until every UAV reports on the bus, and then
 either shows the live status table until Ctrl-C / SIGTERM / ``--duration``, or flies
 ``--scenario`` and prints its summary. Leaving, it stops every process it started. A process
@@ -81,6 +82,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-vehicles", metavar="URL,...",
                         help="with --attach: also record these vehicles' MAVLink (UAV id order), "
                              "for separations and figures from their own telemetry")
+    # swarmspec.VEHICLE_PROCESSES, not imported here: --help stays quick
+    parser.add_argument("--vehicle-processes", choices=("one", "per-uav"), default="one",
+                        help="run every simulated vehicle in one simvehicle process (default: "
+                             "each still its own MAVLink system and port, a tenth of the CPU), "
+                             "or one process per vehicle (per-uav: one can be killed alone)")
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
                         help=f"how long each process may take to be ready (default "
                              f"{READY_TIMEOUT_S:.0f} s)")
@@ -178,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
                 t0 = time.monotonic()
                 services = swarmspec.swarm_services(
                     n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
-                    speedup=speedup, secrets=secrets)
+                    speedup=speedup, secrets=secrets, vehicle_processes=args.vehicle_processes)
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)

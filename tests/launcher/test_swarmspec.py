@@ -108,3 +108,43 @@ def test_vehicle_command_lines_parse_in_the_southern_hemisphere():
     for service, home in zip(vehicles, homes):
         args = build_parser().parse_args(list(service.argv[1:]))
         assert args.home is not None and str(home[0]) in str(args.home)
+
+
+def test_one_vehicle_process_runs_each_vehicle_where_its_own_process_would(tmp_path):
+    # the one process's command line gives every vehicle the sysid, port, home and signing
+    # key the per-UAV processes give it; the agents are unchanged
+    from groundstation.keys import SecretsLayout
+    from simvehicle.cli import build_parser, configs_from_args
+
+    secrets = SecretsLayout(tmp_path)
+    (tmp_path / "mavlink").mkdir()
+    for uav_id in (1, 2, 3):
+        secrets.signing_key(uav_id).write_text(bytes([uav_id] * 32).hex())
+    net = Addressing.native((15001, 15011, 15041), 17447)
+    per_uav = swarm_services(3, net, homes=HOMES3, secrets=secrets, vehicle_processes="per-uav")
+    one = swarm_services(3, net, homes=HOMES3, secrets=secrets, vehicle_processes="one")
+    assert [s.name for s in one] == ["router", "vehicles", "agent-1", "agent-2", "agent-3"]
+    assert [s.argv for s in one if s.role == "agent"] == [s.argv for s in per_uav if s.role == "agent"]
+    assert all(s.depends_on == ("router", "vehicles") for s in one if s.role == "agent")
+
+    def configs(service):
+        return configs_from_args(build_parser().parse_args(list(service.argv[1:])))
+
+    alone = [cfg for s in per_uav if s.role == "vehicle" for cfg in configs(s)]
+    (vehicles,) = [s for s in one if s.role == "vehicle"]
+    together = configs(vehicles)
+    assert [(c.sysid, c.listen, c.signing_key) for c in together] == \
+        [(c.sysid, c.listen, c.signing_key) for c in alone]
+    # homes as given (a process of its own puts its first vehicle a zero offset away: 1e-14 deg)
+    assert [c.home for c in together] == HOMES3
+    assert np.allclose([c.home for c in together], [c.home for c in alone], rtol=0, atol=1e-9)
+    assert len({c.signing_key for c in together}) == 3
+    assert set(vehicles.secrets) == {secrets.signing_key(i) for i in (1, 2, 3)}
+
+
+def test_unknown_vehicle_processes_is_a_clear_error():
+    from groundstation.errors import GroundStationError
+
+    with pytest.raises(GroundStationError, match="per-uav"):
+        swarm_services(2, Addressing.native((14560, 14570), 7447), homes=HOMES3[:2],
+                       vehicle_processes="some")

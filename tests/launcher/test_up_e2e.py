@@ -101,8 +101,10 @@ def ports_of(processes: list[dict]) -> tuple[list[int], list[int]]:
     udp, tcp = [], []
     for p in processes:
         argv = p["argv"]
-        if "--listen" in argv:
-            value = argv[argv.index("--listen") + 1]
+        # "--listen URL", or "--listen=URL" once per vehicle of one simvehicle process
+        values = [b for a, b in zip(argv, argv[1:]) if a == "--listen"]
+        values += [a.split("=", 1)[1] for a in argv if a.startswith("--listen=")]
+        for value in values:
             port = int(value.rsplit(":", 1)[1])
             (tcp if value.startswith("tcp/") else udp).append(port)
     return udp, tcp
@@ -153,8 +155,10 @@ def test_demo_meets_its_claims(kept_on_failure):
     # what the run folder holds: logs of every process, the recording, figures
     processes = up.processes()
     names = {p["name"] for p in processes}
-    assert {"router", "recorder"} | {f"vehicle-{i}" for i in range(1, 12)} \
-        | {f"agent-{i}" for i in range(1, 12)} <= names
+    # every vehicle in one simvehicle process (up's default), on a port of its own
+    assert {"router", "recorder", "vehicles"} | {f"agent-{i}" for i in range(1, 12)} <= names
+    assert not any(name.startswith("vehicle-") for name in names)
+    assert len(set(ports_of([p for p in processes if p["name"] == "vehicles"])[0])) == 11
     assert all((up.run_dir / p["log"]).stat().st_size > 0 for p in processes)
     assert sorted(p.name for p in (up.run_dir / "recording").glob("uav-*.tlog")) == sorted(
         f"uav-{i}.tlog" for i in range(1, 12))

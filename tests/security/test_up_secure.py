@@ -86,7 +86,7 @@ def test_up_secure_flies_and_a_restarted_agent_gets_the_settings_at_once(tmp_pat
         manifest = json.loads((run_dir / "secrets" / "swarm.json").read_text())
         port = int(manifest["router_listen"].rsplit(":", 1)[1])
         argv = {p["name"]: p["argv"] for p in up.processes()}
-        assert "--config" in argv["router"] and "--signing-key" in argv[f"vehicle-{KILLED}"]
+        assert "--config" in argv["router"] and "--signing-key" in argv["vehicles"]
 
         # no credentials: neither plain TCP nor TLS with only the CA gets a session
         with pytest.raises(BusError):

@@ -31,7 +31,23 @@ def test_defaults_follow_the_architecture_ports_and_sysids():
     assert many[0].home[0] == pytest.approx(many[2].home[0])
 
 
+def test_count_takes_each_vehicles_listen_home_and_signing_key(tmp_path):
+    for sysid in (4, 5):
+        (tmp_path / f"uav-{sysid}.key").write_text(bytes([sysid] * 32).hex())
+    two = _configs("--count", "2", "--sysid", "4",
+                   "--listen", "udp://127.0.0.1:15000", "--listen", "udp://127.0.0.2:15555",
+                   "--home=-35.1,149.1,500", "--home=-35.2,149.2,510",
+                   "--signing-key", str(tmp_path / "uav-{sysid}.key"))
+    assert [c.listen for c in two] == [("127.0.0.1", 15000), ("127.0.0.2", 15555)]
+    assert [c.home for c in two] == [(-35.1, 149.1, 500.0), (-35.2, 149.2, 510.0)]
+    assert [c.signing_key for c in two] == [bytes([4] * 32), bytes([5] * 32)]
+
+
 @pytest.mark.parametrize("argv, reason", [
+    (["--count", "3", "--listen", "udp://127.0.0.1:0", "--listen", "udp://127.0.0.1:0"],
+     "--listen given 2 times for 3 vehicles"),
+    (["--home", "1,2,3", "--home", "1,2,4"], "--home given 2 times for 1 vehicles"),
+    (["--signing-key", "/nonexistent/uav-{sysid}.key"], "uav-1.key"),
     (["--count", "0"], "--count"),
     (["--count", "300"], "sysids"),
     (["--sysid", "0"], "sysids"),
