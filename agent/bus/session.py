@@ -4,6 +4,8 @@
 
     with SwarmBus("tcp/127.0.0.1:7447", swarm="default") as bus:
         bus.on_states(lambda state, recv_s: ...)        # decoded UavState + receive time
+        near = bus.on_states(callback, ids={2, 3})       # only these UAVs' states ...
+        near.set_ids({3, 4})                             # ... as the neighbours change
         bus.serve_settings(store)                        # answer late joiners
         bus.declare_presence(uav_id)                     # liveliness token
         current = bus.fetch_settings()                   # newest of each kind in the swarm
@@ -35,7 +37,7 @@ import logging
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -268,7 +270,7 @@ class SwarmBus:
         on_delete: Callable[[str, float], None] | None = None,
         *,
         newest_only: bool = True,
-    ) -> None:
+    ) -> zenoh.Subscriber:
         subscription = object()  # a put and a delete of one key share a slot: the newest wins
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -291,11 +293,33 @@ class SwarmBus:
                 self.counters.received += 1
             self._deliver(callback, obj, recv_s, slot=slot)
 
-        self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
+        subscriber = self.session.declare_subscriber(key_expr, on_sample)
+        self._entities.append(subscriber)
+        return subscriber
 
-    def on_states(self, callback: Callable[[UavState, float], None]) -> None:
-        """Every UavState of the swarm (including this process's own, if it publishes)."""
-        self._subscribe(keys.all_states(self.swarm), UavState, callback)
+    def _unsubscribe(self, subscriber: zenoh.Subscriber) -> None:
+        """Undeclare a subscriber of ``_subscribe`` (nothing once the bus is closed)."""
+        if subscriber in self._entities:
+            self._entities.remove(subscriber)
+            subscriber.undeclare()
+
+    def on_states(
+        self, callback: Callable[[UavState, float], None], ids: Iterable[int] | None = None
+    ) -> StateSubscription:
+        """UavStates of the swarm (including this process's own, if it publishes).
+
+        ``ids`` None: every UAV's (a ground station). ``ids`` given: only those UAVs' (an
+        agent's neighbours), one subscriber per UAV key, so that the router forwards this
+        session only those and the deliveries per step grow with the neighbours, not with
+        the swarm. The returned subscription changes the set (``set_ids``) as the
+        neighbours change.
+        """
+        subscription = StateSubscription(self, callback)
+        if ids is None:
+            subscription.subscribe_all()
+        else:
+            subscription.set_ids(ids)
+        return subscription
 
     def on_stats(self, callback: Callable[[UavStats, float], None]) -> None:
         self._subscribe(keys.all_stats(self.swarm), UavStats, callback)
@@ -447,6 +471,58 @@ class SwarmBus:
                 self._bad(key, exc)
                 continue
             found.append(setting)  # type: ignore[arg-type]
+
+
+class StateSubscription:
+    """The UavStates one callback receives: every UAV's, or those of a set of ids.
+
+    ``set_ids`` subscribes to the ids added and undeclares those removed, so a state of a
+    UAV kept in the set is never missed across a change. Safe to call from any thread.
+    """
+
+    def __init__(self, bus: SwarmBus, callback: Callable[[UavState, float], None]) -> None:
+        self._bus = bus
+        self._callback = callback
+        self._lock = threading.Lock()
+        self._by_id: dict[int, zenoh.Subscriber] = {}
+        self._all: zenoh.Subscriber | None = None
+
+    @property
+    def ids(self) -> frozenset[int] | None:
+        """The UAV ids subscribed to; None: every UAV."""
+        with self._lock:
+            return None if self._all is not None else frozenset(self._by_id)
+
+    def subscribe_all(self) -> None:
+        """Every UAV's states (one wildcard subscriber) instead of a set of ids."""
+        with self._lock:
+            if self._all is None:
+                self._all = self._bus._subscribe(keys.all_states(self._bus.swarm), UavState,
+                                                 self._callback)
+            for subscriber in self._by_id.values():
+                self._bus._unsubscribe(subscriber)
+            self._by_id.clear()
+
+    def set_ids(self, ids: Iterable[int]) -> None:
+        """Only these UAVs' states from now on (BusKeyError for an id out of 1..254)."""
+        wanted = {keys.check_uav_id(i) for i in ids}
+        with self._lock:
+            for uav_id in sorted(wanted - self._by_id.keys()):
+                self._by_id[uav_id] = self._bus._subscribe(
+                    keys.state_key(self._bus.swarm, uav_id), UavState, self._callback)
+            for uav_id in sorted(self._by_id.keys() - wanted):
+                self._bus._unsubscribe(self._by_id.pop(uav_id))
+            if self._all is not None:
+                self._bus._unsubscribe(self._all)
+                self._all = None
+
+    def close(self) -> None:
+        """Receive nothing more."""
+        with self._lock:
+            for subscriber in [*self._by_id.values(), *filter(None, [self._all])]:
+                self._bus._unsubscribe(subscriber)
+            self._by_id.clear()
+            self._all = None
 
 
 def _sigterm_to_exit(signum: int, _frame: object) -> None:
