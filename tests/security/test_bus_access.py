@@ -127,6 +127,24 @@ def test_an_agent_may_publish_only_its_own_state_and_stats(buses):
     assert gs.counters.bad_payloads == neighbour.counters.bad_payloads == 0
 
 
+def test_an_agent_subscribed_by_neighbour_id_hears_those_neighbours_on_the_secure_bus(buses):
+    # per-UAV state keys (on_states(ids=...)) fall within the agents' read rule
+    gs, agent = buses["groundstation"], buses["uav-1"]
+    near, everyone = Collector(), Collector()
+    subscription = agent.on_states(near, ids={2})
+    gs.on_states(everyone)
+    near.repeat_until(lambda: buses["uav-2"].publish(state(2, seq=0)), lambda got: _ids(got) == {2})
+    subscription.set_ids({3})
+    near.repeat_until(lambda: buses["uav-3"].publish(state(3, seq=0)), lambda got: 3 in _ids(got))
+    left, sentinel = state(2, seq=50), state(3, seq=50)
+    buses["uav-2"].publish(left)
+    buses["uav-3"].publish(sentinel)
+    assert everyone.wait_for(lambda got: sentinel in got and left in got)
+    assert near.wait_for(lambda got: sentinel in got)
+    assert left not in near.items
+    assert agent.counters.bad_payloads == 0
+
+
 def test_only_the_ground_station_may_publish_settings_and_intruders(buses):
     gs, rogue = buses["groundstation"], buses["uav-1"]
     witness = Witness(gs)
