@@ -104,13 +104,18 @@ def config_file(path: str) -> zenoh.Config:
     return conf
 
 
-def router_config(listen_endpoints: Sequence[str] = (DEFAULT_ENDPOINT,)) -> zenoh.Config:
-    """Config of a router listening on ``listen_endpoints``."""
+def router_config(listen_endpoints: Sequence[str] = (DEFAULT_ENDPOINT,),
+                  connect_endpoints: Sequence[str] = ()) -> zenoh.Config:
+    """Config of a router listening on ``listen_endpoints`` and linked to the routers at
+    ``connect_endpoints`` (other hosts' routers of one swarm: Zenoh routes between them, and
+    a router keeps trying to reach one that is down or cut off)."""
     endpoints = [check_endpoint(e) for e in listen_endpoints]
     if not endpoints:
         raise ZenohConfigError("a router needs at least one --listen endpoint")
     conf = base_config("router")
     conf["listen"] = {"endpoints": endpoints}
+    if connect_endpoints:
+        conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect_endpoints]}
     return _from_dict(conf)
 
 

@@ -1,7 +1,8 @@
 """`groundstation router`: a Zenoh router process for a local swarm.
 
 There is no ``zenohd`` on PyPI or in Debian; a Python process opened in router mode is one.
-Agents and ground-station commands connect to it as clients (``--zenoh ENDPOINT``). It prints
+Agents and ground-station commands connect to it as clients (``--zenoh ENDPOINT``); with
+``--connect`` it links to other hosts' routers, so that one swarm spans them. It prints
 ``router ready on ENDPOINT[ ENDPOINT...] (zid ZID)`` (flushed) once it listens, so scripts can
 wait for that line, and closes its session cleanly on SIGINT or SIGTERM.
 """
@@ -21,6 +22,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:7447)",
     )
     parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="another router to link to, e.g. another host's tcp/10.0.0.2:7447 (repeatable): "
+             "one swarm over several hosts, each with its router",
+    )
+    parser.add_argument(
         "--config",
         metavar="FILE",
         help="a Zenoh JSON5 router config (e.g. a secure one) instead of --listen",
@@ -35,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.errors import GroundStationError
 
     try:
-        if args.config and args.listen:
-            raise zconfig.ZenohConfigError("give either --config or --listen, not both")
+        if args.config and (args.listen or args.connect):
+            raise zconfig.ZenohConfigError("give either --config or --listen/--connect, not both")
         if args.config:
             conf = zconfig.router_file(args.config)
         else:
@@ -45,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
                 if zconfig.check_endpoint(endpoint).rsplit(":", 1)[-1] == "0":
                     # Zenoh would pick a port but cannot tell us which: the ready line would lie.
                     raise zconfig.ZenohConfigError(f"{endpoint}: give an explicit port, not 0")
-            conf = zconfig.router_config(endpoints)
+            conf = zconfig.router_config(endpoints, args.connect or ())
         endpoints = zconfig.listen_endpoints(conf)
     except zconfig.ZenohConfigError as exc:
         raise GroundStationError(str(exc)) from None

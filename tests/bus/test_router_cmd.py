@@ -50,6 +50,35 @@ def test_router_serves_clients_and_closes_cleanly(sig):
         proc.stderr.close()
 
 
+def test_linked_routers_carry_a_swarm_between_their_clients():
+    # one router per host, the second linked to the first: Zenoh routes between them
+    a_ep, b_ep = free_endpoint(), free_endpoint()
+    a = spawn([sys.executable, "-m", "groundstation.commands.router", "--listen", a_ep])
+    b = spawn([sys.executable, "-m", "groundstation.commands.router", "--listen", b_ep, "--connect", a_ep])
+    try:
+        for proc in (a, b):
+            read_line_until(proc, lambda l: l.startswith("router ready on "), READY_TIMEOUT_S)
+        with SwarmBus(a_ep, "r") as on_a, SwarmBus(b_ep, "r") as on_b:
+            got: queue.Queue = queue.Queue()
+            on_a.on_states(lambda obj, r: got.put(obj), ids={2})
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            seq = 0
+            while True:
+                on_b.publish(p.UavState(id=2, seq=seq, stamp_s=time.time(), pos_ned_m=[0, 0, 0],
+                                        vel_ned_mps=[0, 0, 0]))
+                try:
+                    assert got.get(timeout=0.05).id == 2
+                    break
+                except queue.Empty:
+                    seq += 1
+                    assert time.monotonic() < deadline, "no state across the linked routers"
+    finally:
+        for proc in (b, a):
+            stop(proc)
+            proc.stdout.close()
+            proc.stderr.close()
+
+
 @pytest.mark.parametrize(
     ("args", "why"),
     [
@@ -58,6 +87,8 @@ def test_router_serves_clients_and_closes_cleanly(sig):
         (["--listen", "tcp/127.0.0.1:99999"], "HOST:PORT"),
         (["--config", "/no/such/router.json5"], "no such Zenoh config file"),
         (["--config", "x.json5", "--listen", "tcp/127.0.0.1:7447"], "not both"),
+        (["--config", "x.json5", "--connect", "tcp/127.0.0.1:7447"], "not both"),
+        (["--connect", "10.0.0.2:7447"], "not a Zenoh endpoint"),
     ],
 )
 def test_bad_arguments_exit_2_with_a_clear_message(args, why, capsys):

@@ -32,13 +32,21 @@ OWN_SYSID = 251
 class VehicleWatch:
     """Latest NED position of each vehicle and the minimum 3-D separation seen over time."""
 
-    def __init__(self, urls: dict[int, str], origin: tuple[float, float, float], speedup: float) -> None:
+    def __init__(self, urls: dict[int, str], origin: tuple[float, float, float], speedup: float,
+                 local_hosts: dict[int, str] | None = None) -> None:
+        """``local_hosts``: the address to reach vehicle ``sysid`` from (default loopback;
+        a vehicle in a network namespace is reached from this side of its veth link)."""
         self.origin = origin
         self.speedup = speedup
-        self._targets = {sysid: _address(url) for sysid, url in urls.items()}
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("127.0.0.1", 0))
-        self._sock.setblocking(False)
+        self._socks: dict[str, socket.socket] = {}
+        self._targets: dict[int, tuple[socket.socket, tuple[str, int]]] = {}
+        for sysid, url in urls.items():
+            host = (local_hosts or {}).get(sysid, "127.0.0.1")
+            if host not in self._socks:
+                sock = self._socks[host] = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sock.bind((host, 0))
+                sock.setblocking(False)
+            self._targets[sysid] = (self._socks[host], _address(url))
         self._mav = mavlink2.MAVLink(None, srcSystem=OWN_SYSID, srcComponent=190)
         self._parsers: dict[tuple[str, int], mavlink2.MAVLink] = {}
         self._lock = threading.Lock()
@@ -53,20 +61,22 @@ class VehicleWatch:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(5)
-        self._sock.close()
+        for sock in self._socks.values():
+            sock.close()
 
     def _send_heartbeats(self) -> None:
         frame = self._mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID,
                                            0, 0, mavlink2.MAV_STATE_ACTIVE).pack(self._mav)
-        for address in self._targets.values():
+        for sock, address in self._targets.values():
             try:
-                self._sock.sendto(frame, address)
+                sock.sendto(frame, address)
             except OSError:
                 pass  # a vehicle restarting: ICMP unreachable comes back on the socket
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
-        sel.register(self._sock, selectors.EVENT_READ)
+        for sock in self._socks.values():
+            sel.register(sock, selectors.EVENT_READ)
         next_beat = 0.0
         try:
             while not self._stop.is_set():
@@ -74,15 +84,15 @@ class VehicleWatch:
                 if now >= next_beat:
                     self._send_heartbeats()
                     next_beat = now + HEARTBEAT_PERIOD_S
-                if sel.select(timeout=0.2):
-                    self._drain()
+                for key, _events in sel.select(timeout=0.2):
+                    self._drain(key.fileobj)
         finally:
             sel.close()
 
-    def _drain(self) -> None:
+    def _drain(self, sock: socket.socket) -> None:
         while True:
             try:
-                data, address = self._sock.recvfrom(65535)
+                data, address = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
