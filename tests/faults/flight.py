@@ -67,16 +67,16 @@ def wait_formed(swarm: FaultSwarm, what: str, *, since_s: float = 0.0, timeout_s
     return time.monotonic() - t0
 
 
-def settle(swarm: FaultSwarm) -> float:
+def settle(swarm: FaultSwarm, ids=IDS, offsets=V) -> float:
     """Hold, then fly formation again from rest, until the V is formed and still; returns
     the wall seconds it took. Forming after large moves leaves the V a common velocity,
     which consensus (12) keeps for ever: the faults must hit a V that holds its place."""
     t0 = time.monotonic()
     swarm.publish(FlightSetting(action="hold"))
     swarm.wait_for(lambda st, _: all(st[i].mode == "hold" and np.linalg.norm(st[i].vel_ned_mps) < 0.1
-                                     for i in IDS), wall_s(60), "every UAV holding still")
+                                     for i in ids), wall_s(60), "every UAV holding still")
     swarm.publish(FlightSetting(action="start"))
-    wait_formed(swarm, "the V flying again from rest")
+    wait_formed(swarm, "the V flying again from rest", ids=ids, offsets=offsets)
     return time.monotonic() - t0
 
 
