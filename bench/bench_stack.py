@@ -1,7 +1,8 @@
 """Benchmark: the whole native stack (`groundstation up`) flying at 10 Hz control.
 
 For each swarm size this starts the real launcher, ``groundstation up --vehicles N
---free-ports --duration S`` (router, N simvehicles, N agents, the recorder, and `up` itself),
+--free-ports --duration S`` (router, the N vehicles in one simvehicle process, N agents, the
+recorder, and `up` itself),
 sets the formation gains for sigma = 0.1 s (``groundstation check --topology ring --sigma 0.1
 --gains auto`` designs them, ``groundstation gains set`` sends them), takes the swarm off, starts
 formation flight, and then measures over a window:

@@ -173,7 +173,7 @@ def test_ctrl_c_stops_everything(tmp_path):
     try:
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         processes = up.processes()
-        assert len(processes) == 1 + 3 + 3 + 1
+        assert len(processes) == 1 + 1 + 3 + 1  # router, the vehicles' process, agents, recorder
         assert all(not pid_gone(p["pid"]) for p in processes)
         up.proc.send_signal(signal.SIGINT)
         up.proc.wait(timeout=15)
@@ -204,10 +204,12 @@ def test_a_burst_of_signals_stops_it_once(tmp_path):
 
 
 def test_sigterm_stops_everything(tmp_path):
-    up = Up(tmp_path, "--vehicles", "2")
+    # a process per vehicle here (what a test that kills one vehicle needs): stopped all the same
+    up = Up(tmp_path, "--vehicles", "2", "--vehicle-processes", "per-uav")
     try:
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         processes = up.processes()
+        assert {"vehicle-1", "vehicle-2"} <= {p["name"] for p in processes}
         up.proc.send_signal(signal.SIGTERM)
         up.proc.wait(timeout=15)
         assert up.proc.returncode == 143
@@ -223,7 +225,7 @@ def test_sigkilled_up_leaves_no_child_behind(tmp_path):
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         listed = {p["pid"] for p in up.processes()}
         children = up.children()
-        assert len(listed) == 1 + 2 + 2 + 1 and listed <= set(children), (listed, children)
+        assert len(listed) == 1 + 1 + 2 + 1 and listed <= set(children), (listed, children)
         up.proc.kill()
         assert up.proc.wait(timeout=15) == -signal.SIGKILL
         assert wait_until(lambda: not still_running(children), timeout_s=30), \
