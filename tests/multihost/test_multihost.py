@@ -26,7 +26,9 @@ HOSTS = 3
 PER_HOST = 3
 N = HOSTS * PER_HOST
 IDS = list(range(1, N + 1))
-V = 1.5 * paper_v()[:N]  # neighbours 6 m apart
+# neighbours 8 m apart: at 6 m (the fault tests' V) two UAVs came within 2.55 m of each other
+# (c0 = 2.5 m) while the nine formed from their row on a loaded machine
+V = 2.0 * paper_v()[:N]
 COMPLETE = [(a, b) for a in IDS for b in range(a + 1, N + 1)]
 DELAY_S = 0.02  # each way, on every router link: 40 ms round trip between hosts
 LOSS_P = 0.1
@@ -55,7 +57,7 @@ def test_a_swarm_over_three_hosts_forms_and_a_cut_off_host_holds_then_rejoins(ho
         swarm.publish(TopologySetting(n=N, edges=COMPLETE, name="complete"))
         swarm.publish(GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S))
         swarm.publish(LinksSetting(loss_p=LOSS_P, seed=7))
-        formation = FormationSetting(offsets_ned_m=V, shape="v", spacing_m=1.5, alt_m=ALT_M)
+        formation = FormationSetting(offsets_ned_m=V, shape="v", spacing_m=2.0, alt_m=ALT_M)
         swarm.publish(formation)
         swarm.wait_for(lambda st, _: all(i in st and st[i].revisions.get("formation") == formation.revision
                                          for i in IDS), 60, "every agent, on every host, running the formation")
