@@ -42,7 +42,12 @@ def wall_s(sim_s: float) -> float:
 
 def slot_error_m(swarm: FaultSwarm, ids=IDS, offsets=V) -> float:
     """The largest distance of a UAV from its slot in the formation (about their mean)."""
-    y = swarm.positions(ids) - np.asarray(offsets)[np.array(ids) - 1]
+    return slot_error_of(swarm.positions(ids), ids, offsets)
+
+
+def slot_error_of(positions_ned_m, ids, offsets) -> float:
+    """``slot_error_m`` of the 2-D ``positions_ned_m`` of UAVs ``ids`` (row by row)."""
+    y = np.asarray(positions_ned_m)[:, :2] - np.asarray(offsets)[np.array(ids) - 1]
     return float(np.linalg.norm(y - y.mean(axis=0), axis=1).max())
 
 

@@ -16,7 +16,8 @@ import pytest
 
 from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting, LinksSetting, TopologySetting
 from agent.maths.shapes import paper_v
-from tests.faults.flight import ALT_M, PAPER_K, SIGMA_S, SPEEDUP, flying, min_separation_since, settle, wait_formed, wall_s
+from tests.faults.flight import (ALT_M, PAPER_K, SIGMA_S, SLOT_M, SPEEDUP, flying, min_separation_since,
+                                 settle, slot_error_of, wait_formed, wall_s)
 from tests.multihost import hosts as hostlib
 from tests.multihost.hosted_swarm import HostedSwarm
 
@@ -34,8 +35,11 @@ DELAY_S = 0.02  # each way, on every router link: 40 ms round trip between hosts
 LOSS_P = 0.1
 CUT_HOST = 3
 CUT_SIM_S = 20.0
-HOLD_M = 3.0  # a cut-off UAV moves less than this while its host is cut off (the V formed
-# "still" may creep at up to 0.5 m/s; it crept about 1 m in the runs so far)
+# Holding: the cut-off UAVs keep their part of the V (each within SLOT_M of its slot about
+# their mean, by their vehicles' positions) and stay near where they were: the V formed
+# "still" (under 0.5 m/s) may creep as a whole, which consensus keeps on both sides of the
+# cut (0.3 to 2.6 m over the cut in the runs so far), but they fly nowhere.
+HOLD_M = 5.0
 
 
 @pytest.fixture
@@ -79,7 +83,7 @@ def test_a_swarm_over_three_hosts_forms_and_a_cut_off_host_holds_then_rejoins(ho
         cut_host = hosts[CUT_HOST]
         cut_ids = swarm.ids_on(cut_host)
         others = [i for i in IDS if i not in cut_ids]
-        held_at = {i: swarm.watch.pos[i][1].copy() for i in cut_ids}
+        at_cut = {i: swarm.watch.pos[i][1].copy() for i in cut_ids}
         swarm.cut(cut_host)
         cut = time.time()
         swarm.wait_for(lambda st, _: all(st[i].stamp_s > cut and not set(cut_ids) & set(st[i].neighbours)
@@ -87,18 +91,21 @@ def test_a_swarm_over_three_hosts_forms_and_a_cut_off_host_holds_then_rejoins(ho
         swarm.wait_for(lambda st, _: time.time() > cut + wall_s(CUT_SIM_S) and flying(st, others),
                        wall_s(CUT_SIM_S) + 30, f"{CUT_SIM_S} simulated s without host {CUT_HOST}")
         # the cut-off UAVs held their places, flown by their agents, their vehicles streaming
-        moved = {i: float(np.linalg.norm(swarm.watch.pos[i][1] - held_at[i])) for i in cut_ids}
+        now = np.array([swarm.watch.pos[i][1] for i in cut_ids])
+        moved = {i: float(np.linalg.norm(p - at_cut[i])) for i, p in zip(cut_ids, now)}
+        slot_error_m = slot_error_of(now, cut_ids, V)
         assert all(time.time() - swarm.watch.last_heard_s(i) < 1.0 for i in cut_ids)
-        assert all(m < HOLD_M for m in moved.values()), moved
+        assert slot_error_m < SLOT_M and all(m < HOLD_M for m in moved.values()), (slot_error_m, moved)
         assert all(swarm.agents[i].poll() is None for i in cut_ids)
         swarm.restore(cut_host)
         restored = time.time()
-        swarm.wait_for(lambda st, _: all(i in st and st[i].stamp_s > restored and set(cut_ids) <= set(st[i].neighbours) | {i}
-                                         for i in IDS), 90, f"host {CUT_HOST}'s UAVs linked to the others again")
+        swarm.wait_for(lambda st, _: all(i in st and st[i].stamp_s > restored
+                                         and set(cut_ids) <= set(st[i].neighbours) | {i} for i in IDS),
+                       90, f"host {CUT_HOST}'s UAVs linked to the others again")
         took = wait_formed(swarm, "the V after the cut", since_s=restored, ids=IDS, offsets=V)
         print(f"host {CUT_HOST} cut off for {restored - cut:.1f} wall s (its UAVs moved at most "
-              f"{max(moved.values()):.2f} m): rejoined and V formed {took * SPEEDUP:.1f} simulated s "
-              f"after the restore")
+              f"{max(moved.values()):.2f} m, their part of the V kept within {slot_error_m:.2f} m): "
+              f"rejoined and V formed {took * SPEEDUP:.1f} simulated s after the restore")
         min_separation_since(swarm, t0, "three hosts, one cut off and restored")
         for name, proc in swarm.processes().items():
             assert proc.poll() is None, f"{name} exited with {proc.returncode}"
