@@ -139,3 +139,46 @@ def test_all_again_none_and_bad_ids(uavs):
     assert subscription.ids == frozenset()
     with pytest.raises(keys.BusKeyError):
         buses[1].on_states(seen, ids=[0])
+
+
+def test_on_a_loop_as_an_agent_uses_it(router, uavs):
+    # an agent's bus hands samples to its asyncio loop; it changes the set from the loop
+    import asyncio
+
+    buses, _gs = uavs
+
+    async def main() -> tuple[set[int], set[int], bool]:
+        loop = asyncio.get_running_loop()
+        got: asyncio.Queue = asyncio.Queue()
+        with SwarmBus(router, S, loop=loop) as agent:
+            on_loop = []
+
+            def callback(state: p.UavState, _recv_s: float) -> None:
+                on_loop.append(asyncio.get_running_loop() is loop)
+                got.put_nowait(state.id)
+
+            subscription = agent.on_states(callback, ids={4})
+
+            async def heard(wanted: int) -> set[int]:
+                seen: set[int] = set()
+                for seq in range(400):
+                    _round(buses, seq)
+                    try:
+                        while True:
+                            seen.add(await asyncio.wait_for(got.get(), 0.05))
+                    except asyncio.TimeoutError:
+                        pass
+                    if wanted in seen:
+                        return seen
+                raise AssertionError(f"UAV {wanted}'s states did not arrive")
+
+            first = await heard(4)
+            subscription.set_ids({5})
+            while not got.empty():
+                got.get_nowait()
+            second = await heard(5)
+            return first, second, all(on_loop)
+
+    first, second, on_loop = asyncio.run(main())
+    assert first == {4} and on_loop
+    assert 5 in second and second <= {4, 5}  # a 4 still on its way when the set changed
