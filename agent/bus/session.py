@@ -477,7 +477,10 @@ class StateSubscription:
     """The UavStates one callback receives: every UAV's, or those of a set of ids.
 
     ``set_ids`` subscribes to the ids added and undeclares those removed, so a state of a
-    UAV kept in the set is never missed across a change. Safe to call from any thread.
+    UAV kept in the set is never missed across a change. Switching between every UAV's and
+    a set, the new subscribers are declared before the old ones go: a state may then arrive
+    twice (same id and seq), never not at all. Safe to call from any thread, a Zenoh
+    callback's included.
     """
 
     def __init__(self, bus: SwarmBus, callback: Callable[[UavState, float], None]) -> None:
