@@ -101,8 +101,10 @@ def ports_of(processes: list[dict]) -> tuple[list[int], list[int]]:
     udp, tcp = [], []
     for p in processes:
         argv = p["argv"]
-        if "--listen" in argv:
-            value = argv[argv.index("--listen") + 1]
+        # "--listen URL", or "--listen=URL" once per vehicle of one simvehicle process
+        values = [b for a, b in zip(argv, argv[1:]) if a == "--listen"]
+        values += [a.split("=", 1)[1] for a in argv if a.startswith("--listen=")]
+        for value in values:
             port = int(value.rsplit(":", 1)[1])
             (tcp if value.startswith("tcp/") or p["name"] == "web" else udp).append(port)
     return udp, tcp
@@ -157,8 +159,10 @@ def test_demo_meets_its_claims(kept_on_failure):
     # what the run folder holds: logs of every process, the recording, figures
     processes = up.processes()
     names = {p["name"] for p in processes}
-    assert {"router", "recorder"} | {f"vehicle-{i}" for i in range(1, 12)} \
-        | {f"agent-{i}" for i in range(1, 12)} <= names
+    # every vehicle in one simvehicle process (up's default), on a port of its own
+    assert {"router", "recorder", "vehicles"} | {f"agent-{i}" for i in range(1, 12)} <= names
+    assert not any(name.startswith("vehicle-") for name in names)
+    assert len(set(ports_of([p for p in processes if p["name"] == "vehicles"])[0])) == 11
     assert all((up.run_dir / p["log"]).stat().st_size > 0 for p in processes)
     assert sorted(p.name for p in (up.run_dir / "recording").glob("uav-*.tlog")) == sorted(
         f"uav-{i}.tlog" for i in range(1, 12))
@@ -173,7 +177,7 @@ def test_ctrl_c_stops_everything(tmp_path):
     try:
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         processes = up.processes()
-        assert len(processes) == 1 + 3 + 3 + 1 + 1  # router, vehicles, agents, recorder, web view
+        assert len(processes) == 1 + 1 + 3 + 1 + 1  # router, the vehicles' process, agents, recorder, web view
         assert any(line.startswith("web view http://127.0.0.1:") for line in up.lines), up.stderr()
         assert all(not pid_gone(p["pid"]) for p in processes)
         up.proc.send_signal(signal.SIGINT)
@@ -205,10 +209,12 @@ def test_a_burst_of_signals_stops_it_once(tmp_path):
 
 
 def test_sigterm_stops_everything(tmp_path):
-    up = Up(tmp_path, "--vehicles", "2")
+    # a process per vehicle here (what a test that kills one vehicle needs): stopped all the same
+    up = Up(tmp_path, "--vehicles", "2", "--vehicle-processes", "per-uav")
     try:
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         processes = up.processes()
+        assert {"vehicle-1", "vehicle-2"} <= {p["name"] for p in processes}
         up.proc.send_signal(signal.SIGTERM)
         up.proc.wait(timeout=15)
         assert up.proc.returncode == 143
@@ -224,7 +230,7 @@ def test_sigkilled_up_leaves_no_child_behind(tmp_path):
         assert up.wait_line("swarm up", timeout_s=120), up.stderr()
         listed = {p["pid"] for p in up.processes()}
         children = up.children()
-        assert len(listed) == 1 + 2 + 2 + 1 and listed <= set(children), (listed, children)
+        assert len(listed) == 1 + 1 + 2 + 1 and listed <= set(children), (listed, children)
         assert "web" not in {p["name"] for p in up.processes()}  # --no-web
         up.proc.kill()
         assert up.proc.wait(timeout=15) == -signal.SIGKILL
