@@ -86,14 +86,15 @@ class FaultSwarm(Swarm):
         (m,) = _read_ready(self.solo, r"sysid=(\d+) url=(\S+)", 1, READY_TIMEOUT_S, "solo simvehicle")
         self.urls[int(m.group(1))] = m.group(2)
 
-    def start_agent(self, uav_id: int, *, wait: bool = True) -> subprocess.Popen:
+    def start_agent(self, uav_id: int, *, wait: bool = True,
+                    env: dict[str, str] | None = None) -> subprocess.Popen:
         if uav_id != self.cut_id:
-            return super().start_agent(uav_id, wait=wait)
+            return super().start_agent(uav_id, wait=wait, env=env)
         # The harness builds the agent's command line from self.endpoint: point it at the
         # relay for this one agent.
         router, self.endpoint = self.endpoint, self.cutter.endpoint
         try:
-            return super().start_agent(uav_id, wait=wait)
+            return super().start_agent(uav_id, wait=wait, env=env)
         finally:
             self.endpoint = router
 
