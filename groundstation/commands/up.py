@@ -386,7 +386,10 @@ def _fly(args, scenario, bus, n, run_dir, watchdog, recorder, started_s: float) 
         summary["recording"] = str((run_dir / "recording").resolve())
         _vehicle_separations(summary, run_dir / "recording", scenario)
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))  # kept if plots fail
-        summary["figures"] = _figures(run_dir)
+        summary["figures"], error = _figures(run_dir)
+        if error:  # the flight's summary stands without its pictures
+            summary["figures_error"] = error
+            print(f"up: {error}", file=sys.stderr, flush=True)
     # from `up` to here; stopping the processes takes a few seconds more
     summary["wall_time_s"] = round(time.monotonic() - started_s, 1)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -415,26 +418,30 @@ def _vehicle_separations(summary: dict, recording: Path, scenario) -> None:
     summary["ok"] = summary_ok(summary, bool(scenario.intruders))
 
 
-def _figures(run_dir: Path) -> list[str]:
-    """`groundstation plot` of the recording into ``run_dir/figures``; the figures' paths.
+def _figures(run_dir: Path) -> tuple[list[str], str | None]:
+    """`groundstation plot` of the recording into ``run_dir/figures``: the figures' paths, and
+    what went wrong if plotting failed or took over PLOT_TIMEOUT_S (then no figures).
 
     A child process, so that its output (one path a line) stays off this command's stdout.
     """
     import subprocess
 
-    from groundstation.errors import GroundStationError
     from groundstation.launcher import die_with_parent
     from groundstation.swarmspec import program_path
 
-    done = subprocess.run(
-        [program_path("groundstation"), "plot", str(run_dir / "recording"),
-         "--out", str(run_dir / "figures")],
-        capture_output=True, text=True, timeout=PLOT_TIMEOUT_S, preexec_fn=die_with_parent())
-    (run_dir / "logs" / "plot.log").write_text(done.stdout + done.stderr)
+    log = run_dir / "logs" / "plot.log"
+    try:
+        done = subprocess.run(
+            [program_path("groundstation"), "plot", str(run_dir / "recording"),
+             "--out", str(run_dir / "figures")],
+            capture_output=True, text=True, timeout=PLOT_TIMEOUT_S, preexec_fn=die_with_parent())
+    except subprocess.TimeoutExpired as exc:
+        log.write_text(f"{exc.stdout or ''}{exc.stderr or ''}\nkilled after {PLOT_TIMEOUT_S:g} s\n")
+        return [], f"plotting the recording took over {PLOT_TIMEOUT_S:g} s and was stopped; log {log}"
+    log.write_text(done.stdout + done.stderr)
     if done.returncode != 0:
-        raise GroundStationError(f"plotting the recording failed (exit {done.returncode}); "
-                                 f"log {run_dir / 'logs' / 'plot.log'}:\n{done.stderr[-2000:]}")
-    return [str(Path(line).resolve()) for line in done.stdout.splitlines() if line.strip()]
+        return [], f"plotting the recording failed (exit {done.returncode}); log {log}: {done.stderr[-500:]}"
+    return [str(Path(line).resolve()) for line in done.stdout.splitlines() if line.strip()], None
 
 
 def _status(args, scenario, bus, n, watchdog, signals) -> int:
