@@ -1,9 +1,11 @@
 """Whether a swarm flew the synchronous step, from its agents' UavStats (agent.slots).
 
 (12) and (17) are analysed for a synchronous step: u_i(k) from every neighbour's x_j(k). A
-run in which agents skipped slots, neighbours' slot-k states were often not in by t_k + delta,
-states were used long after delta, or a sender's clock ran ahead of a receiver's, did not fly
-that step; the run summary and the live status say so, with the reason.
+run in which agents skipped slots, steps used their states long after delta, or a sender's
+clock ran ahead of a receiver's, did not fly that step; the run summary and the live status
+say so, with the reason. A neighbour's state not in by t_k + delta is not such a reason: the
+step leaves it out, a dropped link of the paper's switching topology, and it is counted
+(``late_states``) beside the link model's drops.
 """
 
 from __future__ import annotations
@@ -14,11 +16,10 @@ from dataclasses import asdict, dataclass
 
 from agent.bus.payloads import UavStats
 
-#: Shares above which a run is not called synchronous. One skipped slot in a hundred (a step
-#: that overran under load) or one neighbour state in twenty missing its step is a run whose
-#: steps were mostly the paper's; more is a run that tests something else.
+#: Share of skipped slots above which a run is not called synchronous: one in a hundred (a
+#: step that overran under load) leaves a run whose steps were the paper's; more is a run
+#: that tests something else.
 MAX_MISSED_SHARE = 0.01
-MAX_LATE_SHARE = 0.05
 #: A state used later than delta plus this share of the rest of the period was used by a step
 #: that ran late (scheduling jitter of a loaded machine is a few milliseconds).
 MAX_AGE_OVER_DELTA_SHARE = 0.5
@@ -51,9 +52,6 @@ class StepTiming:
         out = []
         if self.steps and self.missed_slots > MAX_MISSED_SHARE * (self.steps + self.missed_slots):
             out.append(f"{self.missed_slots} slots missed in {self.steps + self.missed_slots}")
-        total = self.used_states + self.late_states
-        if total and self.late_states > MAX_LATE_SHARE * total:
-            out.append(f"{self.late_states} of {total} neighbour states not in by t_k + delta")
         if (self.worst_age_p99_s is not None and self.delta_s is not None and self.period_s
                 and self.worst_age_p99_s > self.delta_s + MAX_AGE_OVER_DELTA_SHARE * (self.period_s - self.delta_s)):
             out.append(f"states used {self.worst_age_p99_s * 1e3:.0f} ms after their slot (p99), "

@@ -20,13 +20,15 @@ from agent.maths import metrics
 from agent.slots import SlotGrid
 from groundstation.agent_lockstep import AgentsRun, fly_agents
 
+MAX_START_SLOTS = 8
+
 
 @dataclass(frozen=True, eq=False)
 class Agreement:
     first_slot: int
     distributed: np.ndarray  # (K+1, N, 3) slot-k positions of the distributed run
     reference: AgentsRun
-    missing_states: int  # slot-k states the distributed run did not publish (taken from k-1)
+    missing_states: int  # slot-k states missing from the observer's history (taken from k-1)
 
     def formation_errors(self, offsets) -> tuple[np.ndarray, np.ndarray]:
         f = np.asarray(offsets, dtype=float)
@@ -61,19 +63,23 @@ def agreement(swarm, history, grid: SlotGrid, since_s: float, slots: int,
     steps on, and the reference flown from its states with the settings the swarm runs."""
     ids = list(range(1, swarm.n + 1))
     by_slot = slot_states(history, set(ids))
-    k0 = grid.next_slot(since_s - grid.delta_s)  # the first step computed after since_s
+    # The first step computed after since_s, or the first after it of which every UAV's state
+    # is in the history (the observer's bus hand-over keeps only the newest sample of a key it
+    # has not taken yet, so a loaded observer misses some): the reference starts from those.
+    first = grid.next_slot(since_s - grid.delta_s)
+    k0 = next((k for k in range(first, first + MAX_START_SLOTS) if len(by_slot.get(k, {})) == len(ids)), None)
+    if k0 is None:
+        raise AssertionError(f"the run has no slot within {MAX_START_SLOTS} of {first} with every UAV's state")
+    slots = min(slots, max(by_slot) - k0)  # as far as the history goes
     missing = 0
     frames = []
-    last = None
+    last = by_slot[k0]
     for k in range(k0, k0 + slots + 1):
         states = by_slot.get(k, {})
-        if last is None and len(states) < len(ids):
-            raise AssertionError(f"the run has no state of slot {k0} from UAV(s) "
-                                 f"{sorted(set(ids) - set(states))}")
         row = []
         for i in ids:
             st = states.get(i)
-            if st is None:
+            if st is None:  # the observer missed it: the UAV's state of the slot before
                 missing += 1
                 st = last[i]
             row.append(st)

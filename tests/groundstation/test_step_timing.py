@@ -26,7 +26,6 @@ def test_a_swarm_on_time_is_synchronous():
 def test_each_way_of_not_being_synchronous_is_named():
     cases = {
         "slots missed": stats(1, missed_deadlines=30),
-        "not in by t_k + delta": stats(1, links=(LinkStat(peer_id=2, used=900, late=100),)),
         "after their slot": stats(1, neighbour_age_p99_s=0.2),  # past 100 + 75 ms
         "clock skew": stats(1, arrival_min_ms=-30.0),  # over a quarter of delta
     }
@@ -34,6 +33,12 @@ def test_each_way_of_not_being_synchronous_is_named():
         t = step_timing([bad, stats(2)])
         assert not t.synchronous and len(t.reasons) == 1 and words in t.reasons[0], (words, t.reasons)
         assert "NOT SYNCHRONOUS" in t.line()
+
+
+def test_late_states_are_dropped_links_not_a_broken_step():
+    t = step_timing([stats(1, links=(LinkStat(peer_id=2, used=700, late=300),)), stats(2)])
+    assert t.synchronous and t.late_states == 310
+    assert "310 states late" in t.line()
 
 
 def test_a_skew_within_a_quarter_of_delta_and_no_stats_yet():
