@@ -22,9 +22,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-#: delta as a share of the period when the gains setting gives none: the states' arrival
-#: (publish instant t_k to a neighbour's receive) against delta is in bench/README.md
-#: (bench_agent.py); 0.4 T keeps the setpoint's latency under half a period.
+#: delta as a share of the period when the gains setting gives none. Measured on this 2-core
+#: machine with 11 agents and their vehicles (bench_agent.py, load average 2-12): a state
+#: comes in (its t_k to a neighbour's receive) 24 ms after its slot's instant at the median and
+#: 60 ms at p99 at 10 Hz; 32 and 66-79 ms in the demo (T = 250 ms). Every agent publishes at
+#: the same instant and decodes ten states then (0.21 ms each, measured alone); how the rest
+#: splits between that CPU and the router was not measured. 0.4 T keeps the setpoint's
+#: latency under half a period; the states it misses (7 % at 10 Hz, 8-10 % in the demo) are
+#: dropped links of the switching topology, counted.
 DEFAULT_DELTA_FRACTION = 0.4
 
 
