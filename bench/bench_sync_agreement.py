@@ -2,8 +2,8 @@
 
     python bench/bench_sync_agreement.py [--runs 3]
 
-Each run is tests/agent/test_e2e_swarm.py's agreement and intruder-crossing tests on a fresh
-11-UAV swarm (real agents, simvehicles and a router; speedup 2): the formation error curve of
+Each run is tests/agent/test_e2e_swarm.py (the whole module: its tests hand the swarm on to
+each other) on a fresh 11-UAV swarm (real agents, simvehicles and a router; speedup 2): the formation error curve of
 the distributed run (its slot-k states) against groundstation.agent_lockstep flown from the
 same slot-k0 states with the same settings and simvehicle's vehicle response, as % RMS of the
 reference curve; and the UAVs that entered avoidance in the crossing, distributed and lock
@@ -22,7 +22,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = "tests/agent/test_e2e_swarm.py"
-SELECT = "lockstep_simulator or intruder_passing"
 RMS = re.compile(r"formation error curve against the agents' lock step: ([\d.]+) % RMS \((\d+) slot states missing\)")
 AVOIDED = re.compile(r"UAVs that avoided: \[([\d, ]*)\]; in the agents' lock step: \[([\d, ]*)\]")
 NEAREST = re.compile(r"nearest UAV pair ([\d.]+) m")
@@ -33,8 +32,8 @@ def ids(text: str) -> list[int]:
 
 
 def one_run() -> dict:
-    done = subprocess.run([sys.executable, "-m", "pytest", "-s", "-q", "-p", "no:cacheprovider", TESTS,
-                           "-k", SELECT], capture_output=True, text=True, cwd=ROOT, timeout=1800)
+    done = subprocess.run([sys.executable, "-m", "pytest", "-s", "-q", "-p", "no:cacheprovider", TESTS],
+                          capture_output=True, text=True, cwd=ROOT, timeout=1800)
     out = done.stdout
     rms, avoided, nearest = RMS.search(out), AVOIDED.search(out), NEAREST.search(out)
     return {"passed": done.returncode == 0,
