@@ -64,8 +64,8 @@ def agreement(swarm, history, grid: SlotGrid, since_s: float, slots: int,
     ids = list(range(1, swarm.n + 1))
     by_slot = slot_states(history, set(ids))
     # The first step computed after since_s, or the first after it of which every UAV's state
-    # is in the history (the observer's bus hand-over keeps only the newest sample of a key it
-    # has not taken yet, so a loaded observer misses some): the reference starts from those.
+    # is in the history (a state is periodic and sent with congestion control "drop": under
+    # load the observer may miss one): the reference starts from those.
     first = grid.next_slot(since_s - grid.delta_s)
     k0 = next((k for k in range(first, first + MAX_START_SLOTS) if len(by_slot.get(k, {})) == len(ids)), None)
     if k0 is None:
