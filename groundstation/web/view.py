@@ -10,7 +10,8 @@ the events since the previous frame. No I/O and no clock: the caller passes ``no
 
 A link's state is what its two ends counted between their last two stats reports (about a
 second): "used" when neighbour states went into control steps, else the most frequent of
-"dropped", "stale" and "out_of_range"; "unknown" before two reports.
+"late" (the neighbour's state of the slot not in by the step), "dropped", "stale" and
+"out_of_range"; "unknown" before two reports.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ from groundstation.status_table import swarm_figures
 HISTORY_S = 300.0
 MAX_EVENTS = 200  # the newest events a page that opens late gets
 TRACK_POINTS = 60  # an intruder's last positions, drawn as its track
-LINK_OUTCOMES = ("used", "dropped", "stale", "out_of_range")
-LOST_LINK = ("dropped", "stale", "out_of_range")
+LINK_OUTCOMES = ("used", "late", "dropped", "stale", "out_of_range")
+LOST_LINK = ("late", "dropped", "stale", "out_of_range")
 
 
 def _finite(x: float) -> float | None:

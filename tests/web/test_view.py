@@ -34,6 +34,7 @@ def test_slots_are_the_offsets_about_the_swarms_centre():
     ([{"used": 1, "dropped": 9}, {"used": 0, "dropped": 8}], "dropped"),
     ([{"out_of_range": 5}], "out_of_range"),
     ([{"used": 0, "stale": 2}], "stale"),
+    ([{"used": 2, "late": 7}], "late"),
 ])
 def test_link_state(deltas, expected):
     assert link_state(deltas) == expected
