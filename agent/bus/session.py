@@ -197,18 +197,17 @@ class SwarmBus:
         data = encode(obj)
         pub = self._publishers.get(key)
         if pub is None:
-            # Batched, not express: in the synchronous step every agent publishes at one
-            # instant, and the router forwards those states to each subscriber in a burst.
-            # Express, each is a batch of its own, and a link's data queue holds two
-            # (Zenoh 1.10's default) and the rest drop after 1 ms. Measured with an observer
-            # on the router of an 11-UAV `up` (speedup 2, 20 s): express, 49 of 836 slot
-            # states lost (60 of 1056 in a demo); batched, none. Batching adds at most its
-            # 1 ms time limit. States, stats and tracks
+            # Express: no batching, which would only add latency. States, stats and tracks
             # are periodic, so under congestion the newest matters and old ones may drop;
-            # a setting is sent once and must not be dropped: it blocks instead.
+            # a setting is sent once and must not be dropped: it blocks instead. Known cost
+            # (bench/README.md): the synchronous step's burst of express states overflows a
+            # link's two-batch data queue, and an observer on the router lost 49 of 836 slot
+            # states (none batched); batched, a flying agent's RSS grew a median 2.2 MiB per
+            # state-key flood in one CI run, past tests/faults' 2 MiB bound, so the change
+            # waits for that to be understood.
             congestion = zenoh.CongestionControl.BLOCK if isinstance(obj, _SETTING_CLASSES) else zenoh.CongestionControl.DROP
             pub = self._publishers[key] = self.session.declare_publisher(
-                key, express=False, congestion_control=congestion
+                key, express=True, congestion_control=congestion
             )
         pub.put(data)
 

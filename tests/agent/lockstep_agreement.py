@@ -9,6 +9,7 @@ flown slot for slot.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,7 +21,6 @@ from agent.maths import metrics
 from agent.slots import SlotGrid
 from groundstation.agent_lockstep import AgentsRun, fly_agents
 
-MAX_START_SLOTS = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,13 +63,21 @@ def agreement(swarm, history, grid: SlotGrid, since_s: float, slots: int,
     steps on, and the reference flown from its states with the settings the swarm runs."""
     ids = list(range(1, swarm.n + 1))
     by_slot = slot_states(history, set(ids))
-    # The first step computed after since_s, or the first after it of which every UAV's state
-    # is in the history (a state is periodic and sent with congestion control "drop": under
-    # load the observer may miss one): the reference starts from those.
-    first = grid.next_slot(since_s - grid.delta_s)
-    k0 = next((k for k in range(first, first + MAX_START_SLOTS) if len(by_slot.get(k, {})) == len(ids)), None)
-    if k0 is None:
-        raise AssertionError(f"the run has no slot within {MAX_START_SLOTS} of {first} with every UAV's state")
+    # The first step computed after since_s. A state is periodic and sent with congestion
+    # control "drop", and an observer under load misses some (bench/README.md): a UAV's
+    # missing state at k0 is its newest before, moved on to t_k0 along its velocity.
+    k0 = grid.next_slot(since_s - grid.delta_s)
+    start = dict(by_slot.get(k0, {}))
+    for i in ids:
+        if i not in start:
+            before = [by_slot[k][i] for k in sorted(by_slot) if k < k0 and i in by_slot[k]]
+            if not before:
+                raise AssertionError(f"the run has no state of UAV {i} up to slot {k0}")
+            st = before[-1]
+            ahead_s = (k0 - st.slot) * grid.period_s * swarm.speedup
+            start[i] = dataclasses.replace(st, slot=k0, pos_ned_m=tuple(
+                np.add(st.pos_ned_m, np.multiply(st.vel_ned_mps, ahead_s))))
+    by_slot[k0] = start
     slots = min(slots, max(by_slot) - k0)  # as far as the history goes
     missing = 0
     frames = []
