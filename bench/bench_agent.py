@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting  # noqa: E402
+from agent.bus.payloads import FormationSetting, GainsSetting  # noqa: E402
 from agent.maths.shapes import make_shape  # noqa: E402
 from groundstation.step_timing import step_timing  # noqa: E402
 from tests.agent.swarm_harness import Swarm  # noqa: E402
@@ -52,12 +52,7 @@ def run_rate(n: int, rate_hz: float, seconds: float) -> dict:
         swarm.set_origin()
         swarm.publish(GainsSetting(k1=0.4, k2=0.39, sigma_s=sigma_s))
         swarm.publish(FormationSetting(offsets_ned_m=make_shape("v", n, 4.0), shape="v", alt_m=10.0))
-        swarm.publish(FlightSetting(action="takeoff", alt_m=10.0))
-        swarm.wait_for(lambda st, _: len(st) == n and all(s.mode == "hold" for s in st.values()),
-                       120, "takeoff")
-        swarm.publish(FlightSetting(action="start"))
-        swarm.wait_for(lambda st, _: all(st[i].mode in ("formation", "avoid") for i in ids), 30,
-                       "formation flight")
+        swarm.take_off_and_start()
         pids = {i: swarm.agents[i].pid for i in ids}
         c0 = {i: cpu_s(p) for i, p in pids.items()}
         t0 = time.monotonic()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.bus.payloads import OriginSetting, UavState, UavStats
+from agent.bus.payloads import FlightSetting, OriginSetting, UavState, UavStats
 from agent.bus.session import SwarmBus
 from tests import processes
 
@@ -179,6 +179,15 @@ class Swarm:
     def set_origin(self) -> None:
         lat, lon, alt = self.origin
         self.publish(OriginSetting(lat_deg=lat, lon_deg=lon, alt_m=alt))
+
+    def take_off_and_start(self, alt_m: float = 10.0) -> None:
+        """Every UAV up to ``alt_m`` and hovering, then flying formation."""
+        self.publish(FlightSetting(action="takeoff", alt_m=alt_m))
+        self.wait_for(lambda st, _: len(st) == self.n and all(s.mode == "hold" for s in st.values()),
+                      120, "every UAV hovering")
+        self.publish(FlightSetting(action="start"))
+        self.wait_for(lambda st, _: len(st) == self.n and all(s.mode in ("formation", "avoid")
+                                                              for s in st.values()), 30, "formation flight")
 
     def groundstation(self, *argv: str, timeout_s: float = 180.0) -> subprocess.CompletedProcess:
         """The installed `groundstation` command, aimed at this swarm's bus."""

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting, TopologySetting
+from agent.bus.payloads import FormationSetting, GainsSetting, TopologySetting
 from agent.cli import CLOCK_OFFSET_ENV
 from agent.maths.shapes import make_shape
 from groundstation.step_timing import step_timing
@@ -38,12 +38,7 @@ def fly_with_skew(offset_s: float):
         swarm.publish(TopologySetting(n=N, edges=[(1, 2), (2, 3), (1, 3)], name="complete"))
         swarm.publish(GainsSetting(k1=0.4, k2=0.39, sigma_s=SIGMA_S))
         swarm.publish(FormationSetting(offsets_ned_m=make_shape("line", N, 5.0), shape="line", alt_m=10.0))
-        swarm.publish(FlightSetting(action="takeoff", alt_m=10.0))
-        swarm.wait_for(lambda st, _: len(st) == N and all(s.mode == "hold" for s in st.values()),
-                       120, "every UAV hovering")
-        swarm.publish(FlightSetting(action="start"))
-        swarm.wait_for(lambda st, _: all(st[i].mode in ("formation", "avoid") for i in IDS), 30,
-                       "formation flight")
+        swarm.take_off_and_start()
         t0 = time.time()
         # stats of every agent stamped after some seconds of formation flight
         return swarm.wait_for(
