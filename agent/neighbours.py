@@ -1,8 +1,9 @@
-"""The neighbour table: the latest states other agents published, with staleness and delay.
+"""The neighbour table: the latest states other agents published, by slot, with staleness.
 
 Every agent keeps the few newest states of each other UAV it hears on the bus. At a control
-step it asks for the states that are *fresh*: sent no longer than ``stale_after_periods``
-control periods ago (after any link delay the link model adds). A state older than that counts
+step it takes the states of the step's slot (``of_slot``; with an added link delay, of that
+many slots back) and asks which UAVs are *heard*: their newest state sent no longer than
+``stale_after_periods`` control periods ago (``fresh``). A UAV not heard counts
 as a broken link, exactly as if the link model had dropped it, so a frozen or dead agent stops
 pulling its neighbours within a few periods instead of being chased forever.
 
@@ -75,29 +76,12 @@ class NeighbourTable(Generic[S]):
     def known_ids(self) -> list[int]:
         return sorted(self._history)
 
-    def fresh(self, now_s: float, max_age_s: float, delay_s: float = 0.0) -> list[Fresh[S]]:
-        """States usable at ``now_s``, sorted by id.
-
-        With an added link delay, the state served is the newest one sent at least
-        ``delay_s`` ago (what a link with that latency would have delivered by now); its
-        staleness is judged against ``now_s - delay_s`` so a delay alone never breaks a link.
-        """
-        seen_at = now_s - delay_s
-        out: list[Fresh[S]] = []
-        for uav_id in sorted(self._history):
-            hist = self._history[uav_id]
-            chosen = hist[-1] if delay_s <= 0.0 else None  # no delay: newest, even if it
-            # was stamped a hair after this step began
-            if chosen is None:
-                for state in reversed(hist):
-                    if state.stamp_s <= seen_at:
-                        chosen = state
-                        break
-            if chosen is None:
-                continue
-            if seen_at - chosen.stamp_s <= max_age_s:
-                out.append(Fresh(uav_id, chosen, max(0.0, now_s - chosen.stamp_s)))
-        return out
+    def fresh(self, now_s: float, max_age_s: float) -> list[Fresh[S]]:
+        """Each UAV's newest state if it was sent within ``max_age_s`` of ``now_s``, by id.
+        (An added link delay is served by slot: agent.loop.ControlStep.delay_slots.)"""
+        return [Fresh(uav_id, hist[-1], max(0.0, now_s - hist[-1].stamp_s))
+                for uav_id, hist in sorted(self._history.items())
+                if hist and now_s - hist[-1].stamp_s <= max_age_s]
 
     def of_slot(self, slot: int, now_s: float) -> dict[int, Fresh[S]]:
         """Each UAV's state of slot ``slot`` (agent.slots), if it has come in, by id."""

@@ -318,3 +318,17 @@ def test_the_shield_holds_off_a_uav_closing_fast_and_off_flies_17_as_it_is():
     slack = np.sum(cons.normal[own] * w[0], axis=1) - cons.bound[own]
     assert on.shield_infeasible or (slack >= -1e-9).all()
     assert on.vel_ned_mps[0] < off.vel_ned_mps[0]  # it brakes harder than (17) alone
+
+
+def test_an_added_link_delay_serves_the_states_of_that_many_slots_back():
+    # delay 0.5 s = one period of sigma 0.5 s: step K uses the neighbours' states of slot K-1
+    cfg = swarm_config(1, LinksSetting(revision=5, delay_s=0.5))
+    x, v = random_swarm()
+    table = table_for(1, x, v, stamp_s=NOW - 0.5, slot=K - 1)
+    step = ControlStep(1)
+    out = step.step(cfg, K, AT, [*x[0], -10.0], [*v[0], 0.0], table)
+    assert step.delay_slots(cfg) == 1 and set(out.neighbours) == {2, 3}
+    later = table_for(1, x, v, table=NeighbourTable(1))  # only slot K's states: not yet due
+    step = ControlStep(1)
+    assert step.step(cfg, K, AT, [*x[0], -10.0], [*v[0], 0.0], later).neighbours == ()
+    assert step.counters.link(2).late == 1

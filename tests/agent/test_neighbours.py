@@ -41,17 +41,6 @@ def test_restarted_sender_with_seq_zero_but_newer_stamp_is_accepted():
     assert t.fresh(5.0, 0.5)[0].state.seq == 0
 
 
-def test_added_delay_serves_the_state_sent_delay_ago():
-    t = NeighbourTable(own_id=1)
-    for k in range(10):
-        t.offer(2, St(k, 1.0 + 0.1 * k))  # stamps 1.0 .. 1.9
-    fresh = t.fresh(now_s=1.95, max_age_s=0.25, delay_s=0.3)
-    assert fresh[0].state.seq == 6  # stamp 1.6 <= 1.65
-    assert abs(fresh[0].age_s - 0.35) < 1e-9
-    # a delay longer than the history held plus the bound is a broken link
-    assert t.fresh(now_s=1.95, max_age_s=0.25, delay_s=5.0) == []
-
-
 def test_a_uav_gone_silent_is_served_by_silent_until_it_speaks_again():
     t = NeighbourTable(own_id=1)
     t.offer(4, St(0, 1.0))
