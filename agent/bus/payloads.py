@@ -25,6 +25,7 @@ import math
 import time
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, ClassVar, Union
 
@@ -80,16 +81,23 @@ def spec(default: Any = MISSING, *, factory: Any = MISSING, **checks: Any) -> An
 _NONE = type(None)
 # Integers on the wire fit int64 (revisions are int64 nanoseconds), as other languages read them.
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
-_SCHEMAS: dict[type, tuple[tuple[str, Any, dict[str, Any], str], ...]] = {}
+# Per class: (name, validator, path) of each field, and the init field names and required
+# ones; built once. A validator is compiled from the field's type and checks, so that a
+# decode does not walk the type hints again for every value (it did: 150 us a UavState,
+# and every agent decodes every other's state each slot).
+_SCHEMAS: dict[type, tuple[tuple[str, Any, str], ...]] = {}
+_FIELDS: dict[type, tuple[frozenset[str], tuple[str, ...]]] = {}
+
+Validator = Callable[[Any, str], Any]
 
 
-def _schema(cls: type) -> tuple[tuple[str, Any, dict[str, Any], str], ...]:
-    """(name, type, checks, path) of each field of ``cls``, computed once per class."""
+def _schema(cls: type) -> tuple[tuple[str, Validator, str], ...]:
+    """(name, validator, path) of each field of ``cls``, compiled once per class."""
     schema = _SCHEMAS.get(cls)
     if schema is None:
         hints = typing.get_type_hints(cls)
         schema = _SCHEMAS[cls] = tuple(
-            (f.name, hints[f.name], dict(f.metadata), f"{cls.__name__}.{f.name}") for f in fields(cls)
+            (f.name, _compile(hints[f.name], dict(f.metadata)), f"{cls.__name__}.{f.name}") for f in fields(cls)
         )
     return schema
 
@@ -98,101 +106,139 @@ def _fail(path: str, msg: str) -> typing.NoReturn:
     raise PayloadError(f"{path}: {msg}")
 
 
-def _norm(value: Any, tp: Any, checks: dict[str, Any], path: str) -> Any:
-    """``value`` as a canonical instance of type ``tp`` satisfying ``checks``, or PayloadError."""
-    # fast paths for what JSON gives (a decode runs this for every number it holds)
-    if tp is float and type(value) is float:
-        if not math.isfinite(value):
-            _fail(path, f"must be finite, got {value}")
-        return _range(value, checks, path) if checks else value
-    if tp is int and type(value) is int and not checks.get("uav_id") and _INT64_MIN <= value <= _INT64_MAX:
-        return _range(value, checks, path) if checks else value
+def _compile(tp: Any, checks: dict[str, Any]) -> Validator:
+    """A function ``(value, path)`` giving ``value`` as a canonical instance of type ``tp``
+    satisfying ``checks``, or raising PayloadError naming ``path``."""
     origin = typing.get_origin(tp)
+    ranged = any(c in checks for c in ("lo", "hi", "gt"))
     if origin in (Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not _NONE]
-        if value is None:
-            return None
-        # NaN as "no value yet" (what an empty rolling window gives) becomes None locally;
-        # on the wire a NaN never gets this far (the JSON reader refuses it).
-        if isinstance(value, float | np.floating) and math.isnan(value):
-            return None
-        return _norm(value, args[0], checks, path)
+        inner = _compile([a for a in typing.get_args(tp) if a is not _NONE][0], checks)
+
+        def optional(value: Any, path: str) -> Any:
+            if value is None:
+                return None
+            # NaN as "no value yet" (what an empty rolling window gives) becomes None locally;
+            # on the wire a NaN never gets this far (the JSON reader refuses it).
+            if isinstance(value, float | np.floating) and math.isnan(value):
+                return None
+            return inner(value, path)
+        return optional
     if tp is float:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
-            _fail(path, f"expected a number, got {type(value).__name__}")
-        out = float(value)
-        if not math.isfinite(out):
-            _fail(path, f"must be finite, got {out}")
-        return _range(out, checks, path)
+        def number(value: Any, path: str) -> float:
+            if type(value) is not float:  # what JSON gives is a float: the common case first
+                if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+                    _fail(path, f"expected a number, got {type(value).__name__}")
+                value = float(value)
+            if not math.isfinite(value):
+                _fail(path, f"must be finite, got {value}")
+            return _range(value, checks, path) if ranged else value
+        return number
     if tp is int:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-            _fail(path, f"expected an integer, got {type(value).__name__}")
-        out = int(value)
-        if not _INT64_MIN <= out <= _INT64_MAX:
-            _fail(path, "integer out of the 64-bit range")
-        if checks.get("uav_id"):
-            try:
-                keys.check_uav_id(out)
-            except keys.BusKeyError as exc:
-                _fail(path, str(exc))
-        return _range(out, checks, path)
+        uav_id = bool(checks.get("uav_id"))
+
+        def integer(value: Any, path: str) -> int:
+            if type(value) is not int:
+                if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+                    _fail(path, f"expected an integer, got {type(value).__name__}")
+                value = int(value)
+            if not _INT64_MIN <= value <= _INT64_MAX:
+                _fail(path, "integer out of the 64-bit range")
+            if uav_id:
+                try:
+                    keys.check_uav_id(value)
+                except keys.BusKeyError as exc:
+                    _fail(path, str(exc))
+            return _range(value, checks, path) if ranged else value
+        return integer
     if tp is bool:
-        if not isinstance(value, bool | np.bool_):
-            _fail(path, f"expected true or false, got {type(value).__name__}")
-        return bool(value)
+        def boolean(value: Any, path: str) -> bool:
+            if not isinstance(value, bool | np.bool_):
+                _fail(path, f"expected true or false, got {type(value).__name__}")
+            return bool(value)
+        return boolean
     if tp is str:
-        if not isinstance(value, str):
-            _fail(path, f"expected a string, got {type(value).__name__}")
-        if len(value) > checks.get("max_len", MAX_TEXT_LEN):
-            _fail(path, f"longer than {checks.get('max_len', MAX_TEXT_LEN)} characters")
-        if "choices" in checks and value not in checks["choices"]:
-            _fail(path, f"{value!r} is not one of {', '.join(checks['choices'])}")
-        if checks.get("name"):
-            try:
-                keys.check_name(value, path)
-            except keys.BusKeyError as exc:
-                _fail(path, str(exc))
-        return value
+        max_len = checks.get("max_len", MAX_TEXT_LEN)
+        choices = checks.get("choices")
+        name = bool(checks.get("name"))
+
+        def text(value: Any, path: str) -> str:
+            if not isinstance(value, str):
+                _fail(path, f"expected a string, got {type(value).__name__}")
+            if len(value) > max_len:
+                _fail(path, f"longer than {max_len} characters")
+            if choices is not None and value not in choices:
+                _fail(path, f"{value!r} is not one of {', '.join(choices)}")
+            if name:
+                try:
+                    keys.check_name(value, path)
+                except keys.BusKeyError as exc:
+                    _fail(path, str(exc))
+            return value
+        return text
     if origin is tuple:
+        return _compile_tuple(typing.get_args(tp), checks)
+    if origin is dict:
+        key_tp, val_tp = typing.get_args(tp)
+        key_of = _compile(key_tp, {"choices": checks["keys"]} if "keys" in checks else {})
+        value_of = _compile(val_tp, checks.get("item", {}))
+        max_items = checks.get("max_items", 64)
+
+        def mapping(value: Any, path: str) -> dict:
+            if not isinstance(value, dict):
+                _fail(path, f"expected an object, got {type(value).__name__}")
+            if len(value) > max_items:
+                _fail(path, "too many entries")
+            out = {}
+            for k, v in value.items():
+                k = key_of(k, f"{path} key")
+                out[k] = value_of(v, f"{path}[{k!r}]")
+            return out
+        return mapping
+    if isinstance(tp, type) and is_dataclass(tp):
+        def nested(value: Any, path: str) -> Any:
+            if isinstance(value, tp):
+                return value
+            if not isinstance(value, dict):
+                _fail(path, f"expected an object, got {type(value).__name__}")
+            return _from_fields(tp, value, path)
+        return nested
+    raise TypeError(f"payload field type {tp!r} is not supported")  # a bug here, not bad input
+
+
+def _compile_tuple(args: tuple[Any, ...], checks: dict[str, Any]) -> Validator:
+    allowed = checks.get("len")
+    min_items = checks.get("min_items", 0)
+    max_items = checks.get("max_items", keys.MAX_UAV_ID)
+    item_checks = checks.get("item", {})
+    homogeneous = len(args) == 2 and args[1] is Ellipsis
+    items = [_compile(args[0], item_checks)] if homogeneous else [_compile(a, item_checks) for a in args]
+    # Vectors of plain floats (positions, velocities), what JSON gives: checked in one pass.
+    floats = not item_checks and all(a is float for a in (args[:1] if homogeneous else args))
+
+    def sequence(value: Any, path: str) -> tuple:
         if isinstance(value, str | bytes | dict) or not isinstance(value, list | tuple | np.ndarray) or (
             isinstance(value, np.ndarray) and value.ndim == 0
         ):
             _fail(path, f"expected a list, got {type(value).__name__}")
         n = len(value)
-        allowed = checks.get("len")
         if isinstance(allowed, int) and n != allowed:
             _fail(path, f"expected {allowed} items, got {n}")
         if isinstance(allowed, tuple) and n not in allowed:
             _fail(path, f"expected {' or '.join(map(str, allowed))} items, got {n}")
-        if n < checks.get("min_items", 0):
-            _fail(path, f"needs at least {checks['min_items']} item(s)")
-        if n > checks.get("max_items", keys.MAX_UAV_ID):
-            _fail(path, f"more than {checks.get('max_items', keys.MAX_UAV_ID)} items")
-        args = typing.get_args(tp)
-        item_checks = checks.get("item", {})
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_norm(v, args[0], item_checks, f"{path}[{i}]") for i, v in enumerate(value))
-        if n != len(args):
-            _fail(path, f"expected {len(args)} items, got {n}")
-        return tuple(_norm(v, a, item_checks, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if origin is dict:
-        if not isinstance(value, dict):
-            _fail(path, f"expected an object, got {type(value).__name__}")
-        key_tp, val_tp = typing.get_args(tp)
-        if len(value) > checks.get("max_items", 64):
-            _fail(path, "too many entries")
-        out_d = {}
-        for k, v in value.items():
-            k = _norm(k, key_tp, {"choices": checks["keys"]} if "keys" in checks else {}, f"{path} key")
-            out_d[k] = _norm(v, val_tp, checks.get("item", {}), f"{path}[{k!r}]")
-        return out_d
-    if isinstance(tp, type) and is_dataclass(tp):
-        if isinstance(value, tp):
-            return value
-        if not isinstance(value, dict):
-            _fail(path, f"expected an object, got {type(value).__name__}")
-        return _from_fields(tp, value, path)
-    raise TypeError(f"payload field type {tp!r} is not supported")  # a bug here, not bad input
+        if n < min_items:
+            _fail(path, f"needs at least {min_items} item(s)")
+        if n > max_items:
+            _fail(path, f"more than {max_items} items")
+        if floats and (homogeneous or n == len(items)) and all(type(v) is float for v in value) \
+                and all(map(math.isfinite, value)):
+            return tuple(value)
+        if homogeneous:
+            item = items[0]
+            return tuple(item(v, f"{path}[{i}]") for i, v in enumerate(value))
+        if n != len(items):
+            _fail(path, f"expected {len(items)} items, got {n}")
+        return tuple(item(v, f"{path}[{i}]") for i, (v, item) in enumerate(zip(value, items)))
+    return sequence
 
 
 def _range(value: float | int, checks: dict[str, Any], path: str) -> float | int:
@@ -206,15 +252,16 @@ def _range(value: float | int, checks: dict[str, Any], path: str) -> float | int
 
 
 def _from_fields(cls: type, data: dict[str, Any], path: str) -> Any:
-    names = {f.name for f in fields(cls) if f.init}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        _fail(path, f"unknown field(s) {', '.join(map(repr, unknown))}")
-    missing = sorted(
-        f.name
-        for f in fields(cls)
-        if f.init and f.name not in data and f.default is MISSING and f.default_factory is MISSING
-    )
+    known = _FIELDS.get(cls)
+    if known is None:
+        known = _FIELDS[cls] = (
+            frozenset(f.name for f in fields(cls) if f.init),
+            tuple(f.name for f in fields(cls)
+                  if f.init and f.default is MISSING and f.default_factory is MISSING))
+    names, required = known
+    if not names.issuperset(data):
+        _fail(path, f"unknown field(s) {', '.join(map(repr, sorted(set(data) - names)))}")
+    missing = sorted(name for name in required if name not in data)
     if missing:
         _fail(path, f"missing field(s) {', '.join(missing)}")
     return cls(**data)
@@ -224,8 +271,8 @@ class _Checked:
     """Mixin: validate and canonicalise every field at construction."""
 
     def __post_init__(self) -> None:
-        for name, tp, checks, path in _schema(type(self)):
-            object.__setattr__(self, name, _norm(getattr(self, name), tp, checks, path))
+        for name, validate, path in _schema(type(self)):
+            object.__setattr__(self, name, validate(getattr(self, name), path))
         self._check()
 
     def _check(self) -> None:
@@ -671,7 +718,12 @@ Payload = Union[UavState, UavStats, IntruderTrack, Setting, MissionRequest, Miss
 # --- wire format ------------------------------------------------------------------------
 
 
+_SCALARS = (float, int, str, bool, type(None))
+
+
 def _wire(value: Any) -> Any:
+    if type(value) in _SCALARS:  # most of a payload: no dataclass check for them
+        return value
     if isinstance(value, tuple):
         return [_wire(v) for v in value]
     if is_dataclass(value):

@@ -24,6 +24,7 @@ WIDER_V = V * (2.0 / 1.5)  # the formation commanded while links are lossy
 LOSS_WALL_S = 10.0
 CUT_SIM_S = 20.0  # 40 slots of sigma: twenty times what Assumption 1 allows
 GROUNDED_SIM_S = 10.0
+AT_REST_MPS = 0.05  # at most 0.5 m in GROUNDED_SIM_S, half of SLOT_M
 
 
 def test_each_agent_killed_and_restarted_in_turn(swarm):
@@ -152,6 +153,11 @@ class Dragged(AssertionError):
 def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
     victim = swarm.solo_id
     others = [i for i in IDS if i != victim]
+    # A V formed after large moves can keep a common drift under STILL_MPS for a while (the
+    # leader at rest's pull damps it in some 17 simulated s): measured, 0.3 m/s after the
+    # test before, which alone moved the V 2.5 m in the watch below. The V must be at rest.
+    swarm.wait_for(lambda *_: float(np.linalg.norm(swarm.velocities(IDS), axis=1).max()) < AT_REST_MPS,
+                   wall_s(60), f"every UAV slower than {AT_REST_MPS} m/s")
     t0 = time.time()
     try:
         assert swarm.kill_vehicle() == -signal.SIGKILL
@@ -167,6 +173,7 @@ def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
         # While it stands there the others keep their V where it was: a UAV on the ground is
         # no formation neighbour. Watched for GROUNDED_SIM_S of the grounded agent's states.
         centre0 = swarm.positions(others).mean(axis=0)
+        drift0 = swarm.velocities(others).mean(axis=0)[:2]
         seq0 = back[victim].seq
         swarm.wait_for(lambda st, _: st[victim].seq > seq0 + GROUNDED_SIM_S / SIGMA_S, wall_s(GROUNDED_SIM_S) + 30,
                        f"{GROUNDED_SIM_S} simulated s of UAV {victim} on the ground")
@@ -176,7 +183,9 @@ def test_a_restarted_vehicle_is_found_again_and_its_uav_rejoins(swarm):
         toward = float(np.dot(shift, to_ground) / np.linalg.norm(to_ground))
         print(f"vehicle {victim} rebooted: the others' centre moved {np.linalg.norm(shift):.1f} m, "
               f"{toward:.1f} m of it toward UAV {victim} while it stood on the ground "
-              f"(agent {victim} in mode {swarm.latest[victim].mode!r})")
+              f"(agent {victim} in mode {swarm.latest[victim].mode!r}); their mean velocity "
+              f"{np.round(drift0, 2).tolist()} m/s at the start of it, "
+              f"{np.round(swarm.velocities(others).mean(axis=0)[:2], 2).tolist()} m/s at its end")
         if toward >= SLOT_M:
             raise Dragged(f"the V moved {toward:.1f} m toward a UAV standing on the ground")
         # The operator flies it back into the V.
