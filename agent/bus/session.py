@@ -197,17 +197,16 @@ class SwarmBus:
         data = encode(obj)
         pub = self._publishers.get(key)
         if pub is None:
-            # Express: no batching, which would only add latency. States, stats and tracks
-            # are periodic, so under congestion the newest matters and old ones may drop;
-            # a setting is sent once and must not be dropped: it blocks instead. Known cost
-            # (bench/README.md): the synchronous step's burst of express states overflows a
-            # link's two-batch data queue, and an observer on the router lost 49 of 836 slot
-            # states (none batched); batched, a flying agent's RSS grew a median 2.2 MiB per
-            # state-key flood in one CI run, past tests/faults' 2 MiB bound, so the change
-            # waits for that to be understood.
-            congestion = zenoh.CongestionControl.BLOCK if isinstance(obj, _SETTING_CLASSES) else zenoh.CongestionControl.DROP
+            # States, stats and tracks are periodic: under congestion the newest matters and
+            # old ones may drop. They are batched: the synchronous step publishes every UAV's
+            # state at the same instant, and express (a batch per sample) overflowed the
+            # router's two-batch link queues, losing 49 of 836 slot states at an observer
+            # (none batched; bench/README.md); batching waits at most 1 ms. A setting is sent
+            # once, express, and must not be dropped: it blocks instead.
+            setting = isinstance(obj, _SETTING_CLASSES)
+            congestion = zenoh.CongestionControl.BLOCK if setting else zenoh.CongestionControl.DROP
             pub = self._publishers[key] = self.session.declare_publisher(
-                key, express=True, congestion_control=congestion
+                key, express=setting, congestion_control=congestion
             )
         pub.put(data)
 
