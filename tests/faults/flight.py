@@ -32,7 +32,6 @@ V = 1.5 * paper_v()[:N]  # neighbours 6 m apart: c0 leaves 3.5 m of margin
 SLOT_M = 1.0
 STILL_MPS = 0.5
 C0_M = AvoidanceParams().c0_m  # the agents' internal safe distance: no two UAVs closer
-COMPLETE = [(a, b) for a in IDS for b in range(a + 1, N + 1)]
 FRESH_S = 2.0  # wall seconds: a state older than this means the agent is not publishing
 
 
@@ -131,24 +130,34 @@ def min_separation_since(swarm: FaultSwarm, t0_s: float, what: str) -> float:
     return d
 
 
+def fly_v(swarm, *, ids=IDS, offsets=V, spacing_m: float = 1.5, settings=()) -> float:
+    """Settings for the V over the complete graph with the paper's gains (and ``settings``),
+    takeoff to ALT_M, start, and wait until the V is formed and still; returns the wall
+    seconds from the start command. ``swarm``: a FaultSwarm or anything with its methods."""
+    n = len(ids)
+    swarm.publish(TopologySetting(n=n, edges=[(a, b) for a in ids for b in ids if a < b], name="complete"))
+    swarm.publish(GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S))
+    for setting in settings:
+        swarm.publish(setting)
+    formation = FormationSetting(offsets_ned_m=offsets, shape="v", spacing_m=spacing_m, alt_m=ALT_M)
+    swarm.publish(formation)
+    swarm.wait_for(lambda st, _: all(i in st and st[i].revisions.get("formation") == formation.revision
+                                     for i in ids), 60, "every agent running the formation")
+    swarm.publish(FlightSetting(action="takeoff", alt_m=ALT_M))
+    swarm.wait_for(lambda st, _: all(i in st and st[i].mode == "hold" and abs(st[i].pos_ned_m[2] + ALT_M) < 0.5
+                                     for i in ids), wall_s(120), "every UAV hovering at the takeoff altitude")
+    swarm.publish(FlightSetting(action="start"))
+    took = wait_formed(swarm, "the V formed from the row", ids=ids, offsets=offsets, still=False)
+    return took + settle(swarm, ids, offsets)
+
+
 def start_flying_swarm(tmp_path: Path) -> FaultSwarm:
     """Router, vehicles and agents started, the V formed at ALT_M; the caller stops it."""
     s = FaultSwarm(N, tmp_path, speedup=SPEEDUP, cut_id=CUT_ID, name="faults")
     try:
         s.start()
         s.set_origin()
-        s.publish(TopologySetting(n=N, edges=COMPLETE, name="complete"))
-        s.publish(GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S))
-        formation = FormationSetting(offsets_ned_m=V, shape="v", spacing_m=1.5, alt_m=ALT_M)
-        s.publish(formation)
-        s.wait_for(lambda st, _: all(i in st and st[i].revisions.get("formation") == formation.revision
-                                     for i in IDS), 60, "agents running the formation")
-        s.publish(FlightSetting(action="takeoff", alt_m=ALT_M))
-        s.wait_for(lambda st, _: all(i in st and st[i].mode == "hold" and abs(st[i].pos_ned_m[2] + ALT_M) < 0.5
-                                     for i in IDS), wall_s(120), "every UAV hovering at the takeoff altitude")
-        s.publish(FlightSetting(action="start"))
-        took = wait_formed(s, "the V formed from the row", still=False)
-        took += settle(s)
+        took = fly_v(s)
         print(f"V formed from the row in {took * SPEEDUP:.0f} simulated s")
         return s
     except BaseException:

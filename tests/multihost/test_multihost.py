@@ -14,10 +14,10 @@ import time
 import numpy as np
 import pytest
 
-from agent.bus.payloads import FlightSetting, FormationSetting, GainsSetting, LinksSetting, TopologySetting
+from agent.bus.payloads import LinksSetting
 from agent.maths.shapes import paper_v
-from tests.faults.flight import (ALT_M, PAPER_K, SIGMA_S, SLOT_M, SPEEDUP, flying, min_separation_since,
-                                 settle, slot_error_of, wait_formed, wall_s)
+from tests.faults.flight import (SLOT_M, SPEEDUP, fly_v, flying, min_separation_since, slot_error_of,
+                                 wait_formed, wall_s)
 from tests.multihost import hosts as hostlib
 from tests.multihost.hosted_swarm import HostedSwarm
 
@@ -30,7 +30,6 @@ IDS = list(range(1, N + 1))
 # neighbours 8 m apart: at 6 m (the fault tests' V) two UAVs came within 2.55 m of each other
 # (c0 = 2.5 m) while the nine formed from their row on a loaded machine
 V = 2.0 * paper_v()[:N]
-COMPLETE = [(a, b) for a in IDS for b in range(a + 1, N + 1)]
 DELAY_S = 0.02  # each way, on every router link: 40 ms round trip between hosts
 LOSS_P = 0.1
 CUT_HOST = 3
@@ -58,19 +57,7 @@ def test_a_swarm_over_three_hosts_forms_and_a_cut_off_host_holds_then_rejoins(ho
         swarm.start()
         t0 = time.time()
         swarm.set_origin()
-        swarm.publish(TopologySetting(n=N, edges=COMPLETE, name="complete"))
-        swarm.publish(GainsSetting(k1=PAPER_K[0], k2=PAPER_K[1], sigma_s=SIGMA_S))
-        swarm.publish(LinksSetting(loss_p=LOSS_P, seed=7))
-        formation = FormationSetting(offsets_ned_m=V, shape="v", spacing_m=2.0, alt_m=ALT_M)
-        swarm.publish(formation)
-        swarm.wait_for(lambda st, _: all(i in st and st[i].revisions.get("formation") == formation.revision
-                                         for i in IDS), 60, "every agent, on every host, running the formation")
-        swarm.publish(FlightSetting(action="takeoff", alt_m=ALT_M))
-        swarm.wait_for(lambda st, _: all(i in st and st[i].mode == "hold" and abs(st[i].pos_ned_m[2] + ALT_M) < 0.5
-                                         for i in IDS), wall_s(120), "every UAV hovering at the takeoff altitude")
-        swarm.publish(FlightSetting(action="start"))
-        took = wait_formed(swarm, "the V formed across the hosts", ids=IDS, offsets=V, still=False)
-        took += settle(swarm, IDS, V)
+        took = fly_v(swarm, ids=IDS, offsets=V, spacing_m=2.0, settings=[LinksSetting(loss_p=LOSS_P, seed=7)])
         print(f"\n{N} UAVs on {HOSTS} hosts: V formed in {took * SPEEDUP:.0f} simulated s")
         # every agent used the states of every neighbour on the other hosts, through the routers' links
         stats = swarm.wait_for(lambda _, s: all(i in s and {link.peer_id for link in s[i].links if link.used}
