@@ -304,9 +304,14 @@ class SwarmBus:
 
     def _unsubscribe(self, subscriber: zenoh.Subscriber) -> None:
         """Undeclare a subscriber of ``_subscribe`` (nothing once the bus is closed)."""
-        if subscriber in self._entities:
-            self._entities.remove(subscriber)
-            subscriber.undeclare()
+        self.undeclare(subscriber)
+
+    def undeclare(self, entity: Any) -> None:
+        """Undeclare a subscriber or queryable this bus declared (nothing once it is closed):
+        a co-hosted agent that leaves withdraws its own, the session stays open."""
+        if entity in self._entities:
+            self._entities.remove(entity)
+            entity.undeclare()
 
     def on_states(
         self, callback: Callable[[UavState, float], None], ids: Iterable[int] | None = None
@@ -364,6 +369,13 @@ class SwarmBus:
         if uav_id not in self._tokens:
             self._tokens[uav_id] = self.session.liveliness().declare_token(key)
 
+    def withdraw_presence(self, uav_id: int) -> None:
+        """Drop UAV ``uav_id``'s liveliness token: the swarm sees it leave, as if its process
+        had ended, while the session serves the other UAVs it holds tokens for."""
+        token = self._tokens.pop(uav_id, None)
+        if token is not None:
+            token.undeclare()
+
     def watch_presence(
         self, on_join: PresenceCallback | None = None, on_leave: PresenceCallback | None = None
     ) -> PresenceWatcher:
@@ -395,15 +407,20 @@ class SwarmBus:
                 ids.add(parsed.uav_id)
         return frozenset(ids | self._own_watcher.members())
 
-    def serve_queries(self, key_expr: str, on_query: Callable[[zenoh.Query], None]) -> None:
-        """Answer queries on ``key_expr`` until the bus closes. ``on_query`` runs on a Zenoh
-        thread; the asker's query ends once the Query object is dropped (``query.drop()``)."""
-        self._entities.append(self.session.declare_queryable(key_expr, on_query))
+    def serve_queries(self, key_expr: str, on_query: Callable[[zenoh.Query], None]) -> zenoh.Queryable:
+        """Answer queries on ``key_expr`` until the bus closes (or ``undeclare`` of the
+        queryable returned). ``on_query`` runs on a Zenoh thread; the asker's query ends once
+        the Query object is dropped (``query.drop()``)."""
+        queryable = self.session.declare_queryable(key_expr, on_query)
+        self._entities.append(queryable)
+        return queryable
 
     # --- settings distribution ----------------------------------------------------------
 
-    def serve_settings(self, store: SettingsStore) -> None:
-        """Answer queries on ``swarm/<s>/cmd/**`` with what ``store`` holds."""
+    def serve_settings(self, store: SettingsStore) -> zenoh.Queryable:
+        """Answer queries on ``swarm/<s>/cmd/**`` with what ``store`` holds (one queryable
+        per call: each co-hosted agent declares its own, so that a joiner counts it as one
+        member answering, as it would count a process of its own)."""
 
         def on_query(query: zenoh.Query) -> None:
             with query:  # the query finishes for the asker only once every Query is dropped
@@ -419,18 +436,21 @@ class SwarmBus:
                     # so it does not wait for it.
                     query.reply_err(NO_SETTINGS)
 
-        self._entities.append(self.session.declare_queryable(keys.all_cmds(self.swarm), on_query))
+        return self.serve_queries(keys.all_cmds(self.swarm), on_query)
 
     def fetch_settings(
-        self, *, timeout_s: float = FETCH_TIMEOUT_S, own_id: int | None = None
+        self, *, timeout_s: float = FETCH_TIMEOUT_S, own_ids: Iterable[int] = ()
     ) -> dict[str, Setting]:
         """The newest setting of each kind that the other members of the swarm run.
 
         Asks every queryable on ``swarm/<s>/cmd/**`` except this session's own. Right after
-        a remote declaration a query can reach nobody, so while fewer processes have answered
-        than there are other members present (liveliness tokens, ``own_id`` excluded), it
-        asks again when Zenoh reports a change in matching queryables (or after a short
-        while), until ``timeout_s``. With no other member present it returns after one round.
+        a remote declaration a query can reach nobody, so while fewer queryables have answered
+        than there are other members present (liveliness tokens, ``own_ids`` excluded: the
+        UAVs this session holds tokens for), it asks again when Zenoh reports a change in
+        matching queryables (or after a short while), until ``timeout_s``. A responder is a
+        queryable (session id and entity id), so K co-hosted agents in one session, each
+        serving its own, count as K members. With no other member present it returns after
+        one round.
         """
         deadline = time.monotonic() + timeout_s
         changed = threading.Event()
@@ -445,12 +465,12 @@ class SwarmBus:
             matching = querier.declare_matching_listener(lambda _status: changed.set())
             try:
                 found: list[Setting] = []
-                responders: set[str] = set()
+                responders: set[tuple[str, int]] = set()
                 while True:
                     changed.clear()
                     self._fetch_round(querier, found, responders)
                     others = self.present_ids(timeout_s=max(0.05, deadline - time.monotonic()))
-                    others -= {own_id}
+                    others -= set(own_ids)
                     remaining = deadline - time.monotonic()
                     if len(responders) >= len(others) or remaining <= 0:
                         return merge_newest(found)
@@ -462,10 +482,11 @@ class SwarmBus:
         finally:
             querier.undeclare()
 
-    def _fetch_round(self, querier: zenoh.Querier, found: list[Setting], responders: set[str]) -> None:
+    def _fetch_round(self, querier: zenoh.Querier, found: list[Setting],
+                     responders: set[tuple[str, int]]) -> None:
         for reply in querier.get():  # iterates until every queryable finished or the timeout
             if reply.replier_id is not None:  # it answered, maybe with nothing or garbage
-                responders.add(str(reply.replier_id.zid))
+                responders.add((str(reply.replier_id.zid), reply.replier_id.eid))
             sample = reply.ok
             if sample is None:
                 continue

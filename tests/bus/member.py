@@ -31,7 +31,7 @@ def main(endpoint: str, swarm: str, uav_id: int) -> int:
 
     with SwarmBus(endpoint, swarm) as bus:
         bus.on_settings(on_setting)  # before the fetch, so nothing issued meanwhile is missed
-        for setting in bus.fetch_settings(own_id=uav_id, timeout_s=30.0).values():
+        for setting in bus.fetch_settings(own_ids=[uav_id], timeout_s=30.0).values():
             store.offer(setting)
         say("fetched " + json.dumps(store.revisions(), sort_keys=True))
         bus.serve_settings(store)

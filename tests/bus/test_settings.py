@@ -62,7 +62,7 @@ def test_joiner_takes_the_newest_of_each_kind_among_members(router):
         assert {k: s.revision for k, s in got.items()} == {"gains": 100, "formation": 9, "route": 1}
         assert got["gains"] == a_store.get("gains") and got["formation"] == b_store.get("formation")
         # a member does not answer itself: a's fetch sees only b's settings
-        own = a.fetch_settings(timeout_s=30.0, own_id=1)
+        own = a.fetch_settings(timeout_s=30.0, own_ids=[1])
         assert {k: s.revision for k, s in own.items()} == {"gains": 50, "formation": 9, "route": 1}
 
 
@@ -71,8 +71,30 @@ def test_fetch_with_nobody_present_returns_nothing_after_one_round(router):
         alone.serve_settings(SettingsStore([_gains(1)]))
         alone.declare_presence(1)
         start = time.monotonic()
-        assert alone.fetch_settings(timeout_s=30.0, own_id=1) == {}
+        assert alone.fetch_settings(timeout_s=30.0, own_ids=[1]) == {}
         assert time.monotonic() - start < 30.0  # it did not wait out its timeout
+
+
+def test_co_hosted_members_count_as_members_of_their_own(router):
+    """Three UAVs in one session, each with its token and its own queryable: a joiner hears
+    three members answer (not one session) and stops asking, as it would for three
+    processes; the host's own fetch leaves all three of its UAVs out. A UAV that leaves
+    (token and queryable withdrawn) is neither waited for nor heard."""
+    stores = {uav_id: SettingsStore([_gains(uav_id)]) for uav_id in (1, 2, 3)}
+    with SwarmBus(router, S) as host, SwarmBus(router, S) as joiner:
+        served = {uav_id: host.serve_settings(store) for uav_id, store in stores.items()}
+        for uav_id in stores:
+            host.declare_presence(uav_id)
+        watcher = joiner.watch_presence()
+        assert watcher.wait_present({1, 2, 3}, 30.0)
+        start = time.monotonic()
+        assert joiner.fetch_settings(timeout_s=30.0)["gains"].revision == 3
+        assert time.monotonic() - start < 30.0  # three answered: it did not wait out its timeout
+        assert host.fetch_settings(timeout_s=30.0, own_ids=stores) == {}
+        host.undeclare(served[3])
+        host.withdraw_presence(3)
+        assert watcher.wait_absent({3}, 30.0)
+        assert joiner.fetch_settings(timeout_s=30.0)["gains"].revision == 2
 
 
 def test_fetch_waits_for_a_present_members_queryable(router):

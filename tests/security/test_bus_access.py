@@ -203,7 +203,7 @@ def _fetch_formation(joiner: SwarmBus, joiner_id: int, want) -> object:
     # Right after a declaration a query may reach nobody: fetch until a formation comes back.
     deadline = time.monotonic() + 15
     while time.monotonic() < deadline:
-        got = joiner.fetch_settings(own_id=joiner_id, timeout_s=2).get("formation")
+        got = joiner.fetch_settings(own_ids=[joiner_id], timeout_s=2).get("formation")
         if got == want:
             return got
     raise AssertionError(f"the late joiner never fetched {want}")
@@ -213,7 +213,7 @@ def test_a_late_joiner_takes_settings_only_from_the_ground_station(buses):
     gs, rogue, joiner = buses["groundstation"], buses["uav-1"], buses["uav-3"]
     forged, honest = _serve_forged_and_honest(rogue, gs, rogue_id=1)
     assert _fetch_formation(joiner, 3, want=honest) == honest
-    assert joiner.fetch_settings(own_id=3, timeout_s=2)["formation"] == honest
+    assert joiner.fetch_settings(own_ids=[3], timeout_s=2)["formation"] == honest
 
 
 def test_with_agents_answering_settings_a_stolen_agent_credential_can_forge_them(tmp_path):

@@ -162,7 +162,7 @@ def test_keeper_answers_late_joiners_with_the_newest_of_each_kind(layout, router
         assert wait_until(lambda: keeper.revisions() == {"formation": 200, "gains": 150}, 10), \
             keeper.revisions()
         with SwarmBus(str(layout.agent_config(1)), swarm=SWARM) as joiner:
-            got = joiner.fetch_settings(own_id=1)
+            got = joiner.fetch_settings(own_ids=[1])
         assert got == {"formation": newer, "gains": gains}
 
 
