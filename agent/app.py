@@ -1,10 +1,14 @@
-"""The running agent: one vehicle over MAVLink, one session on the swarm bus, one control loop.
+"""One UAV's agent: its vehicle over MAVLink, its identity on the swarm bus, its control loop.
 
-``Agent(options).run()`` (asyncio) does, until :meth:`Agent.stop` (which `swarm-agent` calls on
-SIGINT/SIGTERM, agent.stop_signals):
+An :class:`Agent` runs inside an :class:`agent.host.AgentHost`, which holds the one Zenoh
+session and the one asyncio loop of its process, for one agent or many co-hosted ones
+(``swarm-agent --ids``); ``Agent(options).run()`` is a host of one. Until :meth:`Agent.stop`
+(which `swarm-agent` calls on SIGINT/SIGTERM, agent.stop_signals) an agent:
 
-- opens the bus (callbacks handed to the asyncio loop), serves the settings it runs to late
-  joiners, holds its presence token and fetches the swarm's current settings on join;
+- serves the settings it runs to late joiners and its missions (:meth:`attach`), holds its
+  presence token and takes the swarm's current settings on joining (:meth:`take_settings`);
+  the host feeds it every state, setting and intruder sample the bus delivers (decoded once
+  for all the agents of the process);
 - connects its vehicle (``target_sysid`` = its UAV id), retrying for ever while the vehicle is
   unreachable; meanwhile it publishes its stats with ``vehicle_link_up = false``;
 - every control period ``sigma / speedup`` wall seconds, on absolute deadlines: reads the
@@ -18,7 +22,9 @@ SIGINT/SIGTERM, agent.stop_signals):
 - publishes ``UavStats`` once a second.
 
 Leaving (a signal or stop()): the vehicle is told to hold (if it was flying formation), the
-vehicle link and the Zenoh session are closed. A SIGKILLed agent cannot do that: its vehicle's
+vehicle link is closed, and the host closes the session. One of its tasks raising ends the
+agent the same way (:class:`AgentFailed`), and the host withdraws its presence and
+queryables while its co-hosted agents fly on. A SIGKILLed agent cannot do that: its vehicle's
 setpoints stop and the autopilot holds by itself (ArduCopter GUIDED's timeout, PX4 leaving
 OFFBOARD).
 """
@@ -47,6 +53,7 @@ from agent.bus.payloads import (
 )
 from agent.bus.session import SwarmBus
 from agent.bus.settings import SettingsStore
+from agent import log_tags
 from agent.errors import AgentError
 from agent.loop import (
     FLYING_MODES,
@@ -80,6 +87,10 @@ SETPOINT_RATE_HZ = 10.0
 NO_STEP = ((), None, False)  # what a UAV that flies no formation step says of its last one
 
 
+class AgentFailed(AgentError):
+    """One of an agent's tasks raised: the agent left the swarm, its vehicle held."""
+
+
 @dataclass(frozen=True)
 class AgentOptions:
     uav_id: int
@@ -106,6 +117,7 @@ class Agent:
         self.vehicle = None
         self.bus: SwarmBus | None = None
         self.missions: MissionService | None = None
+        self._settings_queryable = None
         self._intruders: RecentTracks[str, Obstacle] = RecentTracks(MAX_INTRUDER_TRACKS)
         self._seq = 0
         self._hold_alt_m: float | None = None
@@ -119,13 +131,15 @@ class Agent:
         self._last_step = NO_STEP  # (neighbours, setpoint, shielded) of the last step
 
     # ------------------------------------------------------------------ bus intake --
+    # Called by the AgentHost's one subscription of each kind, for every agent it hosts: a
+    # sample is decoded once, and each agent takes what concerns it.
 
-    def _on_state(self, state: UavState, recv_s: float) -> None:
+    def on_state(self, state: UavState, recv_s: float) -> None:
         if state.pos_ned_m is not None:  # no swarm-frame position yet: no formation neighbour
             if self.table.offer(state.id, state) and state.slot is not None:
                 self.arrival_s.add(recv_s - state.stamp_s)
 
-    def _on_setting(self, setting: Setting, _recv_s: float | None = None) -> None:
+    def on_setting(self, setting: Setting, _recv_s: float | None = None) -> None:
         if not self.settings.offer(setting):
             return
         for kind, running in self.settings.running.items():
@@ -133,11 +147,11 @@ class Agent:
         if isinstance(setting, FlightSetting) or self.settings.config.flight is not None:
             self._flight_wake.set()
 
-    def _on_intruder(self, track: IntruderTrack, _recv_s: float) -> None:
+    def on_intruder(self, track: IntruderTrack, _recv_s: float) -> None:
         self._intruders.put(track.name, Obstacle(np.array(track.pos_ned_m), np.array(track.vel_ned_mps),
                                                  track.radius_m, track.stamp_s))
 
-    def _on_intruder_clear(self, name: str, _recv_s: float) -> None:
+    def on_intruder_clear(self, name: str, _recv_s: float) -> None:
         self._intruders.pop(name)
 
     # ------------------------------------------------------------------ main --
@@ -146,40 +160,68 @@ class Agent:
         self._stop.set()
 
     async def run(self) -> int:
-        loop = asyncio.get_running_loop()
-        bus = self.bus = SwarmBus(self.options.zenoh, self.options.swarm, loop=loop)
-        bus.open()
+        """This agent alone on a bus session of its own: a host of one (agent.host)."""
+        from agent.host import AgentHost
+
+        return await AgentHost([self]).run()
+
+    def attach(self, bus: SwarmBus, loop: asyncio.AbstractEventLoop) -> None:
+        """Serve this UAV's queryables on ``bus``: its settings (to late joiners) and its
+        missions. Before its presence token: whoever sees the UAV finds them."""
+        self.bus = bus
+        self._settings_queryable = bus.serve_settings(self.store)
+        self.missions = MissionService(self.uav_id, bus, lambda: self.vehicle, loop)
+        self.missions.start()
+
+    def take_settings(self, current: dict[str, Setting]) -> None:
+        """The swarm's settings fetched on joining; the agent is then ready."""
+        for setting in sorted(current.values(), key=lambda s: s.revision):
+            self.on_setting(setting)
+        log.info("agent %d joined swarm %r with settings %s", self.uav_id, self.bus.swarm,
+                 sorted(self.settings.running))
+        self.ready.set()
+
+    def withdraw(self) -> None:
+        """Leave the swarm while the bus stays open (for the agents co-hosted with this one):
+        presence token and queryables withdrawn, as a process of its own that ended."""
+        self.bus.withdraw_presence(self.uav_id)
+        self.bus.undeclare(self._settings_queryable)
+        self.missions.stop()
+
+    async def fly(self) -> None:
+        """Run this UAV (vehicle link, control loop, stats, flight commands) until stop().
+
+        A task that raises fails the agent (AgentFailed, after the vehicle was put on hold):
+        a bug must not leave a UAV flying on its last setpoint while its agent looks alive.
+        Every log line of its tasks is tagged with its UAV id (agent.log_tags)."""
+        log_tags.current_uav.set(str(self.uav_id))
+        tasks = [asyncio.create_task(self._vehicle_keeper(), name=f"vehicle {self.uav_id}"),
+                 asyncio.create_task(self._control_loop(), name=f"control {self.uav_id}"),
+                 asyncio.create_task(self._stats_loop(), name=f"stats {self.uav_id}"),
+                 asyncio.create_task(self._flight_worker(), name=f"flight {self.uav_id}")]
+        stopped = asyncio.create_task(self._stop.wait())
+        failed: asyncio.Task | None = None
         try:
-            bus.serve_settings(self.store)
-            # before the presence token: whoever sees the UAV finds its mission queryable
-            self.missions = MissionService(self.uav_id, bus, lambda: self.vehicle, loop)
-            self.missions.start()
-            bus.on_settings(self._on_setting)
-            bus.on_states(self._on_state)
-            bus.on_intruders(self._on_intruder, self._on_intruder_clear)
-            bus.declare_presence(self.uav_id)
-            current = await loop.run_in_executor(
-                None, lambda: bus.fetch_settings(own_id=self.uav_id))
-            for setting in sorted(current.values(), key=lambda s: s.revision):
-                self._on_setting(setting)
-            log.info("agent %d joined swarm %r with settings %s", self.uav_id, bus.swarm,
-                     sorted(self.settings.running))
-            self.ready.set()
-            tasks = [asyncio.create_task(self._vehicle_keeper(), name="vehicle"),
-                     asyncio.create_task(self._control_loop(), name="control"),
-                     asyncio.create_task(self._stats_loop(), name="stats"),
-                     asyncio.create_task(self._flight_worker(), name="flight")]
-            await self._stop.wait()
-            log.info("agent %d stopping", self.uav_id)
-            for task in tasks:
+            pending = {*tasks, stopped}
+            while failed is None and not stopped.done():
+                done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+                failed = next((t for t in done if t is not stopped and not t.cancelled()
+                               and t.exception() is not None), None)
+        finally:
+            for task in (*tasks, stopped):
                 task.cancel()
-            for task in tasks:
+            for task in (*tasks, stopped):
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
+        if failed is None:
+            log.info("agent %d stopping", self.uav_id)
             await self._leave_vehicle()
-        finally:
-            bus.close()
-        return 0
+            return
+        exc, task = failed.exception(), failed.get_name().split()[0]
+        log.error("agent %d failed (its %s task raised %r); putting its vehicle on hold",
+                  self.uav_id, task, exc, exc_info=exc)
+        await self._leave_vehicle()
+        raise AgentFailed(f"agent {self.uav_id}: its {task} task raised {exc!r}") from exc
 
     async def _leave_vehicle(self) -> None:
         vehicle = self.vehicle

@@ -9,6 +9,8 @@
   ``--signing-key`` <- ``SWARM_SIGNING_KEY``. An option on the line wins; an empty variable
   counts as unset; a bad value in a variable exits 2 with a message naming the variable.
 
+- UAV id lists (``--ids 1-50``, ``1,3,5-9``) are read by :func:`parse_uav_ids`.
+
 No zenoh or MAVLink import happens here unless a variable's value is checked, so every
 program's ``--help`` stays quick.
 """
@@ -117,3 +119,29 @@ def add_signing_key_option(parser, *, check: Callable[[str], object], help: str,
     """``--signing-key`` (``SWARM_SIGNING_KEY``); ``check`` loads the key as the program will."""
     add_env_option(parser, "--signing-key", env=SIGNING_KEY_ENV, default=None, check=check,
                    metavar=metavar, help=help)
+
+
+def parse_uav_ids(text: str) -> tuple[int, ...]:
+    """UAV ids as typed for ``--ids``: ``1-50``, ``1,3,5-9``; sorted, each once.
+
+    ValueError (argparse shows its message) for anything else: a bad number, a range that
+    runs backwards, an id outside MIN_UAV_ID..MAX_UAV_ID, an id given twice."""
+    from agent.bus.keys import MAX_UAV_ID, MIN_UAV_ID
+
+    ids: list[int] = []
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo = int(first)
+            hi = int(last) if dash else lo
+        except ValueError:
+            raise ValueError(f"UAV ids {text!r}: expected ids and ranges like 1-50 or 1,3,5-9") from None
+        if hi < lo:
+            raise ValueError(f"UAV ids {text!r}: the range {part.strip()} runs backwards")
+        if not (MIN_UAV_ID <= lo and hi <= MAX_UAV_ID):
+            raise ValueError(f"UAV ids {text!r}: ids are {MIN_UAV_ID}..{MAX_UAV_ID} (the vehicles' sysids)")
+        ids.extend(range(lo, hi + 1))
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:
+        raise ValueError(f"UAV ids {text!r}: {', '.join(map(str, twice))} given twice")
+    return tuple(sorted(ids))

@@ -70,11 +70,19 @@ class MissionService:
         self._waiting = 0  # handed to the loop, not yet begun (guarded by _lock)
         self._lock = threading.Lock()
         self._tasks: set[asyncio.Task] = set()
+        self._queryable = None
         self.served = 0
         self.refused = 0
 
     def start(self) -> None:
-        self._bus.serve_queries(self.key, self._on_query)
+        self._queryable = self._bus.serve_queries(self.key, self._on_query)
+
+    def stop(self) -> None:
+        """Answer no more (the UAV leaves a session that stays open); operations running are
+        cancelled."""
+        self._bus.undeclare(self._queryable)
+        for task in list(self._tasks):
+            task.cancel()
 
     # --- on a Zenoh thread --------------------------------------------------------------
 

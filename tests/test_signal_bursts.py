@@ -83,7 +83,7 @@ def test_swarm_agent(swarm):
         code = proc.wait(EXIT_TIMEOUT_S)
     finally:
         stop(proc)
-    log = (swarm.logs / "agent-2.log").read_text()
+    log = swarm.agent_log(2)
     assert code == 0, log[-3000:]
     assert "agent 2 stopping" in log and "Traceback" not in log, log[-3000:]
     swarm.start_agent(2)  # the swarm as it was, for the other tests

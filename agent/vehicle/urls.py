@@ -84,3 +84,36 @@ def _is_unspecified(host: str) -> bool:
         return ipaddress.ip_address(host).is_unspecified
     except ValueError:
         return False
+
+
+#: Ports apart of consecutive UAVs' links when one URL is given for several (vehicle_urls):
+#: simvehicle's instances and ArduPilot SITL's (``-I i``: TCP 5760 + 10 i) lie this far apart.
+PORT_STEP = 10
+
+
+def vehicle_urls(urls: list[str], ids: tuple[int, ...]) -> tuple[str, ...]:
+    """Each UAV's vehicle URL, in ``ids`` order, from ``swarm-agent``'s ``--vehicle``s.
+
+    One URL per UAV (``--vehicle`` repeated, or comma-separated): each its own. One URL for
+    several UAVs: the first UAV's, and UAV j's on the same host at port + PORT_STEP x (j -
+    first id), the layout of ``simvehicle --count N`` and of ArduPilot SITL instances
+    (``--ids 1-11 --vehicle udpout://127.0.0.1:14560`` flies ``simvehicle --count 11``;
+    PX4's 14540 + i lie one apart: list them). LinkUrlError (a ValueError) otherwise."""
+    urls = [u.strip() for text in urls for u in text.split(",") if u.strip()]
+    if len(urls) == len(ids):
+        for url in urls:
+            parse_url(url)
+        return tuple(urls)
+    if len(urls) != 1:
+        raise LinkUrlError(f"{len(urls)} vehicle URLs for {len(ids)} UAVs: give one per UAV (in "
+                           "id order) or one, the first UAV's (the others +10 ports each)")
+    first = parse_url(urls[0])
+    if first.scheme == "serial":
+        raise LinkUrlError(f"vehicle URL {urls[0]!r} for {len(ids)} UAVs: a serial device serves "
+                           "one vehicle; give one URL per UAV")
+    last_port = first.port + PORT_STEP * (ids[-1] - ids[0])
+    if last_port > 65535:
+        raise LinkUrlError(f"vehicle URL {urls[0]!r} for UAVs {ids[0]}..{ids[-1]}: their ports "
+                           f"(+{PORT_STEP} each) would run to {last_port}, past 65535")
+    return tuple(str(LinkUrl(first.scheme, first.host, first.port + PORT_STEP * (i - ids[0])))
+                 for i in ids)

@@ -1,7 +1,11 @@
 """A real local swarm for end-to-end tests: a router, simvehicles and swarm-agents as processes.
 
 Everything on loopback with ports the OS picked free; every process is stopped by its own
-handle. Each process logs to a file in the directory the caller gives (the e2e tests use
+handle. The agents run one per process, or co-hosted (``swarm-agent --ids``) in processes of
+``agents_per_process`` UAVs each; the environment variable SWARM_TEST_AGENTS_PER_PROCESS sets
+the default, so that any test of this harness runs co-hosted unchanged
+(``SWARM_TEST_AGENTS_PER_PROCESS=3 pytest tests/agent/test_e2e_swarm.py``). UAVs a test kills
+or treats alone (``alone``) keep a process of their own either way. Each process logs to a file in the directory the caller gives (the e2e tests use
 /tmp/agent-e2e-*/, kept after the run for a failure's diagnosis). The test talks to the swarm through a real ``SwarmBus`` client and waits on
 conditions over the states it receives (a threading.Condition notified by the bus callback).
 """
@@ -27,6 +31,23 @@ from tests import processes
 
 HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's field; simvehicle lines up east of it
 READY_TIMEOUT_S = 120.0  # the machine may be loaded: generous
+AGENTS_PER_PROCESS_ENV = "SWARM_TEST_AGENTS_PER_PROCESS"
+
+
+def agents_per_process_default() -> int:
+    """SWARM_TEST_AGENTS_PER_PROCESS, else 1 (one agent per process)."""
+    text = os.environ.get(AGENTS_PER_PROCESS_ENV, "").strip() or "1"
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"{AGENTS_PER_PROCESS_ENV}={text!r}: expected a whole number >= 1")
+    return int(text)
+
+
+def cohost_groups(ids, per_process: int, alone=()) -> list[tuple[int, ...]]:
+    """The UAVs of each agent process: ``ids`` in order, ``per_process`` at a time, each of
+    ``alone`` in a process of its own."""
+    shared = [i for i in sorted(ids) if i not in alone]
+    groups = [tuple(shared[k:k + per_process]) for k in range(0, len(shared), per_process)]
+    return sorted(groups + [(i,) for i in sorted(ids) if i in alone])
 
 
 def free_tcp_port() -> int:
@@ -65,8 +86,11 @@ class Swarm:
     """N simulated vehicles (one simvehicle process) with one swarm-agent each."""
 
     def __init__(self, n: int, tmp_path: Path, *, speedup: float, autopilot: str = "ardupilot",
-                 name: str = "e2e") -> None:
+                 name: str = "e2e", agents_per_process: int | None = None, alone=()) -> None:
         self.n = n
+        self.agents_per_process = agents_per_process or agents_per_process_default()
+        self.alone = set(alone)
+        self.groups: list[tuple[int, ...]] = []  # the UAVs of each agent process
         self.speedup = speedup
         self.autopilot = autopilot
         self.name = name
@@ -74,7 +98,7 @@ class Swarm:
         self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         self.origin = HOME
         self.urls: dict[int, str] = {}
-        self.agents: dict[int, subprocess.Popen] = {}
+        self.agents: dict[int, subprocess.Popen] = {}  # each UAV's agent process (shared when co-hosted)
         self._procs: list[subprocess.Popen] = []
         self.router: subprocess.Popen | None = None
         self.vehicles: subprocess.Popen | None = None
@@ -109,38 +133,57 @@ class Swarm:
         self.bus = SwarmBus(self.endpoint, self.name).open()
         self.bus.on_states(self._on_state)
         self.bus.on_stats(self._on_stats)
-        for uav_id in sorted(self.urls):
-            self.start_agent(uav_id, wait=False, env=(agent_env or {}).get(uav_id))
-        for uav_id in sorted(self.urls):
-            self.wait_agent_ready(uav_id)
+        # an agent with an environment of its own (a skewed clock) needs a process of its own
+        self.groups = cohost_groups(self.urls, self.agents_per_process, self.alone | set(agent_env or ()))
+        for group in self.groups:
+            self.start_agent(group[0], wait=False, env=(agent_env or {}).get(group[0]))
+        for group in self.groups:
+            self.wait_agent_ready(group[0])
         return self
+
+    def group_of(self, uav_id: int) -> tuple[int, ...]:
+        """The UAVs whose agents share ``uav_id``'s process (itself alone unless co-hosted)."""
+        return next((g for g in self.groups if uav_id in g), (uav_id,))
 
     def start_agent(self, uav_id: int, *, wait: bool = True,
                     env: dict[str, str] | None = None) -> subprocess.Popen:
-        """``env``: more environment for this agent (a skewed clock, say)."""
+        """The process of ``uav_id``'s agent (and of those co-hosted with it). ``env``: more
+        environment for it (a skewed clock, say)."""
+        group = self.group_of(uav_id)
+        which = ["--id", str(uav_id)] if len(group) == 1 else ["--ids", ",".join(map(str, group))]
+        vehicles = [arg for i in group for arg in ("--vehicle", self.urls[i])]
         proc = self._spawn(
-            [_bin("swarm-agent"), "--id", str(uav_id), "--vehicle", self.urls[uav_id],
+            [_bin("swarm-agent"), *which, *vehicles,
              "--zenoh", self.endpoint, "--swarm", self.name, "--speedup", str(self.speedup)],
-            f"agent-{uav_id}.log", env)
-        self.agents[uav_id] = proc
+            f"agent-{'-'.join(map(str, group))}.log", env)
+        for i in group:
+            self.agents[i] = proc
         if wait:
             self.wait_agent_ready(uav_id)
         return proc
 
     def wait_agent_ready(self, uav_id: int) -> None:
-        _read_ready(self.agents[uav_id], rf"swarm-agent {uav_id} ready", 1, READY_TIMEOUT_S,
-                    f"agent {uav_id}")
+        """Until the process of ``uav_id``'s agent printed every one of its UAVs' ready lines."""
+        group = self.group_of(uav_id)
+        found = _read_ready(self.agents[uav_id], r"swarm-agent (\d+) ready", len(group),
+                            READY_TIMEOUT_S, f"agent(s) {group}")
+        assert [int(m.group(1)) for m in found] == list(group), found
 
     def kill_agent(self, uav_id: int, sig: int = signal.SIGKILL) -> int:
+        """Signal the process of ``uav_id``'s agent (co-hosted ones go with it); its exit code."""
         proc = self.agents[uav_id]
         proc.send_signal(sig)
         return proc.wait(timeout=30)
 
+    def agent_processes(self) -> list[subprocess.Popen]:
+        """Every agent process, each once."""
+        return list({id(p): p for p in self.agents.values()}.values())
+
     def stop(self) -> None:
-        for proc in self.agents.values():
+        for proc in self.agent_processes():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
-        for proc in self.agents.values():
+        for proc in self.agent_processes():
             try:
                 proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
@@ -156,7 +199,8 @@ class Swarm:
                 proc.stdout.close()
 
     def agent_log(self, uav_id: int) -> str:
-        return (self.logs / f"agent-{uav_id}.log").read_text()
+        """The log of ``uav_id``'s agent process (shared with its co-hosted agents)."""
+        return (self.logs / f"agent-{'-'.join(map(str, self.group_of(uav_id)))}.log").read_text()
 
     # --- bus side --------------------------------------------------------------------
 

@@ -94,7 +94,8 @@ def wait_running(swarm, setting, ids=IDS):
 
 @pytest.fixture(scope="module")
 def swarm():
-    s = Swarm(N, Path(tempfile.mkdtemp(prefix="agent-e2e-")), speedup=SPEEDUP)
+    # UAV 6's agent is killed alone (also when the others are co-hosted)
+    s = Swarm(N, Path(tempfile.mkdtemp(prefix="agent-e2e-")), speedup=SPEEDUP, alone=(6,))
     try:
         s.start()
         s.set_origin()

@@ -14,9 +14,9 @@ from agent.vehicle.state import estimator_position_ok
 def test_a_state_without_a_swarm_frame_position_is_no_formation_neighbour():
     async def main():
         agent = Agent(AgentOptions(uav_id=1, vehicle_url="udpout://127.0.0.1:9", zenoh="", swarm="t"))
-        agent._on_state(UavState(id=2, seq=0, stamp_s=1.0, vel_ned_mps=(0, 0, 0)), 1.0)
+        agent.on_state(UavState(id=2, seq=0, stamp_s=1.0, vel_ned_mps=(0, 0, 0)), 1.0)
         assert agent.table.known_ids() == []
-        agent._on_state(UavState(id=2, seq=1, stamp_s=2.0, pos_ned_m=(0, 0, -5), vel_ned_mps=(0, 0, 0)), 2.0)
+        agent.on_state(UavState(id=2, seq=1, stamp_s=2.0, pos_ned_m=(0, 0, -5), vel_ned_mps=(0, 0, 0)), 2.0)
         assert agent.table.known_ids() == [2]
     asyncio.run(main())
 

@@ -5,8 +5,8 @@
 - the last UAV's vehicle runs as its own simvehicle process (``--listen/--sysid/--home``,
   standing where ``--count`` would have put it), so it can be restarted alone;
 - the router can be restarted on the same endpoint;
-- one agent (``cut_id``) reaches the router through a :class:`LinkCutter`, so its links to
-  all its neighbours can be cut and restored while every process keeps running;
+- one agent (``cut_id``, None: none) reaches the router through a :class:`LinkCutter`, so its
+  links to all its neighbours can be cut and restored while every process keeps running;
 - a :class:`VehicleWatch` records every vehicle's position from the vehicles themselves.
 """
 
@@ -59,8 +59,11 @@ def _stop(proc: subprocess.Popen | None, sig: int = signal.SIGTERM) -> None:
 
 
 class FaultSwarm(Swarm):
-    def __init__(self, n: int, tmp_path: Path, *, speedup: float, cut_id: int, **kwargs) -> None:
-        super().__init__(n - 1, tmp_path, speedup=speedup, **kwargs)  # the --count process
+    def __init__(self, n: int, tmp_path: Path, *, speedup: float, cut_id: int | None, alone=(),
+                 **kwargs) -> None:
+        # the cut agent reaches the router through its own relay: a process of its own
+        super().__init__(n - 1, tmp_path, speedup=speedup,  # the --count process
+                         alone={*alone, *([cut_id] if cut_id is not None else [])}, **kwargs)
         self.ids = list(range(1, n + 1))
         self.solo_id = n
         self.solo: subprocess.Popen | None = None
@@ -71,7 +74,8 @@ class FaultSwarm(Swarm):
     # --- processes ---------------------------------------------------------------------
 
     def start(self) -> "FaultSwarm":
-        self.cutter = LinkCutter(self.endpoint)
+        if self.cut_id is not None:
+            self.cutter = LinkCutter(self.endpoint)
         self._start_solo("udpin://127.0.0.1:0")
         super().start()  # agents for every url, the solo vehicle's included
         self.watch = VehicleWatch(self.urls, self.origin, self.speedup)

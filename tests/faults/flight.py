@@ -131,9 +131,12 @@ def min_separation_since(swarm: FaultSwarm, t0_s: float, what: str) -> float:
     return d
 
 
-def start_flying_swarm(tmp_path: Path) -> FaultSwarm:
-    """Router, vehicles and agents started, the V formed at ALT_M; the caller stops it."""
-    s = FaultSwarm(N, tmp_path, speedup=SPEEDUP, cut_id=CUT_ID, name="faults")
+def start_flying_swarm(tmp_path: Path, **swarm) -> FaultSwarm:
+    """Router, vehicles and agents started, the V formed at ALT_M; the caller stops it.
+    ``swarm``: FaultSwarm's options, in place of the fault tests' (UAV 3 cut off through its
+    relay, UAV 5's agent killed alone: test_a_uav_whose_agent_died_is_still_kept_clear_of)."""
+    swarm = {"cut_id": CUT_ID, "alone": (5,), "name": "faults", **swarm}
+    s = FaultSwarm(N, tmp_path, speedup=SPEEDUP, **swarm)
     try:
         s.start()
         s.set_origin()

@@ -29,14 +29,14 @@ GROUNDED_SIM_S = 10.0
 def test_each_agent_killed_and_restarted_in_turn(swarm):
     t0 = time.time()
     reform_sim_s = []
-    for victim in IDS:
-        assert swarm.kill_agent(victim, signal.SIGKILL) == -signal.SIGKILL
+    for group in swarm.groups:  # each agent process: one UAV's, or co-hosted UAVs'
+        assert swarm.kill_agent(group[0], signal.SIGKILL) == -signal.SIGKILL
         killed = time.time()
-        swarm.start_agent(victim)
-        wait_formed(swarm, f"the V with agent {victim} restarted", since_s=killed)
+        swarm.start_agent(group[0])
+        wait_formed(swarm, f"the V with agent(s) {group} restarted", since_s=killed)
         reform_sim_s.append((time.time() - killed) * SPEEDUP)
     print("V flying again with every UAV", ", ".join(f"{s:.1f}" for s in reform_sim_s),
-          "simulated s after each agent's SIGKILL (restart included)")
+          f"simulated s after each agent process's SIGKILL (restart included; {swarm.groups})")
     min_separation_since(swarm, t0, "agents killed in turn")
     assert_healthy(swarm)
 

@@ -1,0 +1,115 @@
+"""AgentHost: the agents of one process, on one asyncio loop and one Zenoh session.
+
+``swarm-agent --ids 1-50`` hosts fifty UAVs' agents in one process; ``--id I`` (and
+``Agent(options).run()``) is a host of one, on the same code path. What is shared and what
+stays each UAV's own:
+
+- one :class:`~agent.bus.session.SwarmBus` session. One subscription each for states,
+  settings and intruder tracks: a sample is decoded and validated once, then handed to every
+  hosted agent (each takes what concerns it: a state into its neighbour table, a setting
+  checked against its own id). One settings fetch on joining, for all of them, leaving out
+  their own ids.
+- each UAV's bus identity is its own, as a process of its own would have it: its presence
+  token, its state and stats keys, its settings queryable (what it runs; a joiner counts
+  answering queryables against present UAVs, so one shared queryable would make every
+  joiner wait out its timeout), its mission queryable. A ground station cannot tell
+  co-hosted agents from separate processes. The bus counters in each UAV's stats
+  (``bad_payloads``, ``bus_shed``) are the shared session's.
+- each agent's logic, vehicle link, control loop and timing are its own tasks on the shared
+  loop.
+
+Failure containment: an agent whose task raises (:class:`~agent.app.AgentFailed`) has put its
+vehicle on hold; the host then withdraws its presence token and queryables (the swarm sees it
+leave, as it would see a process end) and stops feeding it, and the others fly on. A vehicle
+that cannot be reached only keeps its own agent retrying. ``run()`` returns 0 when every
+agent stopped on stop(), 1 when any failed; it returns by itself once all have failed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Sequence
+
+from agent.app import Agent, AgentFailed
+from agent.bus.payloads import IntruderTrack, Setting, UavState
+from agent.bus.session import SwarmBus
+from agent.errors import AgentError
+
+log = logging.getLogger(__name__)
+
+
+class AgentHost:
+    """Runs ``agents`` (distinct UAV ids, one Zenoh config and swarm) on one session."""
+
+    def __init__(self, agents: Sequence[Agent]) -> None:
+        if not agents:
+            raise AgentError("an agent host needs at least one agent")
+        ids = [a.uav_id for a in agents]
+        if len(set(ids)) != len(ids):
+            raise AgentError(f"UAV ids hosted twice: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
+        first = agents[0].options
+        if any((a.options.zenoh, a.options.swarm) != (first.zenoh, first.swarm) for a in agents):
+            raise AgentError("co-hosted agents share one Zenoh session: give them one --zenoh and --swarm")
+        self.agents = list(agents)
+        self.failed: dict[int, AgentFailed] = {}
+        self._fed: list[Agent] = []  # the agents the bus samples go to (failed ones leave)
+
+    def stop(self) -> None:
+        for agent in self.agents:
+            agent.stop()
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        first = self.agents[0].options
+        bus = SwarmBus(first.zenoh, first.swarm, loop=loop)
+        bus.open()
+        try:
+            for agent in self.agents:
+                agent.attach(bus, loop)
+            self._fed = list(self.agents)
+            bus.on_settings(self._on_setting)
+            bus.on_states(self._on_state)
+            bus.on_intruders(self._on_intruder, self._on_intruder_clear)
+            for agent in self.agents:
+                bus.declare_presence(agent.uav_id)
+            ids = [agent.uav_id for agent in self.agents]
+            current = await loop.run_in_executor(None, lambda: bus.fetch_settings(own_ids=ids))
+            for agent in self.agents:
+                agent.take_settings(current)
+            await asyncio.gather(*(self._fly(agent) for agent in self.agents))
+        finally:
+            bus.close()
+        return 1 if self.failed else 0
+
+    async def _fly(self, agent: Agent) -> None:
+        try:
+            await agent.fly()
+        except AgentFailed as exc:
+            self._fed.remove(agent)
+            agent.withdraw()
+            self.failed[agent.uav_id] = exc
+            flying = len(self.agents) - len(self.failed)
+            log.error("UAV %d left the swarm (%s); %d co-hosted agent%s fly on", agent.uav_id, exc,
+                      flying, "" if flying == 1 else "s")
+
+    # One subscription of each kind for all hosted agents: decoded once, handed to each.
+
+    def _feed(self, take, *args) -> None:
+        for agent in self._fed:
+            try:
+                take(agent, *args)
+            except Exception:  # one agent's bug must not keep the sample from the others
+                log.exception("UAV %d could not take a bus sample", agent.uav_id)
+
+    def _on_state(self, state: UavState, recv_s: float) -> None:
+        self._feed(Agent.on_state, state, recv_s)
+
+    def _on_setting(self, setting: Setting, recv_s: float) -> None:
+        self._feed(Agent.on_setting, setting, recv_s)
+
+    def _on_intruder(self, track: IntruderTrack, recv_s: float) -> None:
+        self._feed(Agent.on_intruder, track, recv_s)
+
+    def _on_intruder_clear(self, name: str, recv_s: float) -> None:
+        self._feed(Agent.on_intruder_clear, name, recv_s)
