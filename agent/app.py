@@ -32,7 +32,6 @@ OFFBOARD).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import time
@@ -210,9 +209,8 @@ class Agent:
         finally:
             for task in (*tasks, stopped):
                 task.cancel()
-            for task in (*tasks, stopped):
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
+            # the failed task's exception is read below, not raised here
+            await asyncio.gather(*tasks, stopped, return_exceptions=True)
         if failed is None:
             log.info("agent %d stopping", self.uav_id)
             await self._leave_vehicle()
