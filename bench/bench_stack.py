@@ -17,6 +17,11 @@ formation flight, and then measures over a window:
   `up` prints itself ("N processes started in X s", "... reporting X s after the bus opened").
 
     python bench/bench_stack.py [--window 25] [--sizes 25,50,100] [--keep-going]
+                                [--agents-per-process K]
+
+``--agents-per-process K`` has `up` co-host K UAVs' agents in each agent process (one event
+loop and one Zenoh session for the K); the figures then also give the agents' CPU and memory
+per UAV, to set against K = 1 (a process per agent, the default).
 
 11 UAVs are measured first (the full figures); then the sizes in ``--sizes``, in order, stopping
 after the first size that fails or misses over 5 % of its deadlines (a larger swarm on the same
@@ -122,7 +127,8 @@ def descendants(root: int) -> set[int]:
 class UpRun:
     """One `groundstation up`, its stderr lines watched (with their arrival times)."""
 
-    def __init__(self, n: int, runs_dir: Path, duration_s: float, ready_timeout_s: float):
+    def __init__(self, n: int, runs_dir: Path, duration_s: float, ready_timeout_s: float,
+                 agents_per_process: int):
         self.n = n
         self.lines: list[str] = []
         self.started_s = time.monotonic()
@@ -130,7 +136,8 @@ class UpRun:
         self.popen = subprocess.Popen(
             [program_path("groundstation"), "up", "--vehicles", str(n), "--free-ports",
              "--duration", f"{duration_s:g}", "--runs-dir", str(runs_dir),
-             "--ready-timeout", f"{ready_timeout_s:g}"],
+             "--ready-timeout", f"{ready_timeout_s:g}",
+             "--agents-per-process", str(min(agents_per_process, n))],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
             text=True)
         self.run_dir: Path | None = None
@@ -170,7 +177,7 @@ class UpRun:
     def zenoh_endpoint(self) -> str:
         """What up's agents were given as --zenoh (clients of up's router)."""
         for row in self.manifest():
-            if row["name"].startswith("agent-"):
+            if row["name"].startswith("agent"):  # agent-I, or agents-A-B co-hosted
                 argv = row["argv"]
                 return argv[argv.index("--zenoh") + 1]
         raise BenchError("processes.json lists no agent")
@@ -179,7 +186,8 @@ class UpRun:
         """pid -> process kind (router, vehicle, agent, recorder; up itself is 'up')."""
         kinds = {self.popen.pid: "up"}
         for row in self.manifest():
-            kinds[row["pid"]] = row["name"].split("-")[0]
+            kind = row["name"].split("-")[0]
+            kinds[row["pid"]] = "agent" if kind == "agents" else kind
         return kinds
 
     def stop(self) -> int:
@@ -290,11 +298,13 @@ class Result:
             > OVERWHELMED_FRACTION
 
 
-def measure(n: int, window_s: float, runs_dir: Path) -> Result:
+def measure(n: int, window_s: float, runs_dir: Path, agents_per_process: int) -> Result:
     result = Result(n)
     f = result.figures
+    f["agents_per_process"] = min(agents_per_process, n)
     ready_timeout_s = 60.0 + 2.0 * n  # a loaded machine starts 2n+2 Python processes slowly
-    up = UpRun(n, runs_dir, duration_s=ready_timeout_s + 600.0, ready_timeout_s=ready_timeout_s)
+    up = UpRun(n, runs_dir, duration_s=ready_timeout_s + 600.0, ready_timeout_s=ready_timeout_s,
+               agents_per_process=agents_per_process)
     try:
         up.wait_reporting(4 * ready_timeout_s + 60.0)
         f["load_at_up_start"] = round(up.load_at_start, 1)
@@ -351,6 +361,7 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
 
     cpu_by_kind: dict[str, float] = {}
     rss_by_kind: dict[str, list[int]] = {}
+    pss_by_kind: dict[str, int] = {}
     pss_total = rss_total = 0
     for pid in pids:
         kind = kind_of(pid)
@@ -361,6 +372,7 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
             rss_by_kind.setdefault(kind, []).append(rss)
             rss_total += rss
         pss_total += pss or 0
+        pss_by_kind[kind] = pss_by_kind.get(kind, 0) + (pss or 0)
     cpu_total = sum(cpu_by_kind.values())
     steps = missed = 0
     rates = []
@@ -383,6 +395,10 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
         "rss_mb_by_kind": {k: {"count": len(v), "total": round(sum(v) / 1024, 1),
                                "per_process_median": round(statistics.median(v) / 1024, 1)}
                            for k, v in sorted(rss_by_kind.items())},
+        # the agents' share alone, per UAV: what co-hosting them (--agents-per-process) changes
+        "agent_cpu_pct_per_uav": round(cpu_by_kind.get("agent", 0.0) / n, 2),
+        "agent_rss_mb_per_uav": round(sum(rss_by_kind.get("agent", [])) / 1024 / n, 1),
+        "agent_pss_mb_per_uav": round(pss_by_kind.get("agent", 0) / 1024 / n, 1),
         "agents_with_stats": with_stats,
         "steps": steps,
         "missed_deadlines": missed,
@@ -396,7 +412,8 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
 
 def print_full(r: Result) -> None:
     f = r.figures
-    print(f"== {r.n} UAVs at {1 / SIGMA_S:g} Hz control, formation flight "
+    print(f"== {r.n} UAVs at {1 / SIGMA_S:g} Hz control ({f.get('agents_per_process', 1)} agents "
+          "per process), formation flight "
           f"({f.get('flying', '?')}/{r.n} flying), {f.get('window_s', '?')} s window, "
           f"load average {f.get('load_window_start')} -> {f.get('load_window_end')} "
           f"on {os.cpu_count()} cores")
@@ -414,6 +431,8 @@ def print_full(r: Result) -> None:
         for kind, m in f["rss_mb_by_kind"].items():
             print(f"        {kind:<10} {m['total']:7.1f} MB  ({m['count']} x "
                   f"{m['per_process_median']:.1f} MB median)")
+        print(f"   Agents per UAV: {f['agent_cpu_pct_per_uav']:.2f} % CPU, RSS {f['agent_rss_mb_per_uav']:.1f} MB, "
+              f"PSS {f['agent_pss_mb_per_uav']:.1f} MB ({f['agents_per_process']} UAVs per agent process)")
         print(f"   Deadlines {f['missed_deadlines']} missed of {f['steps']} steps "
               f"({f['agents_with_stats']}/{r.n} agents' stats), step rate median "
               f"{f['step_rate_hz_median']} Hz, min {f['step_rate_hz_min']} Hz")
@@ -493,7 +512,11 @@ def main() -> int:
                         help="swarm sizes to try for real time (default 25,50,100)")
     parser.add_argument("--keep-going", action="store_true",
                         help="try every size even after one missed deadlines")
+    parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                        help="UAVs' agents co-hosted in each agent process (default 1)")
     args = parser.parse_args()
+    if args.agents_per_process < 1:
+        parser.error("--agents-per-process must be at least 1")
     # SIGTERM (e.g. from `timeout`) unwinds like Ctrl-C, so the running `up` is still stopped
     signal.signal(signal.SIGTERM, lambda _sig, _frame: sys.exit(143))
     sizes = [int(v) for v in args.sizes.split(",") if v]
@@ -501,14 +524,14 @@ def main() -> int:
     print(f"bench_stack: runs in {runs_dir}; load average {load1():.1f} on {os.cpu_count()} "
           f"cores at start", flush=True)
 
-    results = [measure(11, args.window, runs_dir)]
+    results = [measure(11, args.window, runs_dir, args.agents_per_process)]
     print_full(results[0])
     skipped: list[int] = []
     for i, n in enumerate(sizes):
         if not args.keep_going and results[-1].overwhelmed and results[-1].n < n:
             skipped = sizes[i:]
             break
-        results.append(measure(n, args.size_window, runs_dir))
+        results.append(measure(n, args.size_window, runs_dir, args.agents_per_process))
         print(f"   ({n} UAVs done: {'real time' if results[-1].real_time else 'not real time'}, "
               f"load average {load1():.1f})", flush=True)
     for r in results[1:]:
@@ -516,6 +539,7 @@ def main() -> int:
     print_sizes(results, skipped)
     print(QUIET_MACHINE)
     print(json.dumps({"bench": "stack", "sigma_s": SIGMA_S, "cores": os.cpu_count(),
+                      "agents_per_process": args.agents_per_process,
                       "results": [{"uavs": r.n, "real_time": r.real_time, "error": r.error,
                                    **r.figures} for r in results],
                       "skipped": skipped}))

@@ -1,7 +1,7 @@
 """The one description of a swarm's services: used by the native launcher and by compose.
 
-A swarm of N is a Zenoh router, N simvehicles, N agents (agent i flies vehicle i) and the
-ground station. ``swarm_services`` gives each one's command line; ``Addressing`` says how they
+A swarm of N is a Zenoh router, N simvehicles, N agents (agent i flies vehicle i; one
+process each, or co-hosted K to a process) and the ground station. ``swarm_services`` gives each one's command line; ``Addressing`` says how they
 find each other: natively every server binds 127.0.0.1 on its own port, in compose every
 server binds 0.0.0.0 on its default port inside its own container and is reached by service
 name. ``render_compose`` turns the same list into docker/compose.yaml, and a test checks the
@@ -200,14 +200,22 @@ def _vehicles_service(n: int, net: Addressing, homes, speedup: str, seed: int,
 def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, float, float]],
                    swarm: str = DEFAULT_SWARM, speedup: str = "1", seed: int = 1,
                    secrets: SecretsLayout | None = None,
-                   vehicle_processes: str = PER_UAV) -> list[Service]:
+                   vehicle_processes: str = PER_UAV, agents_per_process: int = 1) -> list[Service]:
     """Router, vehicles 1..n (vehicle i at ``homes[i-1]``) and agents 1..n, each with its
     command line; with ``secrets``, on the secured bus and signed MAVLink links.
     ``vehicle_processes``: ONE_PROCESS runs every vehicle in one simvehicle process (the
     service VEHICLES_SERVICE: ten times cheaper per vehicle than a process each), PER_UAV one
-    process per vehicle (``vehicle-<i>``: a test can kill one; compose's containers)."""
+    process per vehicle (``vehicle-<i>``: a test can kill one; compose's containers).
+    ``agents_per_process`` K > 1 co-hosts the agents of UAVs 1..K, K+1..2K, ... in one
+    ``swarm-agent --ids`` process each (``agents-<first>-<last>``; see _agents_service)."""
     if not 1 <= n <= len(net.vehicle_ports):
         raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
+    if not 1 <= agents_per_process <= n:
+        raise GroundStationError(f"{agents_per_process} agents per process: give 1..{n} (the swarm's size)")
+    if agents_per_process > 1 and secrets is not None:
+        raise GroundStationError("co-hosted agents share one Zenoh session, but on the secured bus "
+                                 "each agent's identity is its own credentials: give the secured "
+                                 "swarm one agent per process")
     if secrets is None:
         router = Service("router", "router",
                          ("groundstation", "router", "--listen", net.router_listen), ROUTER_READY,
@@ -230,6 +238,11 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
                                  f"{', '.join(VEHICLE_PROCESSES)}")
     vehicle_of = {uav_id: VEHICLES_SERVICE if vehicle_processes == ONE_PROCESS else f"vehicle-{uav_id}"
                   for uav_id in range(1, n + 1)}
+    if agents_per_process > 1:
+        return services + [
+            _agents_service(range(first, min(first + agents_per_process, n + 1)), net, vehicle_of,
+                            swarm=swarm, speedup=speedup)
+            for first in range(1, n + 1, agents_per_process)]
     for uav_id in range(1, n + 1):
         zenoh = net.zenoh_endpoint if secrets is None else str(secrets.agent_config(uav_id))
         services.append(Service(
@@ -245,6 +258,27 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
                 secrets.client_dir(agent_user(uav_id)), secrets.ca_cert,
                 secrets.signing_key(uav_id))))
     return services
+
+
+def _agents_service(ids: range, net: Addressing, vehicle_of: dict[int, str], *, swarm: str,
+                    speedup: str) -> Service:
+    """The co-hosted agents of UAVs ``ids`` in one process: ``swarm-agent --ids`` with each
+    UAV's vehicle URL in id order (free ports need not follow any layout). It prints the
+    ready lines in id order, so the last UAV's says all are ready. A process of one UAV is
+    named and started as a single agent's."""
+    if len(ids) == 1:
+        which, name = ("--id", str(ids[0])), f"agent-{ids[0]}"
+    else:
+        which, name = ("--ids", f"{ids[0]}-{ids[-1]}"), f"agents-{ids[0]}-{ids[-1]}"
+    vehicles = tuple(arg for uav_id in ids for arg in ("--vehicle", net.vehicle_url(uav_id)))
+    return Service(
+        name, "agent",
+        ("swarm-agent", *which, *vehicles, "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
+         "--speedup", speedup),
+        rf"^swarm-agent {ids[-1]} ready on swarm ",
+        depends_on=("router", *dict.fromkeys(vehicle_of[uav_id] for uav_id in ids)),
+        healthcheck=_probe("presence", "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
+                           "--id", str(ids[-1])))
 
 
 def groundstation_secrets(secrets: SecretsLayout) -> tuple[Path, ...]:

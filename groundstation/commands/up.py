@@ -1,7 +1,8 @@
 """`groundstation up`: start a local swarm and show its status, or fly a scenario and exit.
 
 Natively it starts a Zenoh router, N simulated vehicles (in one simvehicle process, or one
-process each with ``--vehicle-processes per-uav``), N agents (groundstation.swarmspec), the
+process each with ``--vehicle-processes per-uav``), N agents (a process each, or
+``--agents-per-process K`` co-hosted in ceil(N/K) processes; groundstation.swarmspec), the
 recorder and the web view (`groundstation web`, its URL printed; ``--no-web`` leaves it out),
 each with its log in a new run folder, waits until every UAV reports on the bus, and then
 either shows the live status table until Ctrl-C / SIGTERM / ``--duration``, or flies
@@ -91,6 +92,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run every simulated vehicle in one simvehicle process (default: "
                              "each still its own MAVLink system and port, a tenth of the CPU), "
                              "or one process per vehicle (per-uav: one can be killed alone)")
+    parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                        help="co-host K UAVs' agents in each agent process (swarm-agent --ids: one "
+                             "event loop and one Zenoh session for the K, each UAV still its own "
+                             "on the bus); default 1, a process per agent")
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
                         help=f"how long each process may take to be ready (default "
                              f"{READY_TIMEOUT_S:.0f} s)")
@@ -127,6 +132,11 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.attach and args.secure and not args.secrets:
         raise GroundStationError("--attach --secure: give --secrets DIR, the swarm's secrets "
                                  "(compose mounts them at /secrets)")
+    if args.agents_per_process != 1 and (args.attach or args.secure or args.secrets):
+        raise GroundStationError("--agents-per-process goes with a swarm up starts on the plain "
+                                 "bus (not --attach; on --secure each agent's credentials are its own)")
+    if not 1 <= args.agents_per_process <= 254:
+        raise GroundStationError(f"--agents-per-process must be 1..254, got {args.agents_per_process}")
     if args.attach and not (args.zenoh or args.secrets):
         raise GroundStationError("--attach: give --zenoh ENDPOINT|FILE, the running swarm's Zenoh "
                                  "router or a Zenoh config file")
@@ -195,7 +205,8 @@ def run(args: argparse.Namespace) -> int:
                 t0 = time.monotonic()
                 services = swarmspec.swarm_services(
                     n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
-                    speedup=speedup, secrets=secrets, vehicle_processes=args.vehicle_processes)
+                    speedup=speedup, secrets=secrets, vehicle_processes=args.vehicle_processes,
+                    agents_per_process=min(args.agents_per_process, n))
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)

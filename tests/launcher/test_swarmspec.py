@@ -41,6 +41,34 @@ def test_native_services_pair_each_agent_with_its_vehicle():
         assert vehicle[vehicle.index("--speedup") + 1] == agent[agent.index("--speedup") + 1] == "4"
 
 
+def test_co_hosted_agents_take_their_uavs_vehicles_in_id_order():
+    ports = tuple(range(16000, 16070, 10))
+    net = Addressing.native(ports, 17448)
+    homes = home_positions(ORIGIN, np.arange(7.0))
+    services = swarm_services(7, net, homes=homes, swarm="t2", vehicle_processes="one",
+                              agents_per_process=3)
+    agents = {s.name: s for s in services if s.role == "agent"}
+    assert list(agents) == ["agents-1-3", "agents-4-6", "agent-7"]  # ceil(7 / 3) processes
+    for name, ids in (("agents-1-3", (1, 2, 3)), ("agents-4-6", (4, 5, 6))):
+        argv = agents[name].argv
+        assert argv[:3] == ("swarm-agent", "--ids", f"{ids[0]}-{ids[-1]}")
+        assert [b for a, b in zip(argv, argv[1:]) if a == "--vehicle"] == [
+            f"udpout://127.0.0.1:{ports[i - 1]}" for i in ids]
+        assert argv[argv.index("--zenoh") + 1] == "tcp/127.0.0.1:17448"
+        # ready lines come in id order: the last UAV's means all of them are up
+        assert agents[name].ready_pattern == f"^swarm-agent {ids[-1]} ready on swarm "
+        assert agents[name].depends_on == ("router", "vehicles")
+    assert agents["agent-7"].argv[:5] == ("swarm-agent", "--id", "7", "--vehicle", f"udpout://127.0.0.1:{ports[6]}")
+
+
+@pytest.mark.parametrize("per_process, reason", [(0, "1..3"), (4, "1..3")])
+def test_agents_per_process_out_of_range_is_refused(per_process, reason):
+    from groundstation.errors import GroundStationError
+
+    with pytest.raises(GroundStationError, match=reason):
+        swarm_services(3, Addressing.native((1, 2, 3), 9), homes=HOMES3, agents_per_process=per_process)
+
+
 def test_compose_and_native_differ_only_in_addresses():
     homes = home_positions(ORIGIN, np.arange(11.0))
     native = swarm_services(11, Addressing.native(tuple(range(20000, 20011)), 20100),

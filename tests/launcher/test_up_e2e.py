@@ -18,12 +18,15 @@ import pytest
 from tests.launcher.proctools import (
     children_of, kill_leftovers, pid_gone, still_running, tcp_port_free, udp_port_free, wait_until,
 )
+from tests.agent.swarm_harness import agents_per_process_default
 from tests.processes import burst, popen, stop
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(400)]
 
 SPEEDUP = "2"  # at 3 a loaded 2-core machine stales the neighbours' states by a second of flight
 UP = (sys.executable, "-m", "groundstation.cli", "up")
+# SWARM_TEST_AGENTS_PER_PROCESS=K flies the demos with the agents co-hosted K to a process
+PER_PROCESS = agents_per_process_default()
 
 
 class Up:
@@ -110,6 +113,14 @@ def ports_of(processes: list[dict]) -> tuple[list[int], list[int]]:
     return udp, tcp
 
 
+def hosted_ids(argv: list[str]) -> tuple[int, ...]:
+    """The UAVs an agent process hosts, from its command line (--id I or --ids LIST)."""
+    from agent.command_line import parse_uav_ids
+
+    flag = "--id" if "--id" in argv else "--ids"
+    return parse_uav_ids(argv[argv.index(flag) + 1])
+
+
 def assert_all_gone(processes: list[dict]):
     pids = [p["pid"] for p in processes]
     assert wait_until(lambda: all(pid_gone(pid) for pid in pids), timeout_s=10), \
@@ -121,7 +132,7 @@ def assert_all_gone(processes: list[dict]):
 
 def fly(tmp_path, *extra, during=None) -> tuple[dict, Up]:
     up = Up(tmp_path, "--vehicles", "11", "--scenario", "demo", "--json", "--speedup", SPEEDUP,
-            *extra)
+            "--agents-per-process", str(PER_PROCESS), *extra)
     try:
         if during is not None:
             during(up)
@@ -160,7 +171,10 @@ def test_demo_meets_its_claims(kept_on_failure):
     processes = up.processes()
     names = {p["name"] for p in processes}
     # every vehicle in one simvehicle process (up's default), on a port of its own
-    assert {"router", "recorder", "vehicles"} | {f"agent-{i}" for i in range(1, 12)} <= names
+    assert {"router", "recorder", "vehicles"} <= names
+    assert sorted(i for p in processes if p["name"].startswith("agent") for i in hosted_ids(p["argv"])) \
+        == list(range(1, 12))
+    assert sum(p["name"].startswith("agent") for p in processes) == -(-11 // PER_PROCESS)
     assert not any(name.startswith("vehicle-") for name in names)
     assert len(set(ports_of([p for p in processes if p["name"] == "vehicles"])[0])) == 11
     assert all((up.run_dir / p["log"]).stat().st_size > 0 for p in processes)
@@ -245,12 +259,13 @@ def test_link_loss_and_a_killed_agent(kept_on_failure):
 
     def kill_an_agent_once_formed(up: Up):
         assert up.wait_line("phase hover started", timeout_s=300), up.stderr()
-        agent = next(p for p in up.processes() if p["name"] == "agent-4")
-        os.kill(agent["pid"], signal.SIGKILL)
-        killed["pid"] = agent["pid"]
+        agent = next(p for p in up.processes()
+                     if p["name"].startswith("agent") and 4 in hosted_ids(p["argv"]))
+        os.kill(agent["pid"], signal.SIGKILL)  # and the agents co-hosted with UAV 4's, if any
+        killed.update(pid=agent["pid"], name=agent["name"])
 
     summary, up = fly(kept_on_failure, "--link-loss", "0.3", during=kill_an_agent_once_formed)
-    assert summary["restarts"] == {"agent-4": 1}
+    assert summary["restarts"] == {killed["name"]: 1}
     assert summary["link_loss"]["configured_p"] == 0.3
     assert 0.2 < summary["link_loss"]["measured_p"] < 0.4
     assert summary["formed"] and summary["reformed"] and summary["collisions"] == 0
