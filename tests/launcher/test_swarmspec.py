@@ -176,3 +176,18 @@ def test_unknown_vehicle_processes_is_a_clear_error():
     with pytest.raises(GroundStationError, match="per-uav"):
         swarm_services(2, Addressing.native((14560, 14570), 7447), homes=HOMES3[:2],
                        vehicle_processes="some")
+
+
+@pytest.mark.parametrize("args, reason", [
+    (["--agents-per-process", "0"], "--agents-per-process must be 1..254, got 0"),
+    (["--agents-per-process", "3", "--secure"], "--agents-per-process goes with a swarm up starts"),
+])
+def test_up_refuses_agents_per_process_it_cannot_run(tmp_path, args, reason):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "groundstation.cli", "up", "--vehicles", "3",
+                           "--runs-dir", str(tmp_path / "runs"), *args],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and reason in done.stderr, done.stderr
+    assert not (tmp_path / "runs").exists()  # refused before anything started
