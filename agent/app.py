@@ -216,7 +216,7 @@ class Agent:
             await self._leave_vehicle()
             return
         exc, task = failed.exception(), failed.get_name().split()[0]
-        log.error("agent %d failed (its %s task raised %r); putting its vehicle on hold",
+        log.error("agent %d failed (its %s task raised %r); leaving its vehicle on hold",
                   self.uav_id, task, exc, exc_info=exc)
         await self._leave_vehicle()
         raise AgentFailed(f"agent {self.uav_id}: its {task} task raised {exc!r}") from exc

@@ -19,10 +19,11 @@ stays each UAV's own:
   loop.
 
 Failure containment: an agent whose task raises (:class:`~agent.app.AgentFailed`) has put its
-vehicle on hold; the host then withdraws its presence token and queryables (the swarm sees it
-leave, as it would see a process end) and stops feeding it, and the others fly on. A vehicle
-that cannot be reached only keeps its own agent retrying. ``run()`` returns 0 when every
-agent stopped on stop(), 1 when any failed; it returns by itself once all have failed.
+vehicle on hold (if it flew formation; in any other mode the autopilot holds by itself). The
+host then withdraws its presence token and queryables (the swarm sees it leave, as it would
+see a process end) and stops feeding it, and the others fly on. A vehicle that cannot be
+reached only keeps its own agent retrying. ``run()`` returns 0 when every agent stopped on
+stop(), 1 when any failed; it returns by itself once all have failed.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import asyncio
 import logging
 from collections.abc import Sequence
 
-from agent.app import Agent, AgentFailed
+from agent.app import Agent
 from agent.bus.payloads import IntruderTrack, Setting, UavState
 from agent.bus.session import SwarmBus
 from agent.errors import AgentError
@@ -52,7 +53,7 @@ class AgentHost:
         if any((a.options.zenoh, a.options.swarm) != (first.zenoh, first.swarm) for a in agents):
             raise AgentError("co-hosted agents share one Zenoh session: give them one --zenoh and --swarm")
         self.agents = list(agents)
-        self.failed: dict[int, AgentFailed] = {}
+        self.failed: dict[int, Exception] = {}
         self._fed: list[Agent] = []  # the agents the bus samples go to (failed ones leave)
 
     def stop(self) -> None:
@@ -85,7 +86,7 @@ class AgentHost:
     async def _fly(self, agent: Agent) -> None:
         try:
             await agent.fly()
-        except AgentFailed as exc:
+        except Exception as exc:  # AgentFailed, or its clean-up failing too: this UAV's alone
             self._fed.remove(agent)
             agent.withdraw()
             self.failed[agent.uav_id] = exc
