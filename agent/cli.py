@@ -91,7 +91,8 @@ def build_parser() -> ArgumentParser:
     parser.add_argument("--speedup", type=_speedup, default=1.0, metavar="F",
                         help="simulated seconds per wall second, the same for every process of a run")
     add_signing_key_option(parser, check=_signing_key,
-                           help="MAVLink 2 signing key file (32 raw bytes) shared with the vehicle")
+                           help="MAVLink 2 signing key file (32 raw bytes) shared with the vehicle; "
+                                f"a path with {SYSID_FIELD} in it names each vehicle's own key")
     parser.add_argument("--log-level", default="INFO",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity (default INFO)")
     return parser

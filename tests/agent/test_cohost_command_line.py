@@ -70,6 +70,9 @@ def test_bad_vehicle_urls_say_why(urls, ids, reason):
      "2 vehicle URLs for 3 UAVs"),
     (["--id", "1", "--ids", "2", "--vehicle", "udpout://127.0.0.1:9"], "not allowed with"),
     (["--vehicle", "udpout://127.0.0.1:9"], "one of the arguments --id --ids is required"),
+    # a key per vehicle: each UAV's path is read (the first one missing says so)
+    (["--ids", "1-2", "--vehicle", "udpout://127.0.0.1:9", "--signing-key", "/nonexistent/uav-{sysid}.key"],
+     "cannot read signing key /nonexistent/uav-1.key"),
 ])
 def test_swarm_agent_refuses_what_it_cannot_host(args, reason):
     done = subprocess.run([processes.console_script("swarm-agent"), *args, "--zenoh", "tcp/127.0.0.1:9"],
