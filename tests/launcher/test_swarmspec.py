@@ -41,6 +41,34 @@ def test_native_services_pair_each_agent_with_its_vehicle():
         assert vehicle[vehicle.index("--speedup") + 1] == agent[agent.index("--speedup") + 1] == "4"
 
 
+def test_co_hosted_agents_take_their_uavs_vehicles_in_id_order():
+    ports = tuple(range(16000, 16070, 10))
+    net = Addressing.native(ports, 17448)
+    homes = home_positions(ORIGIN, np.arange(7.0))
+    services = swarm_services(7, net, homes=homes, swarm="t2", vehicle_processes="one",
+                              agents_per_process=3)
+    agents = {s.name: s for s in services if s.role == "agent"}
+    assert list(agents) == ["agents-1-3", "agents-4-6", "agent-7"]  # ceil(7 / 3) processes
+    for name, ids in (("agents-1-3", (1, 2, 3)), ("agents-4-6", (4, 5, 6))):
+        argv = agents[name].argv
+        assert argv[:3] == ("swarm-agent", "--ids", f"{ids[0]}-{ids[-1]}")
+        assert [b for a, b in zip(argv, argv[1:]) if a == "--vehicle"] == [
+            f"udpout://127.0.0.1:{ports[i - 1]}" for i in ids]
+        assert argv[argv.index("--zenoh") + 1] == "tcp/127.0.0.1:17448"
+        # ready lines come in id order: the last UAV's means all of them are up
+        assert agents[name].ready_pattern == f"^swarm-agent {ids[-1]} ready on swarm "
+        assert agents[name].depends_on == ("router", "vehicles")
+    assert agents["agent-7"].argv[:5] == ("swarm-agent", "--id", "7", "--vehicle", f"udpout://127.0.0.1:{ports[6]}")
+
+
+@pytest.mark.parametrize("per_process, reason", [(0, "1..3"), (4, "1..3")])
+def test_agents_per_process_out_of_range_is_refused(per_process, reason):
+    from groundstation.errors import GroundStationError
+
+    with pytest.raises(GroundStationError, match=reason):
+        swarm_services(3, Addressing.native((1, 2, 3), 9), homes=HOMES3, agents_per_process=per_process)
+
+
 def test_compose_and_native_differ_only_in_addresses():
     homes = home_positions(ORIGIN, np.arange(11.0))
     native = swarm_services(11, Addressing.native(tuple(range(20000, 20011)), 20100),
@@ -148,3 +176,18 @@ def test_unknown_vehicle_processes_is_a_clear_error():
     with pytest.raises(GroundStationError, match="per-uav"):
         swarm_services(2, Addressing.native((14560, 14570), 7447), homes=HOMES3[:2],
                        vehicle_processes="some")
+
+
+@pytest.mark.parametrize("args, reason", [
+    (["--agents-per-process", "0"], "--agents-per-process must be 1..254, got 0"),
+    (["--agents-per-process", "3", "--secure"], "--agents-per-process goes with a swarm up starts"),
+])
+def test_up_refuses_agents_per_process_it_cannot_run(tmp_path, args, reason):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "groundstation.cli", "up", "--vehicles", "3",
+                           "--runs-dir", str(tmp_path / "runs"), *args],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and reason in done.stderr, done.stderr
+    assert not (tmp_path / "runs").exists()  # refused before anything started
