@@ -3,7 +3,7 @@
 Both are seeded, bounded in count and in time, and go to loopback only.
 
 The bus flood runs in its own process (``python -m tests.faults.floods ENDPOINT SWARM COUNT
-MAX_S SEED [state|intruder]``), so the test process's own subscriber is not what slows it down.
+MAX_S SEED [state|intruder|bad]``), so the test process's own subscriber is not what slows it down.
 ``intruder`` puts valid intruder tracks far away, each under a name of its own (what an agent
 keeps by name). ``state`` (the default) puts, in a seeded mix, on ``swarm/<s>/uav/<id>/state``:
 
@@ -11,6 +11,8 @@ keeps by name). ``state`` (the default) puts, in a seeded mix, on ``swarm/<s>/ua
   check and reach the neighbour tables;
 - garbage bytes, JSON that is not a state, a state whose sender is not the key's id, a NaN,
   and an over-size payload (over MAX_PAYLOAD_BYTES), all of which must be counted and dropped.
+
+``bad`` puts only those bad kinds, COUNT of them, without shedding any (see bad_messages).
 
 It prints ``flooded N messages in T s``.
 """
@@ -34,14 +36,14 @@ FAKE_IDS = range(200, 255)
 FAR_NORTH_M = 5000.0  # fake UAVs stand this far off: out of every sensing radius
 
 
-def bus_messages(swarm: str, count: int, seed: int):
-    """(key, payload) pairs of the bus flood, about half of them valid."""
+def bus_messages(swarm: str, count: int, seed: int, *, bad_only: bool = False):
+    """(key, payload) pairs of the bus flood, about half of them valid (none: ``bad_only``)."""
     rng = np.random.default_rng(seed)
     oversize = b"{" + b" " * (MAX_PAYLOAD_BYTES + 16) + b"}"
     for k in range(count):
         uav_id = int(FAKE_IDS[k % len(FAKE_IDS)])
         key = keys.state_key(swarm, uav_id)
-        kind = k % 8
+        kind = 4 + k % 4 if bad_only else k % 8
         if kind < 4:
             state = UavState(id=uav_id, seq=k, stamp_s=time.time(), pos_ned_m=(FAR_NORTH_M, float(uav_id), -10.0),
                              vel_ned_mps=(0.0, 0.0, 0.0), mode="formation")
@@ -67,21 +69,31 @@ def intruder_messages(swarm: str, count: int, seed: int):
         yield keys.intruder_key(swarm, track.name), encode(track)
 
 
+def bad_messages(swarm: str, count: int, seed: int):
+    """Only the bad kinds of :func:`bus_messages`, sent reliably (``bad``): every one reaches
+    the subscribers, so a subscriber's count of them is exact."""
+    return bus_messages(swarm, count, seed, bad_only=True)
+
+
 def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int,
               kind: str = "state") -> tuple[int, float]:
-    messages = {"state": bus_messages, "intruder": intruder_messages}[kind]
+    messages = {"state": bus_messages, "intruder": intruder_messages, "bad": bad_messages}[kind]
+    # A flood sheds under congestion; the "bad" set waits for room instead (and is not express,
+    # so the router's queues hold it in batches).
+    reliable = kind == "bad"
+    congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
     t0 = time.monotonic()
     sent = 0
     with zenoh.open(client_config(endpoint)) as session:
         publishers: dict[str, zenoh.Publisher] = {}
         for key, payload in messages(swarm, count, seed):
             if kind == "intruder":  # one put per name: no publisher to keep per key
-                session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                session.put(key, payload, congestion_control=congestion, express=True)
             else:
                 pub = publishers.get(key)
                 if pub is None:
                     pub = publishers[key] = session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                        key, congestion_control=congestion, express=not reliable)
                 pub.put(payload)
             sent += 1
             if time.monotonic() - t0 > max_s:

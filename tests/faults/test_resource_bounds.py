@@ -33,8 +33,14 @@ pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[2]
 BUS_FLOOD_COUNT = 20_000
 UDP_FLOOD_COUNT = 100_000
+EXACT_BAD_COUNT = 2_000
 FLOOD_MAX_S = 30.0
 FLOODS = 6  # the first warms up; the median of the other five is checked
+# The state flood's target (a flying agent, its states batched) warms up over more floods:
+# 103.8 -> 109.5 -> 117.2 -> 121.7 -> 119.5 -> 121.2 -> 119.8 MiB (a median of 1.7 MiB over
+# five, all of it the steps of the second and third); the median of seven after the first
+# stands on the plateau, and retention per message still moves it.
+STATE_FLOODS = 8
 WARM_UP_KIB = 32 * 1024  # what the first flood may add
 MEDIAN_FLOOD_KIB = 2 * 1024  # the median growth of a flood after the first
 UDP_SOURCES = 64
@@ -53,10 +59,10 @@ def max_state_gap_s(swarm, uav_id: int, t0_s: float) -> float:
     return max((b - a for a, b in zip(stamps, stamps[1:])), default=float("inf"))
 
 
-def repeated(flood, pids: dict[str, int]) -> dict[str, list[int]]:
-    """Run ``flood`` FLOODS times; the RSS in KiB of each pid before the first and after each."""
+def repeated(flood, pids: dict[str, int], floods: int = FLOODS) -> dict[str, list[int]]:
+    """Run ``flood`` ``floods`` times; the RSS in KiB of each pid before the first and after each."""
     rss = {name: [rss_kib(pid)] for name, pid in pids.items()}
-    for seed in range(1, FLOODS + 1):
+    for seed in range(1, floods + 1):
         flood(seed)
         for name, pid in pids.items():
             rss[name].append(rss_kib(pid))
@@ -100,14 +106,25 @@ def test_a_bus_flood_on_state_keys(swarm):
     target = 2
     bad0, shed0 = swarm.stats[target].bad_payloads, swarm.stats[target].bus_shed
     t0 = time.time()
-    rss = repeated(bus_flood(swarm, "state"), {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid})
-    # The bad half reached the agent and was counted, not fatal.
+    rss = repeated(bus_flood(swarm, "state"), {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid},
+                   STATE_FLOODS)
     stats = swarm.wait_for(lambda _, s: s[target].stamp_s > time.time() - FRESH_S and s, 10, "fresh stats")
     bad = stats[target].bad_payloads - bad0
-    print(f"bus flood: agent {target} counted {bad} bad payloads, shed {stats[target].bus_shed - shed0} samples "
-          "its loop had no time for")
-    assert bad > FLOODS * BUS_FLOOD_COUNT // 8  # a quarter of the bad half at least (DROP sheds under load)
+    print(f"bus flood: agent {target} counted {bad} of the {STATE_FLOODS * BUS_FLOOD_COUNT // 2} bad payloads sent "
+          f"(the flood sheds under congestion), shed {stats[target].bus_shed - shed0} samples its loop had no time for")
+    assert bad > 0
     survived(swarm, target, t0, rss, "bus flood")
+    # Every bad payload that reaches it is counted and dropped: a set sent without shedding is
+    # counted to the last one (the share of a flood that gets through depends on the load:
+    # 21 251 of 60 000 in one run, 14 064 in another at a load average near 38).
+    bad1 = swarm.stats[target].bad_payloads
+    r = subprocess.run([sys.executable, "-m", "tests.faults.floods", swarm.endpoint, swarm.name,
+                        str(EXACT_BAD_COUNT), str(FLOOD_MAX_S), "99", "bad"],
+                       cwd=REPO, capture_output=True, text=True, timeout=FLOOD_MAX_S + 60)
+    assert r.returncode == 0 and f"flooded {EXACT_BAD_COUNT} messages" in r.stdout, (r.stdout, r.stderr)
+    swarm.wait_for(lambda _, s: s[target].bad_payloads >= bad1 + EXACT_BAD_COUNT, 30,
+                   f"agent {target} counting all {EXACT_BAD_COUNT} bad payloads sent without shedding")
+    assert swarm.stats[target].bad_payloads == bad1 + EXACT_BAD_COUNT
 
 
 def test_a_bus_flood_of_intruder_names(swarm):
