@@ -23,13 +23,14 @@ import math
 from dataclasses import dataclass
 
 #: delta as a share of the period when the gains setting gives none. Measured on this 2-core
-#: machine with 11 agents and their vehicles (bench_agent.py, load average 2-12): a state
-#: comes in (its t_k to a neighbour's receive) 24 ms after its slot's instant at the median and
-#: 60 ms at p99 at 10 Hz; 32 and 66-79 ms in the demo (T = 250 ms). Every agent publishes at
-#: the same instant and decodes ten states then (0.21 ms each, measured alone); how the rest
-#: splits between that CPU and the router was not measured. 0.4 T keeps the setpoint's
-#: latency under half a period; the states it misses (7 % at 10 Hz, 8-10 % in the demo) are
-#: dropped links of the switching topology, counted.
+#: machine with 11 agents and their vehicles (bench_agent.py), a state comes in (its t_k to a
+#: neighbour's receive) at 10 Hz: one process per agent, 24 ms at the median and 60 ms at p99
+#: (load average 2-12; the agents all publish at one instant and contend for the cores), in
+#: the demo (T = 250 ms, load 15) 54-63 ms at p99; the 11 agents co-hosted in one process,
+#: 5 ms and 19 ms (load 2). 0.4 T covers the demo's p99 (no state late in three demo runs at
+#: load 15) and the co-hosted one at 10 Hz, misses some 7 % of the states at 10 Hz with one
+#: process per agent, and keeps the setpoint's latency under half a period; a state it misses
+#: is a dropped link of the switching topology, counted.
 DEFAULT_DELTA_FRACTION = 0.4
 
 
