@@ -4,9 +4,9 @@ latency (vehicle state read -> setpoint handed to the vehicle link) and neighbou
 Runs a real local swarm (router, one simvehicle process for 11 vehicles, 11 swarm-agent
 processes) at real time, flies the paper's V, and measures each agent over a window of
 formation flight: CPU from /proc (user + system time over the window, % of one core), resident
-memory, and the agents' own UavStats percentiles. Prints a table per rate and one JSON line.
+memory (a co-hosting process's, split between its UAVs), and the agents' own UavStats percentiles. Prints a table per rate and one JSON line.
 
-    python bench/bench_agent.py [--seconds 20] [--uavs 11]
+    python bench/bench_agent.py [--seconds 20] [--uavs 11] [--agents-per-process 1]
 
 Aim (issue 4): p99 latency under 5 ms, neighbour age under two control periods. On a loaded
 machine the figures say as much about the other processes as about the agent.
@@ -43,9 +43,10 @@ def rss_mb(pid: int) -> float:
     return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE_B / 2**20
 
 
-def run_rate(n: int, rate_hz: float, seconds: float) -> dict:
+def run_rate(n: int, rate_hz: float, seconds: float, agents_per_process: int) -> dict:
     sigma_s = 1.0 / rate_hz
-    swarm = Swarm(n, Path(tempfile.mkdtemp(prefix="bench-agent-")), speedup=1.0, name="bench")
+    swarm = Swarm(n, Path(tempfile.mkdtemp(prefix="bench-agent-")), speedup=1.0, name="bench",
+                  agents_per_process=agents_per_process)
     try:
         swarm.start()
         ids = list(range(1, n + 1))
@@ -58,8 +59,10 @@ def run_rate(n: int, rate_hz: float, seconds: float) -> dict:
         t0 = time.monotonic()
         time.sleep(seconds)  # the measuring window itself: a benchmark, not a test
         wall = time.monotonic() - t0
-        cpu = {i: 100.0 * (cpu_s(p) - c0[i]) / wall for i, p in pids.items()}
-        mem = {i: rss_mb(p) for i, p in pids.items()}
+        # per UAV: its process's share, split evenly between the UAVs it hosts
+        hosted = {p: sum(q == p for q in pids.values()) for p in pids.values()}
+        cpu = {i: 100.0 * (cpu_s(p) - c0[i]) / wall / hosted[p] for i, p in pids.items()}
+        mem = {i: rss_mb(p) / hosted[p] for i, p in pids.items()}
         t = time.time()
         stats = swarm.wait_for(lambda _, st: all(i in st and st[i].stamp_s > t for i in ids) and st,
                                10, "fresh stats")
@@ -69,9 +72,10 @@ def run_rate(n: int, rate_hz: float, seconds: float) -> dict:
         return {
             "rate_hz": rate_hz,
             "uavs": n,
-            "cpu_pct_per_agent_median": statistics.median(cpu.values()),
-            "cpu_pct_per_agent_max": max(cpu.values()),
-            "rss_mb_per_agent_median": statistics.median(mem.values()),
+            "agents_per_process": agents_per_process,
+            "cpu_pct_per_uav_median": statistics.median(cpu.values()),
+            "cpu_pct_per_uav_max": max(cpu.values()),
+            "rss_mb_per_uav_median": statistics.median(mem.values()),
             "latency_ms_p50_median": statistics.median(stats[i].loop_latency_p50_ms for i in ids),
             "latency_ms_p99_max": max(stats[i].loop_latency_p99_ms for i in ids),
             "neighbour_age_s_p50_median": statistics.median(stats[i].neighbour_age_p50_s for i in ids),
@@ -93,17 +97,20 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="measuring window per rate")
     parser.add_argument("--uavs", type=int, default=11)
+    parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                        help="UAVs' agents per swarm-agent process (swarm-agent --ids)")
     args = parser.parse_args()
     load = os.getloadavg()[0]
-    results = [run_rate(args.uavs, rate, args.seconds) for rate in (10.0, 20.0)]
-    print(f"swarm-agent, {args.uavs} agents, {args.seconds:g} s window each "
-          f"(load average {load:.1f} on {os.cpu_count()} cores at start)")
-    print(f"{'rate':>6} {'cpu %/agent':>12} {'max':>6} {'RSS MB':>7} {'lat p50 ms':>10} "
+    results = [run_rate(args.uavs, rate, args.seconds, args.agents_per_process) for rate in (10.0, 20.0)]
+    print(f"swarm-agent, {args.uavs} agents, {args.agents_per_process} per process, {args.seconds:g} s window "
+          f"each (load average {load:.1f} on {os.cpu_count()} cores at start, "
+          f"{os.getloadavg()[0]:.1f} at end)")
+    print(f"{'rate':>6} {'cpu %/UAV':>12} {'max':>6} {'MB/UAV':>7} {'lat p50 ms':>10} "
           f"{'lat p99 ms':>10} {'age p50 s':>9} {'age p99 s':>9} {'p99/period':>10} {'missed':>6} "
           f"{'arrival p50/p99 ms':>18} {'delta ms':>8} {'late states':>11}")
     for r in results:
-        print(f"{r['rate_hz']:>5g}Hz {r['cpu_pct_per_agent_median']:>12.1f} {r['cpu_pct_per_agent_max']:>6.1f} "
-              f"{r['rss_mb_per_agent_median']:>7.1f} {r['latency_ms_p50_median']:>10.2f} "
+        print(f"{r['rate_hz']:>5g}Hz {r['cpu_pct_per_uav_median']:>12.1f} {r['cpu_pct_per_uav_max']:>6.1f} "
+              f"{r['rss_mb_per_uav_median']:>7.1f} {r['latency_ms_p50_median']:>10.2f} "
               f"{r['latency_ms_p99_max']:>10.2f} {r['neighbour_age_s_p50_median']:>9.3f} "
               f"{r['neighbour_age_s_p99_max']:>9.3f} {r['neighbour_age_p99_periods']:>10.2f} "
               f"{r['missed_deadlines']:>6d} "
