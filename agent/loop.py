@@ -183,9 +183,9 @@ class ControlStep:
 
         # The neighbours' states of the step's slot, and nothing else: with an added link
         # delay, those of the slot that many periods back.
-        of_slot = {j: fr for j, fr in table.of_slot(k - self.delay_slots(cfg), now_s).items()
-                   if 1 <= j <= n}
-        heard = {fr.uav_id: fr for fr in table.fresh(now_s, stale_s) if 1 <= fr.uav_id <= n}
+        of_slot, heard, silent = (
+            {j: got for j, got in view.items() if 1 <= j <= n}
+            for view in table.step_view(k - self.delay_slots(cfg), now_s, stale_s))
         w_row = cfg.w[row]
         linked = [j for j in np.flatnonzero(w_row) + 1]
         # Consensus (12) only with UAVs that fly the formation: a grounded, rebooted or
@@ -226,27 +226,33 @@ class ControlStep:
         # A UAV gone silent while flying (its agent died, froze or lost the bus) is still
         # there: its autopilot brakes and holds when setpoints stop. It is sensed where it
         # last said it was, at rest, until it speaks again.
-        silent = {fr.uav_id: fr for fr in table.silent(now_s, stale_s) if 1 <= fr.uav_id <= n}
-        bodies = {**heard, **silent, **of_slot}
-        pos_now, vel_now = {}, {}
-        for j, fr in bodies.items():
-            st = fr.state
-            if j in of_slot:
-                pos_now[j], vel_now[j] = np.asarray(st.pos_ned_m)[:dim], np.asarray(st.vel_ned_mps)[:dim]
-            elif j in silent:
-                pos_now[j], vel_now[j] = np.asarray(st.pos_ned_m)[:dim], np.zeros(dim)
-            else:
-                vel_now[j] = np.asarray(st.vel_ned_mps)[:dim]
-                pos_now[j] = np.asarray(st.pos_ned_m)[:dim] + vel_now[j] * (t_k - st.stamp_s) * self.speedup
+        bodies = {**heard, **silent, **{j: fr.state for j, fr in of_slot.items()}}
+        # One array of the bodies' positions and velocities at t_k (rows in ``bodies`` order):
+        # a numpy call per UAV here made the step's cost grow with the swarm.
+        body_ids = list(bodies)
+        states = list(bodies.values())
+        pos_b = np.array([st.pos_ned_m for st in states], dtype=float).reshape(-1, 3)[:, :dim]
+        vel_b = np.array([st.vel_ned_mps for st in states], dtype=float).reshape(-1, 3)[:, :dim]
+        in_slot = np.array([j in of_slot for j in body_ids], dtype=bool)
+        quiet = np.array([j in silent for j in body_ids], dtype=bool) & ~in_slot
+        vel_b[quiet] = 0.0
+        moved = ~in_slot & ~quiet
+        if moved.any():
+            dt_s = np.array([t_k - st.stamp_s for st, m in zip(states, moved) if m])
+            pos_b[moved] = pos_b[moved] + vel_b[moved] * dt_s[:, None] * self.speedup
         sense_r = cfg.avoidance.sense_radius_m
         # A disarmed UAV stands on the ground: in a 2-D formation it would look like one in
         # the way, right under the V, and push its neighbours about.
-        sensed = [j for j in bodies if j not in up_ids and bodies[j].state.armed
-                  and np.linalg.norm(pos_now[j] - x0) <= sense_r]
+        near = np.linalg.norm(pos_b - x0, axis=1) <= sense_r if body_ids else np.zeros(0, bool)
+        used = set(up_ids)
+        sensed = [j for j, st, close in zip(body_ids, states, near)
+                  if close and st.armed and j not in used]
         self.counters.other_slot_states += sum(j not in of_slot and j not in silent for j in sensed)
         ids = [self.own_id, *up_ids, *sorted(sensed)]
-        x = np.vstack([x0] + [pos_now[j] for j in ids[1:]])
-        v = np.vstack([v0] + [vel_now[j] for j in ids[1:]])
+        row_of = {j: r for r, j in enumerate(body_ids)}
+        rows = np.array([row_of[j] for j in ids[1:]], dtype=int)
+        x = np.vstack([x0[None], pos_b[rows]])
+        v = np.vstack([v0[None], vel_b[rows]])
         f = cfg.offsets_m[np.array(ids) - 1]
         w = np.zeros((len(ids), len(ids)))
         for col, j in enumerate(up_ids, start=1):
@@ -277,12 +283,12 @@ class ControlStep:
         v_cmd = clamp_velocity(v0[None], v_next[None], cfg.sigma_s, cfg.limits, x0[None])[0]
         held = infeasible = False
         if cfg.shield is not None:
-            armed = sorted(j for j in bodies if bodies[j].state.armed)
+            armed = np.array(sorted(row_of[j] for j, st in zip(body_ids, states) if st.armed), dtype=int)
             # the command flies from now on: positions predicted that far past t_k (delta, or
             # more when the step ran late), in vehicle seconds
             ahead_s = max(grid.delta_s, now_s - t_k) * self.speedup
-            v_cmd, held, infeasible = self._shield(cfg, x0, v0, v_cmd, [pos_now[j] for j in armed],
-                                                   [vel_now[j] for j in armed], sensed_obstacles, ahead_s)
+            v_cmd, held, infeasible = self._shield(cfg, x0, v0, v_cmd, pos_b[armed], vel_b[armed],
+                                                   sensed_obstacles, ahead_s)
         self.v_ref = v_cmd
 
         vel = v_cmd if dim == 3 else np.array([v_cmd[0], v_cmd[1], 0.0])
@@ -296,8 +302,8 @@ class ControlStep:
         """Row 0 of agent.maths.shield over this UAV and every armed UAV it knows of (their
         states of t_k): the command made safe, whether the shield changed it, and whether it
         had to brake. ``ahead_s``: how long after t_k the command starts to fly (vehicle s)."""
-        x = np.vstack([x0, *others_pos]) if others_pos else x0[None]
-        v = np.vstack([v0, *others_vel]) if others_vel else v0[None]
+        x = np.vstack([x0[None], others_pos])
+        v = np.vstack([v0[None], others_vel])
         cmd = v.copy()
         cmd[0] = v_cmd  # the others' commands do not enter row 0
         params = replace(cfg.shield, latency_s=ahead_s)

@@ -95,6 +95,27 @@ class NeighbourTable(Generic[S]):
                     break
         return out
 
+    def step_view(self, slot: int, now_s: float, max_age_s: float
+                  ) -> tuple[dict[int, Fresh[S]], dict[int, S], dict[int, S]]:
+        """What a control step asks for, in one pass over the table, by id: ``of_slot(slot)``,
+        and the newest state of each UAV heard within ``max_age_s`` (``fresh``) and of each
+        not (``silent``). A step of a large swarm made three passes and an object per UAV."""
+        of_slot: dict[int, Fresh[S]] = {}
+        heard: dict[int, S] = {}
+        silent: dict[int, S] = {}
+        for uav_id, hist in sorted(self._history.items()):
+            if not hist:
+                continue
+            newest = hist[-1]
+            (heard if now_s - newest.stamp_s <= max_age_s else silent)[uav_id] = newest
+            for state in reversed(hist):
+                if state.slot == slot:
+                    of_slot[uav_id] = Fresh(uav_id, state, max(0.0, now_s - state.stamp_s))
+                    break
+                if state.slot is not None and state.slot < slot:
+                    break
+        return of_slot, heard, silent
+
     def silent(self, now_s: float, max_age_s: float) -> list[Fresh[S]]:
         """The newest state of every UAV heard from before but not within ``max_age_s``
         (its agent died, froze or was cut off), sorted by id."""

@@ -50,3 +50,27 @@ def test_a_uav_gone_silent_is_served_by_silent_until_it_speaks_again():
     assert gone.uav_id == 4 and gone.state.seq == 0 and abs(gone.age_s - 1.0) < 1e-9
     t.offer(4, St(0, 2.0))  # restarted: seq 0 again, newer stamp
     assert t.silent(2.0, 0.5) == []
+
+
+@dataclass(frozen=True)
+class Slotted:
+    seq: int
+    stamp_s: float
+    slot: int | None
+
+
+def test_step_view_is_of_slot_fresh_and_silent_in_one_pass():
+    t = NeighbourTable(own_id=1)
+    for uav_id, states in {2: [(0, 9.9, 99), (1, 10.0, 100)],  # newest of the slot
+                           3: [(0, 10.0, 100), (1, 10.1, 101)],  # the slot's, then a newer one
+                           4: [(0, 9.0, 90)],  # silent
+                           5: [(0, 9.95, None)],  # heard, no slot
+                           6: [(0, 9.9, 99)]}.items():  # heard, not of the slot
+        for seq, stamp, slot in states:
+            assert t.offer(uav_id, Slotted(seq, stamp, slot))
+    for now_s, max_age_s in ((10.2, 0.35), (10.2, 5.0), (12.0, 0.35)):
+        of_slot, heard, silent = t.step_view(100, now_s, max_age_s)
+        assert of_slot == t.of_slot(100, now_s)
+        assert heard == {f.uav_id: f.state for f in t.fresh(now_s, max_age_s)}
+        assert silent == {f.uav_id: f.state for f in t.silent(now_s, max_age_s)}
+    assert sorted(t.step_view(100, 10.2, 0.35)[0]) == [2, 3]
