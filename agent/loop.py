@@ -44,7 +44,8 @@ from agent.maths.algorithm1 import Obstacles, control_step
 from agent.maths.geodesy import global_to_ned
 from agent.maths.limits import clamp_velocity
 from agent.maths.links import links_up
-from agent.maths.shield import shield
+from agent.maths.shield import pair_reach_m, shield
+from agent.maths.vectors import row_norm
 from agent.neighbours import STALE_AFTER_PERIODS, NeighbourTable
 from agent.route import leader_at
 from agent.settings import ControllerConfig, leader_input
@@ -301,12 +302,20 @@ class ControlStep:
                 obstacles: Obstacles, ahead_s: float) -> tuple[np.ndarray, bool, bool]:
         """Row 0 of agent.maths.shield over this UAV and every armed UAV it knows of (their
         states of t_k): the command made safe, whether the shield changed it, and whether it
-        had to brake. ``ahead_s``: how long after t_k the command starts to fly (vehicle s)."""
-        x = np.vstack([x0[None], others_pos])
-        v = np.vstack([v0[None], others_vel])
+        had to brake. ``ahead_s``: how long after t_k the command starts to fly (vehicle s).
+
+        Only the UAVs near enough for a pair with this one to bind go in, by the shield's own
+        test (its kept pairs, agent.maths.shield.barrier_constraints): row 0 does not depend
+        on the others' pairs, and every armed UAV of a large swarm made the step O(N)."""
+        params = replace(cfg.shield, latency_s=ahead_s)
+        change_mps = float(row_norm((v_cmd - v0)[None])[0])  # the others' commands are their v
+        gap = x0 - others_pos
+        near = np.sqrt(np.einsum("ij,ij->i", gap, gap)) <= pair_reach_m(
+            row_norm(v0 - others_vel), params, cfg.limits, cfg.sigma_s, change_mps)
+        x = np.vstack([x0[None], others_pos[near]])
+        v = np.vstack([v0[None], others_vel[near]])
         cmd = v.copy()
         cmd[0] = v_cmd  # the others' commands do not enter row 0
-        params = replace(cfg.shield, latency_s=ahead_s)
         res = shield(x, v, cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m, params,
                      cfg.limits, cfg.sigma_s)
         held, infeasible = bool(res.intervened[0]), bool(res.infeasible[0])
