@@ -33,7 +33,7 @@ from typing import Callable
 
 from agent.tracks import RecentTracks
 from agent.vehicle.adsb import AdsbTrack, track_from_adsb_vehicle
-from agent.vehicle.autopilots import DATA_STREAMS, STREAMS, Autopilot, autopilot_for
+from agent.vehicle.autopilots import DATA_STREAMS, Autopilot, autopilot_for
 from agent.vehicle.commands import MAV_RESULT_UNSUPPORTED, CommandSender
 from agent.vehicle.errors import (
     CommandError,
@@ -527,7 +527,7 @@ class Vehicle:
         if no position follows (older firmware, or a link that drops commands)."""
         self._last_stream_request_wall = self._loop.time()
         interval_ok = True
-        for request in STREAMS:
+        for request in self.autopilot.streams():
             interval_us = 1e6 / request.rate_hz  # vehicle time
             try:
                 await self.commands.long(CMD_SET_MESSAGE_INTERVAL, (request.msg_id, interval_us),

@@ -91,6 +91,36 @@ def test_connect_detects_the_autopilot_and_its_streams_arrive(sim, autopilot):
     asyncio.run(run())
 
 
+# What each family is asked for, as the vehicle's own MESSAGE_INTERVAL says (interval in us of
+# vehicle time, -1: not streamed): GLOBAL_POSITION_INT at 20 Hz for both, LOCAL_POSITION_NED
+# only for PX4 (the one whose setpoints carry a local z), ArduPilot's EKF_STATUS_REPORT only
+# for ArduPilot (simvehicle streams no ESTIMATOR_STATUS, PX4's, in either flavour).
+FAMILY_INTERVALS_US = {
+    "ardupilot": {33: 50_000, 32: -1, 193: 1_000_000},
+    "px4": {33: 50_000, 32: 100_000, 193: -1},
+}
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_connect_asks_only_for_the_streams_of_its_autopilot_family(sim, autopilot):
+    proc = sim(autopilot, sysid=7, speedup=SPEEDUP)
+    intervals: dict[int, int] = {}
+
+    async def run():
+        vehicle = await Vehicle.connect(_url(proc), target_sysid=7, speedup=SPEEDUP, timeout_s=20)
+        try:
+            vehicle.link.add_handler("MESSAGE_INTERVAL", lambda m: intervals.__setitem__(m.message_id, m.interval_us))
+            wanted = FAMILY_INTERVALS_US[autopilot]
+            for msg_id in wanted:
+                await vehicle.commands.long(510, (msg_id,), timeout_s=1.0)  # GET_MESSAGE_INTERVAL
+            await vehicle.wait_for(lambda s: set(intervals) >= set(wanted), 10, "MESSAGE_INTERVAL replies")
+        finally:
+            await vehicle.close()
+
+    asyncio.run(run())
+    assert {m: intervals[m] for m in FAMILY_INTERVALS_US[autopilot]} == FAMILY_INTERVALS_US[autopilot]
+
+
 def test_connect_times_out_clearly_without_a_vehicle():
     async def run():
         with pytest.raises(ConnectTimeout, match="no HEARTBEAT"):

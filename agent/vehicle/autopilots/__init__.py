@@ -34,18 +34,24 @@ class StreamRequest:
     essential: bool = True
 
 
+MSG_LOCAL_POSITION_NED = 32
+MSG_EKF_STATUS_REPORT = 193
+MSG_ESTIMATOR_STATUS = 230
+
 # What the agent reads; rates in vehicle time (a --speedup F vehicle sends F times as often).
+# Each family is asked for its share only (Autopilot.streams): every message parsed costs the
+# agent CPU, and a co-hosted process parses those of all its UAVs.
 STREAMS: tuple[StreamRequest, ...] = (
     StreamRequest(33, 20.0),  # GLOBAL_POSITION_INT: the swarm frame comes from it
-    StreamRequest(32, 10.0),  # LOCAL_POSITION_NED: only to turn an AMSL altitude into local z
+    StreamRequest(MSG_LOCAL_POSITION_NED, 10.0),  # only to turn an AMSL altitude into local z
     StreamRequest(1, 2.0),  # SYS_STATUS: pre-arm health
     StreamRequest(245, 2.0),  # EXTENDED_SYS_STATE: landed state
     StreamRequest(242, 0.5, essential=False),  # HOME_POSITION
     StreamRequest(246, 5.0, essential=False),  # ADSB_VEHICLE: ArduPilot's SRx_ADSB may be low
     # shown by `groundstation status` before an origin: fix and estimator (one family each)
     StreamRequest(24, 1.0, essential=False),  # GPS_RAW_INT
-    StreamRequest(193, 1.0, essential=False),  # EKF_STATUS_REPORT (ArduPilot)
-    StreamRequest(230, 1.0, essential=False),  # ESTIMATOR_STATUS (PX4)
+    StreamRequest(MSG_EKF_STATUS_REPORT, 1.0, essential=False),  # ArduPilot's
+    StreamRequest(MSG_ESTIMATOR_STATUS, 1.0, essential=False),  # PX4's
 )
 # REQUEST_DATA_STREAM fallback for firmware without SET_MESSAGE_INTERVAL: (stream id, Hz)
 DATA_STREAMS: tuple[tuple[int, float], ...] = ((6, 20.0), (2, 2.0), (10, 4.0), (12, 2.0))
@@ -66,6 +72,7 @@ class Autopilot:
     param_names: dict[str, tuple[str, ...]] = {}
     param_bytewise: bool = False  # default PARAM_VALUE encoding when AUTOPILOT_VERSION is silent
     altitude_with_velocity: bool = False  # honours z position together with x/y velocity
+    estimator_msg_id: int = 0  # the estimator report this family sends
     _velocity_mask_base: int = 0  # type_mask of a velocity-only setpoint
 
     def __init__(self) -> None:
@@ -100,6 +107,14 @@ class Autopilot:
     def pre_arm_mode(self, current_mode: str) -> str | None:
         """A mode to switch to before arming from ``current_mode``, if arming there fails."""
         return None
+
+    def streams(self) -> tuple[StreamRequest, ...]:
+        """The STREAMS this family's conventions read: LOCAL_POSITION_NED only where a setpoint
+        carries a local z (altitude_with_velocity), and its own estimator report."""
+        skip = {MSG_EKF_STATUS_REPORT, MSG_ESTIMATOR_STATUS} - {self.estimator_msg_id}
+        if not self.altitude_with_velocity:
+            skip.add(MSG_LOCAL_POSITION_NED)
+        return tuple(s for s in STREAMS if s.msg_id not in skip)
 
     # -- setpoints -------------------------------------------------------------------------
 

@@ -16,6 +16,7 @@ from agent.vehicle.autopilots import (
     IGNORE_YAW,
     IGNORE_YAW_RATE,
     MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MSG_EKF_STATUS_REPORT,
     Autopilot,
 )
 
@@ -66,6 +67,7 @@ class ArduPilot(Autopilot):
     }
     param_bytewise = False
     altitude_with_velocity = False
+    estimator_msg_id = MSG_EKF_STATUS_REPORT
     _velocity_mask_base = IGNORE_POSITION | IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 0x0DC7
 
     def _modes(self) -> dict[str, int]:

@@ -17,6 +17,7 @@ from agent.vehicle.autopilots import (
     IGNORE_YAW,
     MAV_AUTOPILOT_PX4,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MSG_ESTIMATOR_STATUS,
     Autopilot,
 )
 
@@ -66,6 +67,7 @@ class PX4(Autopilot):
     }
     param_bytewise = True
     altitude_with_velocity = True
+    estimator_msg_id = MSG_ESTIMATOR_STATUS
     # velocity + zero yaw rate (yaw angle ignored): 0x05C7
     _velocity_mask_base = IGNORE_POSITION | IGNORE_ACCEL | IGNORE_YAW
 
