@@ -72,6 +72,7 @@ from agent.tracks import RecentTracks
 log = logging.getLogger(__name__)
 
 STATS_PERIOD_S = 1.0  # wall seconds between UavStats
+STATS_PHASE_STEP = 0.618034  # UAV i's stats at phase (i x this) mod 1 of the period: spread for any count
 RECONNECT_WAIT_S = 1.0  # wall seconds between vehicle connection attempts
 CONNECT_TIMEOUT_S = 5.0
 HOLD_ON_EXIT_TIMEOUT_S = 3.0
@@ -456,19 +457,22 @@ class Agent:
         c = self.control.counters
         cfg = self.settings.config
         link_up = self._vehicle_ok() is not None
+        arrival_p50_s, arrival_p99_s = self.arrival_s.median_p99()
+        latency_p50_s, latency_p99_s = self.latency_s.median_p99()
+        age_p50_s, age_p99_s = self.control.neighbour_age_s.median_p99()
         return UavStats(
             id=self.uav_id, stamp_s=time.time(), period_s=self.control.period_s(cfg),
             steps=self.slots.steps, missed_deadlines=self.slots.missed,
             step_delay_s=self.control.grid(cfg).delta_s,
-            arrival_p50_ms=self.arrival_s.median() * 1e3, arrival_p99_ms=self.arrival_s.p99() * 1e3,
+            arrival_p50_ms=arrival_p50_s * 1e3, arrival_p99_ms=arrival_p99_s * 1e3,
             arrival_min_ms=self.arrival_s.min() * 1e3,
             compute_lateness_p99_ms=self.compute_lateness_s.p99() * 1e3,
             other_slot_states=c.other_slot_states, shield_interventions=c.shield_interventions,
             shield_infeasible_steps=c.shield_infeasible_steps,
-            loop_latency_p50_ms=self.latency_s.median() * 1e3,
-            loop_latency_p99_ms=self.latency_s.p99() * 1e3,
-            neighbour_age_p50_s=self.control.neighbour_age_s.median(),
-            neighbour_age_p99_s=self.control.neighbour_age_s.p99(),
+            loop_latency_p50_ms=latency_p50_s * 1e3,
+            loop_latency_p99_ms=latency_p99_s * 1e3,
+            neighbour_age_p50_s=age_p50_s,
+            neighbour_age_p99_s=age_p99_s,
             bad_payloads=self.bus.counters.bad_payloads,
             bus_shed=self.bus.counters.superseded + self.bus.counters.overflowed,
             applied_settings=self.settings.applied, rejected_settings=self.settings.rejected,
@@ -480,12 +484,16 @@ class Agent:
         )
 
     async def _stats_loop(self) -> None:
+        # Each UAV at its own phase of the period: co-hosted agents started together built
+        # their stats in one burst each second (about a millisecond each), which pushed the
+        # control steps after it late.
+        await asyncio.sleep(STATS_PERIOD_S * ((self.uav_id * STATS_PHASE_STEP) % 1.0))
         while True:
-            await asyncio.sleep(STATS_PERIOD_S)
             try:
                 self.bus.publish(self.stats())
             except Exception:
                 log.exception("publishing stats failed on UAV %d", self.uav_id)
+            await asyncio.sleep(STATS_PERIOD_S)
 
 
 async def _sleep_until(wall_s: float) -> None:

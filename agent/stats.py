@@ -34,6 +34,14 @@ class Rolling:
     def median(self) -> float:
         return self.percentile(50.0)
 
+    def median_p99(self) -> tuple[float, float]:
+        """(median, p99) from one pass (NaN, NaN when empty): the stats of every co-hosted UAV
+        take both, once a second."""
+        if not self._values:
+            return math.nan, math.nan
+        median, p99 = np.percentile(np.fromiter(self._values, float), (50.0, 99.0))
+        return float(median), float(p99)
+
     def p99(self) -> float:
         return self.percentile(99.0)
 

@@ -51,3 +51,11 @@ def test_link_totals():
     t = c.link_totals()
     assert (t.used, t.dropped, t.stale, t.total) == (3, 1, 1, 5)
     assert c.link(2).up_ratio() == 1.0
+
+
+def test_median_p99_in_one_pass_equals_each_alone():
+    r = Rolling(size=50)
+    assert all(math.isnan(v) for v in r.median_p99())
+    for i in range(120):  # past the size: the last 50 count
+        r.add((i * 7919) % 101 / 3.0)
+    assert r.median_p99() == (r.median(), r.p99())
