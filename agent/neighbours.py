@@ -1,9 +1,9 @@
 """The neighbour table: the latest states other agents published, by slot, with staleness.
 
 Every agent keeps the few newest states of each other UAV it hears on the bus. At a control
-step it takes the states of the step's slot (``of_slot``; with an added link delay, of that
-many slots back) and asks which UAVs are *heard*: their newest state sent no longer than
-``stale_after_periods`` control periods ago (``fresh``). A UAV not heard counts
+step it takes the states of the step's slot (``step_view``'s ``of_slot``; with an added link
+delay, of that many slots back) and asks which UAVs are *heard*: their newest state sent no
+longer than ``stale_after_periods`` control periods ago. A UAV not heard counts
 as a broken link, exactly as if the link model had dropped it, so a frozen or dead agent stops
 pulling its neighbours within a few periods instead of being chased forever.
 
@@ -76,30 +76,13 @@ class NeighbourTable(Generic[S]):
     def known_ids(self) -> list[int]:
         return sorted(self._history)
 
-    def fresh(self, now_s: float, max_age_s: float) -> list[Fresh[S]]:
-        """Each UAV's newest state if it was sent within ``max_age_s`` of ``now_s``, by id.
-        (An added link delay is served by slot: agent.loop.ControlStep.delay_slots.)"""
-        return [Fresh(uav_id, hist[-1], max(0.0, now_s - hist[-1].stamp_s))
-                for uav_id, hist in sorted(self._history.items())
-                if hist and now_s - hist[-1].stamp_s <= max_age_s]
-
-    def of_slot(self, slot: int, now_s: float) -> dict[int, Fresh[S]]:
-        """Each UAV's state of slot ``slot`` (agent.slots), if it has come in, by id."""
-        out: dict[int, Fresh[S]] = {}
-        for uav_id, hist in self._history.items():
-            for state in reversed(hist):
-                if state.slot == slot:
-                    out[uav_id] = Fresh(uav_id, state, max(0.0, now_s - state.stamp_s))
-                    break
-                if state.slot is not None and state.slot < slot:
-                    break
-        return out
-
     def step_view(self, slot: int, now_s: float, max_age_s: float
                   ) -> tuple[dict[int, Fresh[S]], dict[int, S], dict[int, S]]:
-        """What a control step asks for, in one pass over the table, by id: ``of_slot(slot)``,
-        and the newest state of each UAV heard within ``max_age_s`` (``fresh``) and of each
-        not (``silent``). A step of a large swarm made three passes and an object per UAV."""
+        """What a control step asks for, in one pass over the table, by id: ``of_slot``, each
+        UAV's state of slot ``slot`` (agent.slots) if it has come in, with its age; ``heard``,
+        the newest state of each UAV sent within ``max_age_s`` of ``now_s``; ``silent``, the
+        newest of each heard from before but not within ``max_age_s`` (its agent died, froze
+        or was cut off). One pass: a step of a large swarm made three, and an object per UAV."""
         of_slot: dict[int, Fresh[S]] = {}
         heard: dict[int, S] = {}
         silent: dict[int, S] = {}
@@ -115,10 +98,3 @@ class NeighbourTable(Generic[S]):
                 if state.slot is not None and state.slot < slot:
                     break
         return of_slot, heard, silent
-
-    def silent(self, now_s: float, max_age_s: float) -> list[Fresh[S]]:
-        """The newest state of every UAV heard from before but not within ``max_age_s``
-        (its agent died, froze or was cut off), sorted by id."""
-        return [Fresh(uav_id, hist[-1], now_s - hist[-1].stamp_s)
-                for uav_id, hist in sorted(self._history.items())
-                if hist and now_s - hist[-1].stamp_s > max_age_s]
