@@ -244,6 +244,13 @@ def ekf_status_report(v: SimVehicle) -> None:
                                  0.05, 0.0, 0.0)
 
 
+def estimator_status(v: SimVehicle) -> None:
+    """PX4's report of its estimator; its flags are laid out as EKF_STATUS_REPORT's."""
+    ok = v.flight.gps_fix
+    v.mav.estimator_status_send(int(v.flight.time_s * 1e6), EKF_GOOD if ok else 1, 0.05, 0.1 if ok else 1.0,
+                                0.1 if ok else 1.0, 0.05, 0.0, 0.0, 0.5 if ok else 50.0, 0.8 if ok else 50.0)
+
+
 def adsb_vehicles(v: SimVehicle) -> None:
     v.send_adsb_tracks()
 
@@ -267,4 +274,5 @@ SENDERS: dict[int, Callable[["SimVehicle"], None]] = {
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
     M.MAVLINK_MSG_ID_ADSB_VEHICLE: adsb_vehicles,
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: ekf_status_report,
+    M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: estimator_status,
 }

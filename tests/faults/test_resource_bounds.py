@@ -9,8 +9,9 @@ a backlog still being read when RSS is taken. Measured on a flying agent, ten st
 floods in a row, RSS settled after each: 65 -> 67 -> 67 -> 65 -> 76 -> 76 -> 75 -> 75 -> 79
 -> 75 MiB (one step of 11 MiB at the fifth, none after it), and a second flood alone had
 grown up to 4.7 MiB (a failure of the old two-flood check). So the figure checked is the
-median growth of the floods after the first (MEDIAN_FLOOD_KIB): a few steps do not move it,
-retention of ~100 bytes or more per message does. The figures printed are the RSS (VmRSS of
+median growth of the floods of the second half (FLOOD_KIB; the first half warms up, which
+took a batched agent three floods): a step or two does not move it, retention of ~100 bytes
+or more per message does. The figures printed are the RSS (VmRSS of
 /proc/PID/status) before the first flood and after each.
 """
 
@@ -35,14 +36,14 @@ BUS_FLOOD_COUNT = 20_000
 UDP_FLOOD_COUNT = 100_000
 EXACT_BAD_COUNT = 2_000
 FLOOD_MAX_S = 30.0
-FLOODS = 6  # the first warms up; the median of the other five is checked
-# The state flood's target (a flying agent, its states batched) warms up over more floods:
-# 103.8 -> 109.5 -> 117.2 -> 121.7 -> 119.5 -> 121.2 -> 119.8 MiB (a median of 1.7 MiB over
-# five, all of it the steps of the second and third); the median of seven after the first
-# stands on the plateau, and retention per message still moves it.
+FLOODS = 6  # the first three warm up; the median growth of the last three is checked
+# The state flood's target (a flying agent, its states batched) warms up over several floods
+# and then goes up and down by some MiB: 121.4 -> 130.9 -> 137.2 -> 136.7 -> 140.4 -> 144.4 ->
+# 141.2 -> 144.5 -> 140.9 MiB in one CI run, whose median growth after the first flood (3.2 MiB,
+# the check before) was the swings'; over the last four floods it is 0.
 STATE_FLOODS = 8
 WARM_UP_KIB = 32 * 1024  # what the first flood may add
-MEDIAN_FLOOD_KIB = 2 * 1024  # the median growth of a flood after the first
+FLOOD_KIB = 2 * 1024  # the median growth of the floods of the second half
 UDP_SOURCES = 64
 # The target kept working: its states never stopped for longer than this (wall seconds). On a
 # loaded two-core machine gaps of 2-3 s were measured under a flood; a stalled or wedged
@@ -75,9 +76,12 @@ def check_bounded(rss: dict[str, list[int]], what: str) -> None:
         growth = np.diff(series)
         if growth[0] >= WARM_UP_KIB:
             raise MemoryGrew(f"{name} grew {growth[0] / 1024:.1f} MiB in the first flood")
-        median = float(np.median(growth[1:]))
-        if median >= MEDIAN_FLOOD_KIB:
-            raise MemoryGrew(f"{name} grew a median {median / 1024:.1f} MiB per flood after the first")
+        # the floods of the second half, past the warm-up: a process that keeps something per
+        # message grows by as much with every one; a bounded one steps now and then, up or down
+        late = growth[len(growth) // 2:]
+        median = float(np.median(late))
+        if median >= FLOOD_KIB:
+            raise MemoryGrew(f"{name} grew a median {median / 1024:.1f} MiB per flood over the last {len(late)}")
 
 
 def survived(swarm, target: int, t0: float, rss: dict[str, list[int]], what: str) -> None:

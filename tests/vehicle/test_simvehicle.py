@@ -96,8 +96,8 @@ def test_connect_detects_the_autopilot_and_its_streams_arrive(sim, autopilot):
 # only for PX4 (the one whose setpoints carry a local z), ArduPilot's EKF_STATUS_REPORT only
 # for ArduPilot (simvehicle streams no ESTIMATOR_STATUS, PX4's, in either flavour).
 FAMILY_INTERVALS_US = {
-    "ardupilot": {33: 50_000, 32: -1, 193: 1_000_000},
-    "px4": {33: 50_000, 32: 100_000, 193: -1},
+    "ardupilot": {33: 50_000, 32: -1, 193: 1_000_000, 230: -1},
+    "px4": {33: 50_000, 32: 100_000, 193: -1, 230: 1_000_000},
 }
 
 
