@@ -360,16 +360,23 @@ class Agent:
                 self.slots.regrid()
             k = grid.next_slot(time.time())
             await _sleep_until(grid.start_s(k))
+            # the settings that came in while it slept: a state must be in the frame of the
+            # origin revision it carries (an origin moved on the ground was published as the
+            # new revision with the old frame's position)
+            cfg = self.settings.config
+            if self.control.grid(cfg) != grid:
+                continue
             self.slots.take(k)
             own = None
             try:
                 own = self._publish_slot(cfg, grid, k)
             except Exception:  # one bad step must not stop the loop that keeps the UAV flying
                 log.exception("publishing slot %d failed on UAV %d", k, self.uav_id)
+            published = cfg
             await _sleep_until(grid.compute_s(k))
             cfg = self.settings.config
-            if own is None or self.control.grid(cfg) != grid:
-                continue  # nothing to fly on, or the slots moved under this step
+            if own is None or self.control.grid(cfg) != grid or cfg.origin != published.origin:
+                continue  # nothing to fly on, or the slots or the frame moved under this step
             try:
                 self._compute_slot(cfg, grid, k, *own)
             except Exception:
