@@ -6,7 +6,7 @@ processes) at real time, flies the paper's V, and measures each agent over a win
 formation flight: CPU from /proc (user + system time over the window, % of one core), resident
 memory (a co-hosting process's, split between its UAVs), and the agents' own UavStats percentiles. Prints a table per rate and one JSON line.
 
-    python bench/bench_agent.py [--seconds 20] [--uavs 11] [--agents-per-process 1]
+    python bench/bench_agent.py [--seconds 20] [--uavs 11] [--agents-per-process 1] [--delta-fraction 0.4]
 
 Aim (issue 4): p99 latency under 5 ms, neighbour age under two control periods. On a loaded
 machine the figures say as much about the other processes as about the agent.
@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.bus.payloads import FormationSetting, GainsSetting  # noqa: E402
 from agent.maths.shapes import make_shape  # noqa: E402
+from agent.slots import DEFAULT_DELTA_FRACTION  # noqa: E402
 from groundstation.step_timing import step_timing  # noqa: E402
 from tests.agent.swarm_harness import Swarm  # noqa: E402
 
@@ -43,7 +44,8 @@ def rss_mb(pid: int) -> float:
     return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE_B / 2**20
 
 
-def run_rate(n: int, rate_hz: float, seconds: float, agents_per_process: int) -> dict:
+def run_rate(n: int, rate_hz: float, seconds: float, agents_per_process: int,
+             delta_fraction: float) -> dict:
     sigma_s = 1.0 / rate_hz
     swarm = Swarm(n, Path(tempfile.mkdtemp(prefix="bench-agent-")), speedup=1.0, name="bench",
                   agents_per_process=agents_per_process)
@@ -51,7 +53,7 @@ def run_rate(n: int, rate_hz: float, seconds: float, agents_per_process: int) ->
         swarm.start()
         ids = list(range(1, n + 1))
         swarm.set_origin()
-        swarm.publish(GainsSetting(k1=0.4, k2=0.39, sigma_s=sigma_s))
+        swarm.publish(GainsSetting(k1=0.4, k2=0.39, sigma_s=sigma_s, step_delay_fraction=delta_fraction))
         swarm.publish(FormationSetting(offsets_ned_m=make_shape("v", n, 4.0), shape="v", alt_m=10.0))
         swarm.take_off_and_start()
         pids = {i: swarm.agents[i].pid for i in ids}
@@ -99,9 +101,12 @@ def main() -> int:
     parser.add_argument("--uavs", type=int, default=11)
     parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                         help="UAVs' agents per swarm-agent process (swarm-agent --ids)")
+    parser.add_argument("--delta-fraction", type=float, default=DEFAULT_DELTA_FRACTION, metavar="F",
+                        help="the gains setting's step_delay_fraction: delta = F x the period "
+                             f"(default {DEFAULT_DELTA_FRACTION})")
     args = parser.parse_args()
     load = os.getloadavg()[0]
-    results = [run_rate(args.uavs, rate, args.seconds, args.agents_per_process) for rate in (10.0, 20.0)]
+    results = [run_rate(args.uavs, rate, args.seconds, args.agents_per_process, args.delta_fraction) for rate in (10.0, 20.0)]
     print(f"swarm-agent, {args.uavs} agents, {args.agents_per_process} per process, {args.seconds:g} s window "
           f"each (load average {load:.1f} on {os.cpu_count()} cores at start, "
           f"{os.getloadavg()[0]:.1f} at end)")

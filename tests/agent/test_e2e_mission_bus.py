@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -156,8 +157,11 @@ def test_hostile_mission_queries_are_refused_and_counted_while_the_uav_flies(swa
     answer = decode(key, replies[0].ok.payload, MissionReply)
     assert answer.ok and answer.op == "download"
 
-    stats = swarm.wait_for(lambda _st, s: s[1] if s[1].stamp_s > stats_before.stamp_s + 0.5 else None, 30,
-                           "newer stats of UAV 1")
+    # stats made after the last reply: the newest ones at the start may be most of a second
+    # old, and the first after them made while the queries were still being answered
+    answered_s = time.time()
+    stats = swarm.wait_for(lambda _st, s: s[1] if s[1].stamp_s > answered_s else None, 30,
+                           "UAV 1's stats made after its last reply")
     assert stats.bad_payloads - stats_before.bad_payloads == len(hostile)
     assert swarm.agents[1].poll() is None
     # it kept flying: fresh states at altitude, its control loop on time
