@@ -1,4 +1,5 @@
-"""One neighbour index per control step: the UAV pairs within a distance, from one k-d tree.
+"""One neighbour index per control step: the UAV pairs within a distance, from one k-d tree
+(up to LEAF_SIZE UAVs, from all pairs, in the order the tree gives).
 
 The avoidance controller's crowding check and a_i3, its projection term and the safety
 shield's pair constraints each need the UAVs near each UAV, each within its own radius. A
@@ -15,8 +16,26 @@ UAVs ten times faster than it finds each UAV's 25 nearest within the sensing rad
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+#: cKDTree's default leaf size. A tree of at most this many points is a single leaf, whose
+#: pairs query_pairs lists in index order (i, then j > i): for an agent's step (a dozen UAVs)
+#: listing them from all pairs gives the same pairs in the same order without building the
+#: tree, which cost more than the rest of the search (tests/maths/test_neighbour_index.py
+#: holds the two to the same order).
+LEAF_SIZE = 16
+
+
+@functools.lru_cache(maxsize=LEAF_SIZE + 1)
+def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) of every pair i < j of n rows in index order (np.triu_indices, read-only)."""
+    i, j = np.triu_indices(n, k=1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
 
 
 def velocity_spread(v) -> float:
@@ -26,9 +45,12 @@ def velocity_spread(v) -> float:
     v = np.asarray(v, dtype=float)
     if len(v) == 0:
         return 0.0
+    # array methods and math.sqrt: the np.max / np.sqrt wrappers cost more than the work
+    # on a dozen rows (the sqrt of the largest square is the largest sqrt, rounded alike)
     mid = 0.5 * (v.max(axis=0) + v.min(axis=0))
-    spread = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v - mid, v - mid))))
-    fastest = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+    off = v - mid
+    spread = 2.0 * math.sqrt(np.einsum("ij,ij->i", off, off).max())
+    fastest = 2.0 * math.sqrt(np.einsum("ij,ij->i", v, v).max())
     return min(spread, fastest)
 
 
@@ -56,15 +78,20 @@ class NeighbourIndex:
         """(i, j, distance) of every pair i < j at most ``radius_m`` apart (in the k-d tree's
         order, the same for the same positions)."""
         if radius_m > self._radius:
-            if len(self.x) < 2:
-                found = np.zeros((0, 2), dtype=int)
-            elif np.isfinite(radius_m):
-                found = self.tree.query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
+            n = len(self.x)
+            if n <= LEAF_SIZE or not math.isfinite(radius_m):  # every pair, then the radius
+                i, j = _all_pairs(n)
+                d = self.x[i] - self.x[j]
+                dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+                if math.isfinite(radius_m):
+                    keep = dist <= radius_m
+                    i, j, dist = i[keep], j[keep], dist[keep]
             else:
-                found = np.stack(np.triu_indices(len(self.x), k=1), axis=1)
-            i, j = found[:, 0], found[:, 1]
-            d = self.x[i] - self.x[j]
-            self._pairs = (i, j, np.sqrt(np.einsum("ij,ij->i", d, d)))
+                found = self.tree.query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
+                i, j = found[:, 0], found[:, 1]
+                d = self.x[i] - self.x[j]
+                dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            self._pairs = (i, j, dist)
             self._radius = radius_m
         i, j, dist = self._pairs
         if radius_m < self._radius:

@@ -3,10 +3,11 @@ radii the controller and the shield search within against the pairs that can cou
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from agent.maths.avoidance import AvoidanceParams, _threat_pairs, closest_approach, threat_horizon
 from agent.maths.limits import VehicleLimits
-from agent.maths.neighbours import NeighbourIndex, velocity_spread
+from agent.maths.neighbours import LEAF_SIZE, NeighbourIndex, velocity_spread
 from agent.maths.shield import ShieldParams, barrier_constraints, pair_search_radius_m
 
 LIMITS = VehicleLimits(max_speed_mps=8.0, max_accel_mps2=3.0)
@@ -38,6 +39,23 @@ def test_pairs_of_one_uav_and_of_an_unbounded_radius():
     assert len(NeighbourIndex(np.zeros((1, 2))).pairs(5.0)[0]) == 0
     x, _ = swarm(2, n=20)
     assert len(NeighbourIndex(x).pairs(np.inf)[0]) == 20 * 19 // 2
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_small_swarms_pairs_come_in_the_k_d_trees_order(dim):
+    """Up to the leaf size the pairs are listed without a tree: the same pairs, in the order
+    the tree's query_pairs gives (the controllers' sums run in that order), with ties on a grid."""
+    for seed in range(200):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(1, LEAF_SIZE + 1))
+        x = rng.normal(0, 5, (n, dim))
+        if seed % 4 == 0:
+            x = np.round(x)  # an exact grid: many pairs at the same distance
+        radius = float(rng.uniform(0, 15)) if seed % 5 else float(np.sqrt(8.0))
+        i, j, dist = NeighbourIndex(x).pairs(radius)
+        tree = cKDTree(x).query_pairs(radius, output_type="ndarray").reshape(-1, 2)
+        assert np.array_equal(np.stack([i, j], axis=1), tree)
+        np.testing.assert_allclose(dist, np.linalg.norm(x[i] - x[j], axis=1), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("k", [1, 5, 24])
