@@ -269,22 +269,19 @@ def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
     the swarm's velocity spread (mostly a few metres instead of the whole sensing radius),
     and each pair found is kept within its own."""
     index = neighbours if neighbours is not None else NeighbourIndex(x)
-    key = ("threat pairs", params, v.tobytes())  # crowded and keep_clear of one step ask alike
-    if key in index.memo:
-        return index.memo[key]
 
-    def reach(dv):  # the rounding margin never drops a pair that counts
-        horizon = np.maximum(params.lookahead_s, dv / params.accel_mps2) if params.lookahead_s > 0 else 0.0
+    def reach(dv, most=np.maximum):  # the rounding margin never drops a pair that counts
+        horizon = most(params.lookahead_s, dv / params.accel_mps2) if params.lookahead_s > 0 else 0.0
         return (params.c0_m + dv * horizon) * (1.0 + 1e-9) + 1e-9
 
-    radius = min(float(reach(index.velocity_spread(v))), params.sense_radius_m)
+    # the spread is one number: Python's max and arithmetic (the same doubles, no numpy calls)
+    radius = min(reach(index.velocity_spread(v), max), params.sense_radius_m)
     i, j, dist = index.pairs(radius)
     keep = dist <= reach(row_norm(v[i] - v[j]))
     i, j, dist = i[keep], j[keep], dist[keep]
     focal, other, dist = np.concatenate([i, j]), np.concatenate([j, i]), np.concatenate([dist, dist])
     sensed = dist <= index.kth_distance(radius, params.max_sensed)[focal]
-    index.memo[key] = focal[sensed], other[sensed]
-    return index.memo[key]
+    return focal[sensed], other[sensed]
 
 
 def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s):
@@ -326,11 +323,27 @@ def crowded(x, v, params: AvoidanceParams, neighbours: NeighbourIndex | None = N
         return out
     # the UAVs a_i3 can push away from: the sensed ones (a threat beyond the sensing radius
     # would switch a UAV to (17) with nothing in it to act on)
-    i, j = _threat_pairs(x, v, params, neighbours)
-    rel_pos, rel_vel = x[i] - x[j], v[i] - v[j]
-    _, dist, _ = closest_approach(rel_pos, rel_vel, threat_horizon(rel_pos, rel_vel, params))
-    out[i[dist < params.c0_m]] = True
+    i, _, approach = _threats(x, v, params, neighbours)
+    out[i[approach[3] < params.c0_m]] = True
     return out
+
+
+def _approach(x, v, params: AvoidanceParams, focal, other):
+    """The pairs' relative positions and velocities, and their closest approach within the
+    look-ahead (:func:`closest_approach` over :func:`threat_horizon`)."""
+    rel_pos, rel_vel = x[focal] - x[other], v[focal] - v[other]
+    return (rel_pos, rel_vel, *closest_approach(rel_pos, rel_vel, threat_horizon(rel_pos, rel_vel, params)))
+
+
+def _threats(x, v, params: AvoidanceParams, neighbours: NeighbourIndex | None):
+    """(focal, other, :func:`_approach`) of the threat pairs, once per step: crowded and
+    keep_clear of one step both ask."""
+    index = neighbours if neighbours is not None else NeighbourIndex(x)
+    key = ("threats", params, v.tobytes())
+    if key not in index.memo:
+        focal, other = _threat_pairs(x, v, params, index)
+        index.memo[key] = focal, other, _approach(x, v, params, focal, other)
+    return index.memo[key]
 
 
 def _shadow_half_angle(dist: np.ndarray, body_radius_m: float) -> np.ndarray:
@@ -452,9 +465,12 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     look-ahead (:func:`threat_horizon`), each half sidestep, half brake; zero if none."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
-    rel_pos, rel_vel = x[focal] - x[other], v[focal] - v[other]
-    rel_closest, dist_closest, t_closest = closest_approach(rel_pos, rel_vel,
-                                                            threat_horizon(rel_pos, rel_vel, params))
+    return _repulsion(params, focal, _approach(x, v, params, focal, other), len(x))
+
+
+def _repulsion(params: AvoidanceParams, focal, approach, n: int) -> np.ndarray:
+    """:func:`repulsion_direction` (n, dim) from the pairs' :func:`_approach`."""
+    rel_pos, _, rel_closest, dist_closest, t_closest = approach
     close = dist_closest < params.c0_m
     # Each threat: step aside (away from the closest approach) and brake (away from where the
     # other is now). Sideways alone leaves the closing speed, and the formation input's
@@ -471,7 +487,7 @@ def repulsion_direction(x, v, params: AvoidanceParams, focal, other) -> np.ndarr
     # slow one ahead and one behind) equal weights cancel braking against being pushed on,
     # and the demo's forming had queues of UAVs closing on each other at 2.5 m/s.
     urgency = 1.0 / np.maximum(t_closest[close], URGENT_S)
-    return unit(sum_rows_by(focal[close], unit(away) * urgency[:, None], len(x)))
+    return unit(sum_rows_by(focal[close], unit(away) * urgency[:, None], n))
 
 
 def keep_clear(x, v, u_formation, params: AvoidanceParams,
@@ -481,8 +497,8 @@ def keep_clear(x, v, u_formation, params: AvoidanceParams,
     UAV inside c0, so they keep re-forming while they clear each other."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
-    focal, other = _threat_pairs(x, v, params, neighbours)
-    a3 = repulsion_direction(x, v, params, focal, other)
+    focal, _, approach = _threats(x, v, params, neighbours)
+    a3 = _repulsion(params, focal, approach, len(x))
     s = a3 + _without_component_against(
         cap_length(np.asarray(u_formation, dtype=float) / params.accel_mps2, 1.0), a3)
     return s * (params.accel_mps2 / np.maximum(row_norm(s)[..., None], 1.0))

@@ -119,6 +119,9 @@ class NeighbourIndex:
         key = (float(radius_m), int(k))
         if key not in self._kth:
             n = len(self.x)
+            if n - 1 < k:  # no row has k others (an agent's dozen UAVs, max_sensed 24)
+                self._kth[key] = np.full(n, np.inf)
+                return self._kth[key]
             i, j, d = self.pairs(radius_m)
             focal = np.concatenate([i, j])
             dist = np.concatenate([d, d])
