@@ -68,8 +68,13 @@ VREF_MAX_LAG_MPS = 1.5
 
 
 def _cap(vec: np.ndarray, cap: float) -> np.ndarray:
-    norm = float(np.linalg.norm(vec))
+    norm = math.sqrt(vec.dot(vec))  # np.linalg.norm of a vector, without its wrapper
     return vec if norm <= cap else vec * (cap / norm)
+
+
+def _lengths(rows: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(rows, axis=1) (the same sums in the same order), without its wrapper."""
+    return np.sqrt(np.add.reduce(rows * rows, axis=1))
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,8 @@ class ControlStep:
         self.v_ref: np.ndarray | None = None  # the velocity commanded at the last step
         self.counters = AgentCounters()
         self.neighbour_age_s = Rolling()
+        self._of_config: tuple = (None,)  # what step derives from a configuration, and it
+        self._shield_params: tuple = (None,)  # the shield's parameters for (setting, latency)
 
     def period_s(self, cfg: ControllerConfig) -> float:
         """Control period in wall seconds."""
@@ -173,7 +180,10 @@ class ControlStep:
         """
         assert cfg.can_fly_formation
         dim, n, row = cfg.dim, cfg.n, cfg.row
-        grid = self.grid(cfg)
+        if self._of_config[0] is not cfg:  # once per setting, not once per step
+            self._of_config = (cfg, self.grid(cfg), self.delay_slots(cfg),
+                               [j for j in np.flatnonzero(cfg.w[row]) + 1])
+        _, grid, delay_slots, linked = self._of_config
         t_k = grid.start_s(k)
         pos3 = np.asarray(pos_ned_m, dtype=float)
         vel3 = np.asarray(vel_ned_mps, dtype=float)
@@ -186,9 +196,8 @@ class ControlStep:
         # delay, those of the slot that many periods back.
         of_slot, heard, silent = (
             {j: got for j, got in view.items() if 1 <= j <= n}
-            for view in table.step_view(k - self.delay_slots(cfg), now_s, stale_s))
+            for view in table.step_view(k - delay_slots, now_s, stale_s))
         w_row = cfg.w[row]
-        linked = [j for j in np.flatnonzero(w_row) + 1]
         # Consensus (12) only with UAVs that fly the formation: a grounded, rebooted or
         # holding UAV would drag the whole swarm to it, and so would one whose agent has lost
         # its vehicle (unhealthy: the position it reports may be the last one before the link
@@ -206,7 +215,7 @@ class ControlStep:
         up_ids: list[int] = []
         if candidates:
             pos_c = np.array([np.asarray(of_slot[j].state.pos_ned_m)[:dim] for j in candidates])
-            dist = np.linalg.norm(pos_c - x0, axis=1)
+            dist = _lengths(pos_c - x0)
             up = links_up(profile, np.full(len(candidates), self.own_id), np.array(candidates),
                           self.link_slot(cfg, t_k + 0.5 * grid.period_s), dist)
             far = dist > profile.range_m if profile.range_m is not None else np.zeros(len(dist), bool)
@@ -234,17 +243,18 @@ class ControlStep:
         states = list(bodies.values())
         pos_b = np.array([st.pos_ned_m for st in states], dtype=float).reshape(-1, 3)[:, :dim]
         vel_b = np.array([st.vel_ned_mps for st in states], dtype=float).reshape(-1, 3)[:, :dim]
-        in_slot = np.array([j in of_slot for j in body_ids], dtype=bool)
-        quiet = np.array([j in silent for j in body_ids], dtype=bool) & ~in_slot
-        vel_b[quiet] = 0.0
-        moved = ~in_slot & ~quiet
-        if moved.any():
-            dt_s = np.array([t_k - st.stamp_s for st, m in zip(states, moved) if m])
-            pos_b[moved] = pos_b[moved] + vel_b[moved] * dt_s[:, None] * self.speedup
+        if len(of_slot) < len(body_ids):  # (all of slot k: nothing to stop or move on)
+            in_slot = np.array([j in of_slot for j in body_ids], dtype=bool)
+            quiet = np.array([j in silent for j in body_ids], dtype=bool) & ~in_slot
+            vel_b[quiet] = 0.0
+            moved = ~in_slot & ~quiet
+            if moved.any():
+                dt_s = np.array([t_k - st.stamp_s for st, m in zip(states, moved) if m])
+                pos_b[moved] = pos_b[moved] + vel_b[moved] * dt_s[:, None] * self.speedup
         sense_r = cfg.avoidance.sense_radius_m
         # A disarmed UAV stands on the ground: in a 2-D formation it would look like one in
         # the way, right under the V, and push its neighbours about.
-        near = np.linalg.norm(pos_b - x0, axis=1) <= sense_r if body_ids else np.zeros(0, bool)
+        near = _lengths(pos_b - x0) <= sense_r if body_ids else np.zeros(0, bool)
         used = set(up_ids)
         sensed = [j for j, st, close in zip(body_ids, states, near)
                   if close and st.armed and j not in used]
@@ -252,8 +262,8 @@ class ControlStep:
         ids = [self.own_id, *up_ids, *sorted(sensed)]
         row_of = {j: r for r, j in enumerate(body_ids)}
         rows = np.array([row_of[j] for j in ids[1:]], dtype=int)
-        x = np.vstack([x0[None], pos_b[rows]])
-        v = np.vstack([v0[None], vel_b[rows]])
+        x = np.concatenate([x0[None], pos_b[rows]])
+        v = np.concatenate([v0[None], vel_b[rows]])
         f = cfg.offsets_m[np.array(ids) - 1]
         w = np.zeros((len(ids), len(ids)))
         for col, j in enumerate(up_ids, start=1):
@@ -307,13 +317,15 @@ class ControlStep:
         Only the UAVs near enough for a pair with this one to bind go in, by the shield's own
         test (its kept pairs, agent.maths.shield.barrier_constraints): row 0 does not depend
         on the others' pairs, and every armed UAV of a large swarm made the step O(N)."""
-        params = replace(cfg.shield, latency_s=ahead_s)
+        if self._shield_params[0] != (cfg.shield, ahead_s):  # (a replace checks every field)
+            self._shield_params = ((cfg.shield, ahead_s), replace(cfg.shield, latency_s=ahead_s))
+        params = self._shield_params[1]
         change_mps = float(row_norm((v_cmd - v0)[None])[0])  # the others' commands are their v
         gap = x0 - others_pos
         near = np.sqrt(np.einsum("ij,ij->i", gap, gap)) <= pair_reach_m(
             row_norm(v0 - others_vel), params, cfg.limits, cfg.sigma_s, change_mps)
-        x = np.vstack([x0[None], others_pos[near]])
-        v = np.vstack([v0[None], others_vel[near]])
+        x = np.concatenate([x0[None], others_pos[near]])
+        v = np.concatenate([v0[None], others_vel[near]])
         cmd = v.copy()
         cmd[0] = v_cmd  # the others' commands do not enter row 0
         res = shield(x, v, cmd, obstacles.pos_m, obstacles.vel_mps, obstacles.radius_m, params,
