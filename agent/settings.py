@@ -245,11 +245,15 @@ def check_config(cfg: ControllerConfig) -> ControllerConfig:
 def leader_input(cfg: ControllerConfig, x, v, leader_pos, leader_vel) -> np.ndarray:
     """The virtual leader's pull on this UAV: row 0 of (12) over {this UAV, leader}, the
     leader carrying the formation frame's origin (offset 0) and weight LEADER_WEIGHT."""
-    f = np.vstack([cfg.offsets_m[cfg.row], np.zeros(cfg.dim)])
-    w = np.array([[0.0, LEADER_WEIGHT], [LEADER_WEIGHT, 0.0]])
-    xs = np.vstack([x, leader_pos])
-    vs = np.vstack([v, leader_vel])
-    return formation_input(xs, vs, f, w, *cfg.gains)[0]
+    # np.array of the two rows, not vstack: the same (2, dim) arrays at a third of the cost
+    f = np.array([cfg.offsets_m[cfg.row], np.zeros(cfg.dim)])
+    xs = np.array([x, leader_pos], dtype=float)
+    vs = np.array([v, leader_vel], dtype=float)
+    return formation_input(xs, vs, f, _LEADER_W, *cfg.gains)[0]
+
+
+_LEADER_W = np.array([[0.0, LEADER_WEIGHT], [LEADER_WEIGHT, 0.0]])
+_LEADER_W.flags.writeable = False
 
 
 class SettingsApplier:

@@ -57,11 +57,12 @@ def clamp_velocity(v, v_cmd, sigma: float, limits: VehicleLimits | None, x=None)
         x = np.asarray(x, dtype=float)
         if limits.geofence_radius_m is not None:
             horiz = x[..., :2]
-            r = np.linalg.norm(horiz, axis=-1, keepdims=True)
-            radial = horiz / np.maximum(r, 1e-300)
-            outward = np.sum(out[..., :2] * radial, axis=-1, keepdims=True)
-            at_fence = (r >= limits.geofence_radius_m) & (outward > 0)
-            out[..., :2] -= np.where(at_fence, outward * radial, 0.0)
+            r = np.sqrt(np.add.reduce(horiz * horiz, axis=-1, keepdims=True))  # np.linalg.norm's sums
+            at_fence = r >= limits.geofence_radius_m
+            if at_fence.any():  # (the rest subtracts zeros from a UAV inside the fence)
+                radial = horiz / np.maximum(r, 1e-300)
+                outward = np.add.reduce(out[..., :2] * radial, axis=-1, keepdims=True)
+                out[..., :2] -= np.where(at_fence & (outward > 0), outward * radial, 0.0)
         if limits.min_alt_m is not None and dim == 3:
             low = (-x[..., 2] <= limits.min_alt_m) & (out[..., 2] > 0)
             out[..., 2] = np.where(low, 0.0, out[..., 2])
