@@ -200,7 +200,6 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     ds = params.safety_distance_m + MARGIN_M
     step = a * sigma if step_mps is None else max(step_mps, a * sigma)
     sense = math.inf if params.sense_radius_m is None else params.sense_radius_m
-    fastest = float(np.max(row_norm(v), initial=0.0))
 
     # out to the reach at the swarm's velocity spread, then each pair within its own
     index = neighbours if neighbours is not None else NeighbourIndex(x)
@@ -226,6 +225,7 @@ def barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, param
     if len(o_pos):
         o_vel = np.asarray(obstacle_vel, dtype=float).reshape(o_pos.shape)
         o_rad = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(o_pos),))
+        fastest = float(row_norm(v).max(initial=0.0))
         centre = row_norm(x[:, None, :] - o_pos[None])
         o_speed = row_norm(o_vel)
         reach = ds / 2 + _reach_m(fastest + o_speed + step, a, react, latency, fastest + o_speed)
@@ -291,7 +291,8 @@ def _solve_working_set(w0, centre, cap, normal, bound, member):
 
         flat = np.broadcast_to(project(w0), (r, len(combo), dim))
         q = project(centre)
-        rho2 = cap ** 2 - row_dot(q - centre[:, None, :], q - centre[:, None, :])
+        off = q - centre[:, None, :]
+        rho2 = cap ** 2 - row_dot(off, off)
         on_sphere = q + np.sqrt(np.maximum(rho2, 0.0))[..., None] * unit(flat - q)
         # both kinds of candidate at once, the flat ones first (a tie keeps the flat one)
         w = np.concatenate([flat, on_sphere], axis=1)
@@ -299,7 +300,8 @@ def _solve_working_set(w0, centre, cap, normal, bound, member):
         slack = np.einsum("rkd,rsd->rsk", normal, w) - bound[:, None, :]
         inside = row_norm(w - centre[:, None, :]) <= cap * (1 + 1e-12)
         ok = ok & inside & ((slack >= -FEASIBLE_TOL) | ~member[:, None, :]).all(axis=2)
-        dist = np.where(ok, row_dot(w - w0[:, None, :], w - w0[:, None, :]), np.inf)
+        move = w - w0[:, None, :]
+        dist = np.where(ok, row_dot(move, move), np.inf)
         s = np.argmin(dist, axis=1)
         d = dist[np.arange(r), s]
         better = d < best
@@ -340,12 +342,12 @@ def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
     slack0 = row_dot(cons.normal, w0[cons.owner]) - cons.bound
     violated = slack0 < 0
     changed = np.zeros(n, dtype=bool)
-    changed[cons.owner[violated]] = True
     out = w0.copy()
     solved = np.ones(n, dtype=bool)
-    rows = np.flatnonzero(changed)
-    if not len(rows):
+    if not violated.any():  # (mostly, in an agent's step: a few cheap calls fewer)
         return out, solved, changed
+    changed[cons.owner[violated]] = True
+    rows = np.flatnonzero(changed)
     mask, (normal, bound), (slot_of, rank, keep) = _padded(rows, cons.owner, [cons.normal, cons.bound])
     member = np.zeros_like(mask)
     member[slot_of, rank] = violated[keep]
@@ -381,7 +383,7 @@ def shield(x, v, v_cmd, obstacle_pos, obstacle_vel, obstacle_radius, params: Shi
     v = np.asarray(v, dtype=float)
     v_cmd = np.asarray(v_cmd, dtype=float)
     step_cap = limits.max_accel_mps2 * sigma
-    change = float(np.max(row_norm(v_cmd - v), initial=0.0))
+    change = float(row_norm(v_cmd - v).max(initial=0.0))
     cons = barrier_constraints(x, v, obstacle_pos, obstacle_vel, obstacle_radius, params, limits, sigma,
                                step_mps=change, neighbours=neighbours)
     w, solved, changed = solve_halfspace_qp(v_cmd, cons, v, step_cap)
