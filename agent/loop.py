@@ -126,7 +126,7 @@ class ControlStep:
         self.v_ref: np.ndarray | None = None  # the velocity commanded at the last step
         self.counters = AgentCounters()
         self.neighbour_age_s = Rolling()
-        self._of_config: tuple = (None,)  # what step derives from a configuration, and it
+        self._of_config: tuple = (None,)  # (configuration, its grid, delay, linked ids)
         self._shield_params: tuple = (None,)  # the shield's parameters for (setting, latency)
 
     def period_s(self, cfg: ControllerConfig) -> float:

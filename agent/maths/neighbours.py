@@ -78,19 +78,17 @@ class NeighbourIndex:
         """(i, j, distance) of every pair i < j at most ``radius_m`` apart (in the k-d tree's
         order, the same for the same positions)."""
         if radius_m > self._radius:
-            n = len(self.x)
-            if n <= LEAF_SIZE or not math.isfinite(radius_m):  # every pair, then the radius
-                i, j = _all_pairs(n)
-                d = self.x[i] - self.x[j]
-                dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-                if math.isfinite(radius_m):
-                    keep = dist <= radius_m
-                    i, j, dist = i[keep], j[keep], dist[keep]
+            every = len(self.x) <= LEAF_SIZE or not math.isfinite(radius_m)
+            if every:  # all pairs, then those within the radius
+                i, j = _all_pairs(len(self.x))
             else:
                 found = self.tree.query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
                 i, j = found[:, 0], found[:, 1]
-                d = self.x[i] - self.x[j]
-                dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            d = self.x[i] - self.x[j]
+            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            if every and math.isfinite(radius_m):
+                keep = dist <= radius_m
+                i, j, dist = i[keep], j[keep], dist[keep]
             self._pairs = (i, j, dist)
             self._radius = radius_m
         i, j, dist = self._pairs
