@@ -481,8 +481,11 @@ def _repulsion(params: AvoidanceParams, focal, approach, n: int) -> np.ndarray:
     # they part; braking alone stops them and the formation input, which cannot choose a
     # side either, flies them back at each other (measured: 0.03 m after three such cycles).
     now = unit(rel_pos[close])
-    away = np.where(dist_closest[close, None] > 0.01 * params.c0_m, unit(rel_closest[close]),
-                    _side_vector(now)) + now
+    aside = unit(rel_closest[close])
+    hit = ~(dist_closest[close] > 0.01 * params.c0_m)
+    if hit.any():  # (rare: the quarter turns only where they are used)
+        aside = np.where(hit[:, None], _side_vector(now), aside)
+    away = aside + now
     # The sooner the closest approach, the more a threat counts: in a jam (a UAV between a
     # slow one ahead and one behind) equal weights cancel braking against being pushed on,
     # and the demo's forming had queues of UAVs closing on each other at 2.5 m/s.

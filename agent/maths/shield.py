@@ -289,7 +289,7 @@ def _solve_working_set(w0, centre, cap, normal, bound, member):
                 lam = np.linalg.solve(gram, (bc - np.einsum("rsmd,rd->rsm", nc, y))[..., None])[..., 0]
                 return y[:, None, :] + np.einsum("rsm,rsmd->rsd", lam, nc)
 
-        flat = np.broadcast_to(project(w0), (r, len(combo), dim))
+        flat = project(w0)  # (R, S, dim) for every m (m = 0 has the one empty combo)
         q = project(centre)
         off = q - centre[:, None, :]
         rho2 = cap ** 2 - row_dot(off, off)
