@@ -277,6 +277,8 @@ def _threat_pairs(x: np.ndarray, v: np.ndarray, params: AvoidanceParams,
     # the spread is one number: Python's max and arithmetic (the same doubles, no numpy calls)
     radius = min(reach(index.velocity_spread(v), max), params.sense_radius_m)
     i, j, dist = index.pairs(radius)
+    if not len(i):  # nothing within reach (a formed swarm): the same empty pairs, sooner
+        return i, j
     keep = dist <= reach(row_norm(v[i] - v[j]))
     i, j, dist = i[keep], j[keep], dist[keep]
     focal, other, dist = np.concatenate([i, j]), np.concatenate([j, i]), np.concatenate([dist, dist])
@@ -342,7 +344,12 @@ def _threats(x, v, params: AvoidanceParams, neighbours: NeighbourIndex | None):
     key = ("threats", params, v.tobytes())
     if key not in index.memo:
         focal, other = _threat_pairs(x, v, params, index)
-        index.memo[key] = focal, other, _approach(x, v, params, focal, other)
+        if len(focal):
+            approach = _approach(x, v, params, focal, other)
+        else:  # (what _approach gives for no pairs, without its dozen numpy calls)
+            none = np.zeros((0, x.shape[1]))
+            approach = (none, none, none, np.zeros(0), np.zeros(0))
+        index.memo[key] = focal, other, approach
     return index.memo[key]
 
 
