@@ -356,17 +356,17 @@ def solve_halfspace_qp(w0, cons: Constraints, centre, cap: float):
     found = np.ones(len(rows), dtype=bool)
     while len(active):
         # the working set only, compacted to its own width (the subsets grow as K^dim)
-        order = np.argsort(~member[active], axis=1, kind="stable")
-        width = max(int(member[active].sum(axis=1).max()), 1)
+        mem, nrm, bnd = member[active], normal[active], bound[active]  # (each row gathered once)
+        order = np.argsort(~mem, axis=1, kind="stable")
+        width = max(int(mem.sum(axis=1).max()), 1)
         pick = order[:, :width]
         take = np.take_along_axis
         w_a, ok = _solve_working_set(w0[rows[active]], centre[rows[active]], cap,
-                                     take(normal[active], pick[..., None], axis=1),
-                                     take(bound[active], pick, axis=1),
-                                     take(member[active], pick, axis=1))
+                                     take(nrm, pick[..., None], axis=1), take(bnd, pick, axis=1),
+                                     take(mem, pick, axis=1))
         w[active], found[active] = w_a, ok
-        slack = np.einsum("rkd,rd->rk", normal[active], w_a) - bound[active]
-        new = mask[active] & ~member[active] & (slack < -FEASIBLE_TOL) & ok[:, None]
+        slack = np.einsum("rkd,rd->rk", nrm, w_a) - bnd
+        new = mask[active] & ~mem & (slack < -FEASIBLE_TOL) & ok[:, None]
         member[active] |= new
         active = active[new.any(axis=1)]
     out[rows] = w
