@@ -41,8 +41,9 @@ def by_hand_commands(readme: Path = REPO / "README.md") -> list[tuple[list[str],
     return commands
 
 
-def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str]) -> list[str]:
-    """``argv`` aimed at the test's swarm instead of the default ports."""
+def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str], speedup: float = 1.0) -> list[str]:
+    """``argv`` aimed at the test's swarm instead of the default ports, and at its speed: an
+    intruder is played in the swarm's simulated time (``--speedup``, 1 unless given)."""
     out: list[str] = []
     i = 0
     while i < len(argv):
@@ -57,6 +58,8 @@ def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str]) -> list[str]
             i += 1
     if "--zenoh" not in out:
         out += ["--zenoh", zenoh]
+    if speedup != 1.0 and out[1:3] == ["intruder", "inject"]:
+        out += ["--speedup", f"{speedup:g}"]
     return out
 
 
@@ -100,14 +103,14 @@ class Watch:
             return seen
 
 
-def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus) -> list[dict]:
-    """Runs every by-hand command against the swarm; each must exit 0; where the README has the
+def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus, speedup: float = 1.0) -> list[dict]:
+    """Runs every by-hand command against the swarm (flying at ``speedup``); each must exit 0; where the README has the
     user wait for the formation, the test waits for it on the bus. One record per command: its
     argv, its wall-clock start and end (time.time()) and the UAVs seen avoiding while it ran."""
     records = []
     watch.take_avoiding()
     for argv, wait_formed in by_hand_commands():
-        cmd = for_swarm(argv, zenoh, vehicle_urls)
+        cmd = for_swarm(argv, zenoh, vehicle_urls, speedup)
         t0, started_s = time.monotonic(), time.time()
         done = subprocess.run([sys.executable, "-m", "groundstation.cli", *cmd[1:]], cwd=REPO,
                               capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)

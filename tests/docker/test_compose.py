@@ -28,9 +28,10 @@ pytestmark = [pytest.mark.docker, pytest.mark.e2e, pytest.mark.timeout(1500)]
 REPO = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO / "docker"
 IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
-# What `docker compose up` runs by default (SWARM_SPEEDUP unset): the claims are tested as a
-# user meets them, with the most slack for 23 containers on two cores.
-SPEEDUP = "1"
+# `SWARM_SPEEDUP=2 docker compose up` (docker/compose.yaml): the demo and the by-hand block at
+# speedup 1 took 5.6 of the CI's 35 minutes; the README's by-hand block as written (speedup 1)
+# is tested on the native swarm (test_readme_native.py), the demo at 2 there too.
+SPEEDUP = "2"
 
 
 def _engine_problem() -> str | None:
@@ -127,7 +128,7 @@ def test_compose_flies_the_demo_and_the_readme_by_hand(image):
                                      float(SPEEDUP))
         bus = SwarmBus(zenoh, "default").open()
         watch = Watch(bus)
-        records = run_by_hand(zenoh, vehicles, watch, bus)
+        records = run_by_hand(zenoh, vehicles, watch, bus, float(SPEEDUP))
         by_hand_closest = closest_approach(records, vehicle_watch)
     finally:
         if bus is not None:
