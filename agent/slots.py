@@ -30,7 +30,9 @@ from dataclasses import dataclass
 #: 5 ms and 19 ms (load 2). 0.4 T covers the demo's p99 (no state late in three demo runs at
 #: load 15) and the co-hosted one at 10 Hz, misses some 7 % of the states at 10 Hz with one
 #: process per agent, and keeps the setpoint's latency under half a period; a state it misses
-#: is a dropped link of the switching topology, counted.
+#: is a dropped link of the switching topology, counted. The age at use is delta plus some
+#: 14 ms (a process's steps one after another): at 10 Hz 0.25 T gives a p99 of 39 ms, co-hosted
+#: or on a quiet machine (bench/README.md), too few for one process per agent under load.
 DEFAULT_DELTA_FRACTION = 0.4
 
 
