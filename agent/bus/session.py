@@ -389,10 +389,10 @@ class SwarmBus:
         Measured with zenoh 1.10.2 clients: a liveliness ``get`` in a session that also has a
         liveliness subscriber can answer from that subscriber's incomplete local view and
         miss tokens that exist. So this takes the union of a ``get`` and the bus's own
-        watcher (declared on first use), read after the get has finished.
+        watcher, read after the get has finished. The watcher is declared after the first
+        get, not before it: declared just before, it made the get answer from its still
+        empty view (no UAV present, in a CI run with six of them up).
         """
-        if self._own_watcher is None:
-            self._own_watcher = self.watch_presence()
         ids = set()
         for reply in self.session.liveliness().get(keys.all_presence(self.swarm), timeout=timeout_s):
             sample = reply.ok
@@ -404,6 +404,8 @@ class SwarmBus:
                 continue
             if parsed.topic == "presence" and parsed.uav_id is not None:
                 ids.add(parsed.uav_id)
+        if self._own_watcher is None:
+            self._own_watcher = self.watch_presence()
         return frozenset(ids | self._own_watcher.members())
 
     def serve_queries(self, key_expr: str, on_query: Callable[[zenoh.Query], None]) -> zenoh.Queryable:
