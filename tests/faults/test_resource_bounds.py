@@ -9,9 +9,9 @@ a backlog still being read when RSS is taken. Measured on a flying agent, ten st
 floods in a row, RSS settled after each: 65 -> 67 -> 67 -> 65 -> 76 -> 76 -> 75 -> 75 -> 79
 -> 75 MiB (one step of 11 MiB at the fifth, none after it), and a second flood alone had
 grown up to 4.7 MiB (a failure of the old two-flood check). So the figure checked is the
-median growth of the floods of the second half (FLOOD_KIB; the first half warms up, which
-took a batched agent three floods): a step or two does not move it, retention of ~100 bytes
-or more per message does. The figures printed are the RSS (VmRSS of
+RSS growth per flood past the first WARM_FLOODS, as the least-squares slope of RSS against
+the flood (FLOOD_KIB): swings of some MiB up and down do not move it, retention of ~100
+bytes or more per message does. The figures printed are the RSS (VmRSS of
 /proc/PID/status) before the first flood and after each.
 """
 
@@ -36,14 +36,15 @@ BUS_FLOOD_COUNT = 20_000
 UDP_FLOOD_COUNT = 100_000
 EXACT_BAD_COUNT = 2_000
 FLOOD_MAX_S = 30.0
-FLOODS = 6  # the first three warm up; the median growth of the last three is checked
+FLOODS = 6
 # The state flood's target (a flying agent, its states batched) warms up over several floods
 # and then goes up and down by some MiB: 121.4 -> 130.9 -> 137.2 -> 136.7 -> 140.4 -> 144.4 ->
 # 141.2 -> 144.5 -> 140.9 MiB in one CI run, whose median growth after the first flood (3.2 MiB,
 # the check before) was the swings'; over the last four floods it is 0.
 STATE_FLOODS = 8
 WARM_UP_KIB = 32 * 1024  # what the first flood may add
-FLOOD_KIB = 2 * 1024  # the median growth of the floods of the second half
+FLOOD_KIB = 2 * 1024  # RSS growth per flood past the warm-up
+WARM_FLOODS = 2  # floods that may warm the target up (a batched agent: two or three)
 UDP_SOURCES = 64
 # The target kept working: its states never stopped for longer than this (wall seconds). On a
 # loaded two-core machine gaps of 2-3 s were measured under a flood; a stalled or wedged
@@ -76,12 +77,15 @@ def check_bounded(rss: dict[str, list[int]], what: str) -> None:
         growth = np.diff(series)
         if growth[0] >= WARM_UP_KIB:
             raise MemoryGrew(f"{name} grew {growth[0] / 1024:.1f} MiB in the first flood")
-        # the floods of the second half, past the warm-up: a process that keeps something per
-        # message grows by as much with every one; a bounded one steps now and then, up or down
-        late = growth[len(growth) // 2:]
-        median = float(np.median(late))
-        if median >= FLOOD_KIB:
-            raise MemoryGrew(f"{name} grew a median {median / 1024:.1f} MiB per flood over the last {len(late)}")
+        # past the warm-up (WARM_FLOODS), the least-squares slope of RSS against the flood: a
+        # process that keeps something per message grows by as much with every flood; a
+        # bounded one swings up and down by some MiB (working sets, a backlog still being
+        # read), which a median of four differences took for growth (2.5 MiB from swings of
+        # +5.2, -4.5, +4.5, +0.6 in a local CI run whose slope was 1.1 MiB per flood)
+        late = np.asarray(series[WARM_FLOODS:], dtype=float)
+        slope = float(np.polyfit(np.arange(len(late)), late, 1)[0])
+        if slope >= FLOOD_KIB:
+            raise MemoryGrew(f"{name} grew {slope / 1024:.1f} MiB per flood over the last {len(late) - 1}")
 
 
 def survived(swarm, target: int, t0: float, rss: dict[str, list[int]], what: str) -> None:
