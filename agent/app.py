@@ -54,6 +54,7 @@ from agent.bus.session import SwarmBus
 from agent.bus.settings import SettingsStore
 from agent import log_tags
 from agent.errors import AgentError
+from agent.interest import Hosted, reach_m
 from agent.loop import (
     FLYING_MODES,
     INTRUDER_EXPIRE_S,
@@ -101,6 +102,7 @@ class AgentOptions:
     signing_key: bytes | None = None
     stale_after_periods: float = STALE_AFTER_PERIODS
     seed: int = 0
+    all_states: bool = False  # every UAV's states, not only those its host's agents need
 
 
 class Agent:
@@ -129,12 +131,16 @@ class Agent:
         self.compute_lateness_s = Rolling()  # how long after t_k + delta each step began
         self.arrival_s = Rolling()  # neighbours' states: receive time - their t_k
         self._last_step = NO_STEP  # (neighbours, setpoint, shielded) of the last step
+        self.pos_ned_m: tuple[float, ...] | None = None  # the newest swarm-frame position published
+        self.states_heard = 0  # states the bus brought this agent (its process's interest)
+        self.on_moved = None  # the host's hook, called when this UAV's region cell changed
 
     # ------------------------------------------------------------------ bus intake --
     # Called by the AgentHost's one subscription of each kind, for every agent it hosts: a
     # sample is decoded once, and each agent takes what concerns it.
 
     def on_state(self, state: UavState, recv_s: float) -> None:
+        self.states_heard += 1
         if state.pos_ned_m is not None:  # no swarm-frame position yet: no formation neighbour
             if self.table.offer(state.id, state) and state.slot is not None:
                 self.arrival_s.add(recv_s - state.stamp_s)
@@ -457,6 +463,19 @@ class Agent:
                        cmd_vel_ned_mps=cmd_vel, shielded=shielded)
         self._seq += 1
         self.bus.publish(msg)
+        if pos is not None:
+            self.pos_ned_m = msg.pos_ned_m
+            if self.bus.place(self.uav_id, pos) and self.on_moved is not None:
+                self.on_moved()
+
+    def interest(self) -> Hosted:
+        """What this agent needs of the others' states (agent.interest), by its settings."""
+        cfg = self.settings.config
+        neighbours = frozenset()
+        if cfg.w is not None and cfg.row < len(cfg.w):
+            neighbours = frozenset(int(j) + 1 for j in np.flatnonzero(cfg.w[cfg.row]) if j != cfg.row)
+        return Hosted(self.uav_id, self.pos_ned_m, neighbours,
+                      reach_m(cfg.avoidance.sense_radius_m, cfg.limits.max_speed_mps, self.options.speedup))
 
     # ------------------------------------------------------------------ stats --
 
@@ -475,7 +494,7 @@ class Agent:
             arrival_min_ms=self.arrival_s.min() * 1e3,
             compute_lateness_p99_ms=self.compute_lateness_s.p99() * 1e3,
             other_slot_states=c.other_slot_states, shield_interventions=c.shield_interventions,
-            shield_infeasible_steps=c.shield_infeasible_steps,
+            shield_infeasible_steps=c.shield_infeasible_steps, states_heard=self.states_heard,
             loop_latency_p50_ms=latency_p50_s * 1e3,
             loop_latency_p99_ms=latency_p99_s * 1e3,
             neighbour_age_p50_s=age_p50_s,

@@ -1,7 +1,7 @@
 """swarm-agent: the agents of one or many UAVs flying the paper's controllers over MAVLink and Zenoh.
 
     swarm-agent --id I --vehicle URL [--zenoh FILE|ENDPOINT] [--swarm NAME] [--speedup F]
-                [--signing-key FILE]
+                [--signing-key FILE] [--all-states]
     swarm-agent --ids 1-50 --vehicle URL [--vehicle URL ...] ...     (co-hosted: one process)
 
 ``--ids`` takes ids and ranges (``1-50``, ``1,3,5-9``) and runs every UAV's agent in this one
@@ -12,6 +12,10 @@ per UAV in id order (repeated, or comma-separated: what ``groundstation up
 ports each: ``--ids 1-11 --vehicle udpout://127.0.0.1:14560`` flies ``simvehicle --count 11``,
 ``--ids 1-3 --vehicle tcp://127.0.0.1:5760`` ArduPilot SITL instances 0..2. A
 ``--signing-key`` path with ``{sysid}`` in it names each vehicle's own key.
+
+The process subscribes to the states of the UAVs its agents need: their topology neighbours
+and the UAVs within reach of them, found by region (agent.interest). ``--all-states`` takes
+every UAV's instead, as a ground station does (what the agents did before; a comparison).
 
 It prints ``swarm-agent I ready on swarm NAME (vehicle URL)`` (flushed) for each UAV once it is
 on the bus with the swarm's current settings, in id order (so the last id's line means all are
@@ -93,6 +97,9 @@ def build_parser() -> ArgumentParser:
     add_signing_key_option(parser, check=_signing_key,
                            help="MAVLink 2 signing key file (32 raw bytes) shared with the vehicle; "
                                 f"a path with {SYSID_FIELD} in it names each vehicle's own key")
+    parser.add_argument("--all-states", action="store_true",
+                        help="subscribe to every UAV's states, not only the neighbours' and those "
+                             "within reach of this process's UAVs")
     parser.add_argument("--log-level", default="INFO",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity (default INFO)")
     return parser
@@ -147,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
             key = None if not args.signing_key else load_signing_key(
                 args.signing_key.replace(SYSID_FIELD, str(uav_id)))
             agents.append(Agent(AgentOptions(uav_id=uav_id, vehicle_url=url, zenoh=args.zenoh,
-                                             swarm=args.swarm, speedup=args.speedup, signing_key=key)))
+                                             swarm=args.swarm, speedup=args.speedup, signing_key=key,
+                                             all_states=args.all_states)))
         host = AgentHost(agents)
         with StopSignals() as signals:
             return asyncio.run(_run(host, signals))

@@ -4,9 +4,11 @@
 ``Agent(options).run()``) is a host of one, on the same code path. What is shared and what
 stays each UAV's own:
 
-- one :class:`~agent.bus.session.SwarmBus` session. One subscription each for states,
-  settings and intruder tracks: a sample is decoded and validated once, then handed to every
-  hosted agent (each takes what concerns it: a state into its neighbour table, a setting
+- one :class:`~agent.bus.session.SwarmBus` session. One subscription each for settings and
+  intruder tracks, and one for the states of the UAVs its agents need (agent.interest: their
+  topology neighbours and those within reach, by per-UAV keys, kept current as the UAVs move
+  and the settings change; every UAV's with ``all_states``): a sample is decoded and
+  validated once, then handed to every hosted agent (each takes what concerns it: a state into its neighbour table, a setting
   checked against its own id). One settings fetch on joining, for all of them, leaving out
   their own ids.
 - each UAV's bus identity is its own, as a process of its own would have it: its presence
@@ -34,8 +36,9 @@ from collections.abc import Sequence
 
 from agent.app import Agent
 from agent.bus.payloads import IntruderTrack, Setting, UavState
-from agent.bus.session import SwarmBus
+from agent.bus.session import StateSubscription, SwarmBus
 from agent.errors import AgentError
+from agent.interest import Cell, wanted_ids
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +58,7 @@ class AgentHost:
         self.agents = list(agents)
         self.failed: dict[int, Exception] = {}
         self._fed: list[Agent] = []  # the agents the bus samples go to (failed ones leave)
+        self._interest: _Interest | None = None
 
     def stop(self) -> None:
         for agent in self.agents:
@@ -70,7 +74,9 @@ class AgentHost:
                 agent.attach(bus, loop)
             self._fed = list(self.agents)
             bus.on_settings(self._on_setting)
-            bus.on_states(self._on_state)
+            states = bus.on_states(self._on_state)
+            if not first.all_states:
+                self._interest = _Interest(self, bus, states)
             bus.on_intruders(self._on_intruder, self._on_intruder_clear)
             for agent in self.agents:
                 bus.declare_presence(agent.uav_id)
@@ -78,6 +84,8 @@ class AgentHost:
             current = await loop.run_in_executor(None, lambda: bus.fetch_settings(own_ids=ids))
             for agent in self.agents:
                 agent.take_settings(current)
+            if self._interest is not None:  # every state until the agents know their settings
+                self._interest.start()
             await asyncio.gather(*(self._fly(agent) for agent in self.agents))
         finally:
             bus.close()
@@ -89,6 +97,7 @@ class AgentHost:
         except Exception as exc:  # AgentFailed, or its clean-up failing too: this UAV's alone
             self._fed.remove(agent)
             agent.withdraw()
+            self._changed()
             self.failed[agent.uav_id] = exc
             flying = len(self.agents) - len(self.failed)
             log.error("UAV %d left the swarm (%s); %d co-hosted agent%s fly on", agent.uav_id, exc,
@@ -108,9 +117,83 @@ class AgentHost:
 
     def _on_setting(self, setting: Setting, recv_s: float) -> None:
         self._feed(Agent.on_setting, setting, recv_s)
+        self._changed()
+
+    def _changed(self) -> None:
+        if self._interest is not None:
+            self._interest.changed()
 
     def _on_intruder(self, track: IntruderTrack, recv_s: float) -> None:
         self._feed(Agent.on_intruder, track, recv_s)
 
     def _on_intruder_clear(self, name: str, recv_s: float) -> None:
         self._feed(Agent.on_intruder_clear, name, recv_s)
+
+
+class _Interest:
+    """The host's state subscription kept to what its agents need (agent.interest).
+
+    Recomputed, at most once a loop turn, when what it depends on changes: a hosted UAV
+    crosses a cell, another UAV's region token moves or goes, a UAV joins or leaves, a
+    setting is applied, a hosted agent fails. A UAV dropped from the set while its token
+    lives (it flew out of reach) is forgotten by every hosted agent's table: its states stop
+    coming, and it must not stay on as a silent UAV where it was last heard. One whose token
+    went (its agent died) is kept: its vehicle holds there.
+    """
+
+    def __init__(self, host: AgentHost, bus: SwarmBus, states: StateSubscription) -> None:
+        self._host = host
+        self._bus = bus
+        self._states = states
+        self._cells: dict[int, Cell] = {}  # the newest cell of each UAV, kept after its token goes
+        self._live: dict[int, Cell] = {}  # the cell of each live token
+        self._present: set[int] = set()
+        self._scheduled = False
+        self._started = False
+        for agent in host.agents:
+            agent.on_moved = self.changed
+        bus.watch_presence(self._joined, self._left)
+        bus.watch_regions(self._region)
+
+    def start(self) -> None:
+        self._started = True
+        self.changed()
+
+    def _joined(self, uav_id: int) -> None:
+        self._present.add(uav_id)
+        self.changed()
+
+    def _left(self, uav_id: int) -> None:
+        self._present.discard(uav_id)
+        self.changed()
+
+    def _region(self, uav_id: int, cell: Cell, appeared: bool) -> None:
+        if appeared:
+            self._cells[uav_id] = self._live[uav_id] = cell
+        elif self._live.get(uav_id) == cell:  # not the old cell of a move (new one came first)
+            del self._live[uav_id]
+        self.changed()
+
+    def changed(self) -> None:
+        if self._started and not self._scheduled:
+            self._scheduled = True
+            asyncio.get_running_loop().call_soon(self._update)
+
+    def _update(self) -> None:
+        self._scheduled = False
+        fed = self._host._fed
+        cells = dict(self._cells)
+        for agent in fed:
+            own = self._bus.region(agent.uav_id)
+            if own is not None:
+                cells[agent.uav_id] = own
+        wanted = wanted_ids([agent.interest() for agent in fed], cells, self._present)
+        before = self._states.ids
+        if before == wanted:
+            return
+        self._states.set_ids(wanted)
+        known = set().union(*(agent.table.known_ids() for agent in fed)) if before is None else before
+        for uav_id in known - wanted:
+            if uav_id in self._live:
+                for agent in fed:
+                    agent.table.forget(uav_id)

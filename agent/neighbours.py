@@ -73,6 +73,11 @@ class NeighbourTable(Generic[S]):
         hist.append(state)
         return True
 
+    def forget(self, uav_id: int) -> None:
+        """Drop what is known of ``uav_id``: its states are no longer received (it is out of
+        this UAV's interest), so it must not stay on as a silent UAV where it was last heard."""
+        self._history.pop(uav_id, None)
+
     def known_ids(self) -> list[int]:
         return sorted(self._history)
 

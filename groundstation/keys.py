@@ -198,16 +198,16 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
     certificate's common name, so a password alone does not make an agent.
     """
     s = spec.swarm
-    states, presence = bus_keys.all_states(s), bus_keys.all_presence(s)
+    states, presence, regions = bus_keys.all_states(s), bus_keys.all_presence(s), bus_keys.all_regions(s)
     cmds, intruders, everything = bus_keys.all_cmds(s), bus_keys.all_intruders(s), bus_keys.all_swarm(s)
     rules = [
         _rule("agent-read", "ingress", ["declare_subscriber"], [states, cmds, intruders]),
         _rule("agent-presence-read", "ingress",
-              ["declare_liveliness_subscriber", "liveliness_query"], [presence]),
+              ["declare_liveliness_subscriber", "liveliness_query"], [presence, regions]),
         _rule("agent-ask-settings", "ingress", ["query"], [cmds]),
         _rule("agent-deliver", "egress",  # a delete clears an intruder track
               ["put", "delete", "reply"], [states, cmds, intruders]),
-        _rule("agent-deliver-presence", "egress", ["liveliness_token"], [presence]),
+        _rule("agent-deliver-presence", "egress", ["liveliness_token"], [presence, regions]),
         # A declared publisher stops sending after its first put unless the router passes it
         # the declarations of matching subscribers, whatever key expression they used (a
         # recorder's is the whole swarm); a querier's matching status needs the queryables'.
@@ -240,7 +240,7 @@ def access_control(spec: SwarmSecretsSpec) -> dict:
         rules.append(_rule(own, "ingress", ["put"],
                            [bus_keys.state_key(s, uav_id), bus_keys.stats_key(s, uav_id)]))
         rules.append(_rule(f"{user}-presence", "ingress", ["liveliness_token"],
-                           [bus_keys.presence_key(s, uav_id)]))
+                           [bus_keys.presence_key(s, uav_id), bus_keys.own_regions(s, uav_id)]))
         # it carries missions to its own vehicle: it hears the ground station's queries on
         # its own mission key and may answer there only (the ground station may query any)
         mission = bus_keys.mission_key(s, uav_id)

@@ -8,6 +8,12 @@
     swarm/<swarm>/uav/<id>/mission   queryable: MissionRequest -> MissionReply (agent <id> answers)
     swarm/<swarm>/cmd/<kind>         a setting of that kind                (ground station)
     swarm/<swarm>/intruder/<name>    IntruderTrack; a delete clears it     (ground station, sensors)
+    swarm/<swarm>/region/<cell>/<id> liveliness token: the cell UAV <id> is in (agent <id>)
+
+A region cell is a ``REGION_CELL_M`` square of the swarm frame's north-east plane (every
+altitude), named ``<i>_<j>`` for north in [i, i+1) x REGION_CELL_M and east in [j, j+1) x
+REGION_CELL_M. An agent moves its token as its UAV crosses cells, so that a process can
+subscribe to the states of the UAVs near its own by id (agent.interest) instead of to all.
 
 Names (swarm, intruder, sender) are one Zenoh chunk of letters, digits, ``_`` and ``-`` so
 that no user input can smuggle a wildcard or an extra level into a key. UAV ids are MAVLink
@@ -16,6 +22,7 @@ system ids of vehicles, 1..254 (255 is conventionally a ground station).
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
@@ -37,6 +44,12 @@ SETTING_KINDS: tuple[str, ...] = (
     "route",
     "flight",
 )
+
+#: Side of a region cell (m). Any value is correct (a subscriber takes every cell within its
+#: reach); 25 m is about a sensing radius, so a UAV's reach spans a few cells.
+REGION_CELL_M = 25.0
+#: Cells farther than this from the origin (about 25,000 km) are not in the key space.
+MAX_CELL_INDEX = 1_000_000
 
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
@@ -94,6 +107,30 @@ def presence_key(swarm: str, uav_id: int) -> str:
     return f"{_swarm(swarm)}/uav/{check_uav_id(uav_id)}"
 
 
+def region_key(swarm: str, cell: tuple[int, int], uav_id: int) -> str:
+    """The liveliness token saying that UAV ``uav_id`` is in region ``cell``."""
+    return f"{_swarm(swarm)}/region/{_cell_chunk(cell)}/{check_uav_id(uav_id)}"
+
+
+def cell_of(pos_ned_m) -> tuple[int, int]:
+    """The region cell of a swarm-frame position (north, east[, down]) in metres."""
+    n, e = (float(c) / REGION_CELL_M for c in pos_ned_m[:2])
+    if not (abs(n) <= MAX_CELL_INDEX and abs(e) <= MAX_CELL_INDEX):  # NaN fails too
+        raise BusKeyError(f"no region cell for position {tuple(pos_ned_m)!r}")
+    return math.floor(n), math.floor(e)
+
+
+def _check_cell(cell: tuple[int, int]) -> tuple[int, int]:
+    if len(cell) != 2 or not all(isinstance(c, int) and abs(c) <= MAX_CELL_INDEX for c in cell):
+        raise BusKeyError(f"invalid region cell {cell!r}: two integers within +-{MAX_CELL_INDEX}")
+    return cell
+
+
+def _cell_chunk(cell: tuple[int, int]) -> str:
+    i, j = _check_cell(cell)
+    return f"{i}_{j}"
+
+
 def cmd_key(swarm: str, kind: str) -> str:
     return f"{_swarm(swarm)}/cmd/{check_kind(kind)}"
 
@@ -118,6 +155,15 @@ def all_presence(swarm: str) -> str:
     return f"{_swarm(swarm)}/uav/*"
 
 
+def all_regions(swarm: str) -> str:
+    return f"{_swarm(swarm)}/region/*/*"
+
+
+def own_regions(swarm: str, uav_id: int) -> str:
+    """Every region token UAV ``uav_id`` can hold (an ACL's grant)."""
+    return f"{_swarm(swarm)}/region/*/{check_uav_id(uav_id)}"
+
+
 def all_cmds(swarm: str) -> str:
     return f"{_swarm(swarm)}/cmd/**"
 
@@ -136,14 +182,16 @@ def all_swarm(swarm: str) -> str:
 
 @dataclass(frozen=True)
 class ParsedKey:
-    """A concrete key taken apart. ``topic`` is state, stats, mission, presence, cmd or
-    intruder; ``uav_id`` is set for the first four, ``kind`` for cmd, ``name`` for intruder."""
+    """A concrete key taken apart. ``topic`` is state, stats, mission, presence, cmd,
+    intruder or region; ``uav_id`` is set for the first four and region, ``kind`` for cmd,
+    ``name`` for intruder, ``cell`` for region."""
 
     swarm: str
     topic: str
     uav_id: int | None = None
     kind: str | None = None
     name: str | None = None
+    cell: tuple[int, int] | None = None
 
 
 def parse_key(key: str) -> ParsedKey:
@@ -163,7 +211,21 @@ def parse_key(key: str) -> ParsedKey:
         return ParsedKey(swarm, "cmd", kind=check_kind(rest[0]))
     elif section == "intruder" and len(rest) == 1:
         return ParsedKey(swarm, "intruder", name=check_name(rest[0], "intruder name"))
+    elif section == "region" and len(rest) == 2:
+        return ParsedKey(swarm, "region", uav_id=_parse_uav_id(rest[1], key),
+                         cell=_parse_cell(rest[0], key))
     raise BusKeyError(f"not a swarm bus key: {key!r}")
+
+
+def _parse_cell(text: str, key: str) -> tuple[int, int]:
+    parts = text.split("_")
+    # canonical decimals only, as for ids: one key per cell
+    if len(parts) != 2 or not all(re.fullmatch(r"-?(0|[1-9][0-9]{0,6})", p) and p != "-0" for p in parts):
+        raise BusKeyError(f"invalid region cell {text!r} in key {key!r}")
+    try:
+        return _check_cell((int(parts[0]), int(parts[1])))
+    except BusKeyError as exc:
+        raise BusKeyError(f"{exc} in key {key!r}") from None
 
 
 def _parse_uav_id(text: str, key: str) -> int:

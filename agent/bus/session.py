@@ -57,6 +57,7 @@ from agent.bus.payloads import (
     key_for,
 )
 from agent.bus.presence import PresenceCallback, PresenceWatcher
+from agent.bus.regions import RegionCallback, RegionWatcher
 from agent.bus.settings import SettingsStore, merge_newest
 from agent.bus.zconfig import client_config
 from agent.errors import AgentError
@@ -129,6 +130,7 @@ class SwarmBus:
         self._entities: list[Any] = []  # subscribers, queryables, tokens: kept referenced
         self._watchers: list[PresenceWatcher] = []
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
+        self._region_tokens: dict[int, tuple[tuple[int, int], zenoh.LivelinessToken]] = {}
         self._own_watcher: PresenceWatcher | None = None
         self._old_sigterm: Any = None
 
@@ -155,6 +157,7 @@ class SwarmBus:
         self._watchers.clear()
         self._own_watcher = None
         self._tokens.clear()
+        self._region_tokens.clear()
         session.close()
 
     @property
@@ -371,9 +374,37 @@ class SwarmBus:
     def withdraw_presence(self, uav_id: int) -> None:
         """Drop UAV ``uav_id``'s liveliness token: the swarm sees it leave, as if its process
         had ended, while the session serves the other UAVs it holds tokens for."""
-        token = self._tokens.pop(uav_id, None)
-        if token is not None:
-            token.undeclare()
+        for token in (self._tokens.pop(uav_id, None), self._region_tokens.pop(uav_id, (None, None))[1]):
+            if token is not None:
+                token.undeclare()
+
+    def place(self, uav_id: int, pos_ned_m) -> bool:
+        """Hold UAV ``uav_id``'s region token for the cell of ``pos_ned_m`` (swarm frame);
+        True when that moved it. The new token is declared before the old one goes, so a
+        watcher never sees the UAV in no cell."""
+        try:
+            cell = keys.cell_of(pos_ned_m)
+        except keys.BusKeyError:  # thousands of km out: keep the last cell rather than fail
+            return False
+        old = self._region_tokens.get(uav_id)
+        if old is not None and old[0] == cell:
+            return False
+        token = self.session.liveliness().declare_token(keys.region_key(self.swarm, cell, uav_id))
+        self._region_tokens[uav_id] = (cell, token)
+        if old is not None:
+            old[1].undeclare()
+        return True
+
+    def region(self, uav_id: int) -> tuple[int, int] | None:
+        """The cell this bus holds UAV ``uav_id``'s region token for, if any."""
+        held = self._region_tokens.get(uav_id)
+        return None if held is None else held[0]
+
+    def watch_regions(self, on_change: RegionCallback) -> RegionWatcher:
+        """Every UAV's region token as it appears and goes (existing ones at once)."""
+        watcher = RegionWatcher(self.session, self.swarm, self._deliver, on_change)
+        self._entities.append(watcher)
+        return watcher
 
     def watch_presence(
         self, on_join: PresenceCallback | None = None, on_leave: PresenceCallback | None = None

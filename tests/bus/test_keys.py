@@ -98,3 +98,32 @@ def test_errors_are_agent_value_errors():
         keys.check_uav_id(0)
     with pytest.raises(ValueError):
         keys.check_name("a/b")
+
+
+def test_region_tokens_name_a_cell_and_parse_back():
+    from agent.bus.keys import REGION_CELL_M, cell_of, parse_key, region_key
+
+    for pos, cell in [((0.0, 0.0), (0, 0)), ((-0.01, REGION_CELL_M), (-1, 1)),
+                      ((-3 * REGION_CELL_M, 2.5 * REGION_CELL_M, -10.0), (-3, 2))]:
+        assert cell_of(pos) == cell
+        key = region_key("s", cell, 7)
+        parsed = parse_key(key)
+        assert (parsed.topic, parsed.uav_id, parsed.cell) == ("region", 7, cell)
+
+
+@pytest.mark.parametrize("key", ["swarm/s/region/1/7", "swarm/s/region/1_2_3/7", "swarm/s/region/-0_1/7",
+                                 "swarm/s/region/01_1/7", "swarm/s/region/1_+1/7", "swarm/s/region/a_1/7",
+                                 "swarm/s/region/1_1/0", "swarm/s/region/1_1", "swarm/s/region/99999999_1/7"])
+def test_malformed_region_keys_are_refused(key):
+    from agent.bus.keys import BusKeyError, parse_key
+
+    with pytest.raises(BusKeyError):
+        parse_key(key)
+
+
+@pytest.mark.parametrize("pos", [(float("nan"), 0.0), (0.0, float("inf")), (1e12, 0.0)])
+def test_a_position_outside_the_key_space_has_no_cell(pos):
+    from agent.bus.keys import BusKeyError, cell_of
+
+    with pytest.raises(BusKeyError):
+        cell_of(pos)

@@ -9,6 +9,7 @@ is a refusal, not a slow delivery.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -186,6 +187,28 @@ def test_an_agent_cannot_claim_another_agents_presence(buses):
     rogue.declare_presence(1)
     assert watcher.wait_present({1}, timeout_s=10)
     assert watcher.members() == frozenset({1})
+
+
+def test_an_agent_holds_only_its_own_region_token_and_sees_the_others(buses):
+    # region tokens (agent.bus.regions): agent 2 watches; the rogue 1 claims UAV 3's cells
+    # before its own, so that its own arriving shows that the claim had its turn and failed
+    watcher, rogue = buses["uav-2"], buses["uav-1"]
+    seen, cond = [], threading.Condition()
+
+    def on_change(uav_id, cell, appeared):
+        with cond:
+            seen.append((uav_id, cell, appeared))
+            cond.notify_all()
+    watcher.watch_regions(on_change)
+    buses["uav-3"].place(3, (100.0, 0.0, -5.0))
+    with cond:
+        assert cond.wait_for(lambda: (3, (4, 0), True) in seen, 10)
+    rogue.place(3, (0.0, 0.0, -5.0))  # the bus keys its tokens by id: this is the rogue claiming 3
+    rogue.place(1, (0.0, 30.0, -5.0))
+    with cond:
+        assert cond.wait_for(lambda: (1, (0, 1), True) in seen, 10)
+    assert (3, (0, 0), True) not in seen
+    assert [s for s in seen if s[0] == 3] == [(3, (4, 0), True)]
 
 
 def _serve_forged_and_honest(rogue: SwarmBus, gs: SwarmBus, rogue_id: int):
