@@ -17,11 +17,13 @@ formation flight, and then measures over a window:
   `up` prints itself ("N processes started in X s", "... reporting X s after the bus opened").
 
     python bench/bench_stack.py [--window 25] [--sizes 25,50,100] [--keep-going]
-                                [--agents-per-process K]
+                                [--agents-per-process K] [--all-states]
 
 ``--agents-per-process K`` has `up` co-host K UAVs' agents in each agent process (one event
 loop and one Zenoh session for the K); the figures then also give the agents' CPU and memory
-per UAV, to set against K = 1 (a process per agent, the default).
+per UAV, to set against K = 1 (a process per agent, the default). The states an agent's
+process received per control step (UavStats.states_heard) show what the agents' interest
+(agent.interest) cuts; ``--all-states`` has every agent take every UAV's, to compare.
 
 11 UAVs are measured first (the full figures); then the sizes in ``--sizes``, in order, stopping
 after the first size that fails or misses over 5 % of its deadlines (a larger swarm on the same
@@ -128,7 +130,7 @@ class UpRun:
     """One `groundstation up`, its stderr lines watched (with their arrival times)."""
 
     def __init__(self, n: int, runs_dir: Path, duration_s: float, ready_timeout_s: float,
-                 agents_per_process: int):
+                 agents_per_process: int, all_states: bool):
         self.n = n
         self.lines: list[str] = []
         self.started_s = time.monotonic()
@@ -137,7 +139,8 @@ class UpRun:
             [program_path("groundstation"), "up", "--vehicles", str(n), "--free-ports",
              "--duration", f"{duration_s:g}", "--runs-dir", str(runs_dir),
              "--ready-timeout", f"{ready_timeout_s:g}",
-             "--agents-per-process", str(min(agents_per_process, n))],
+             "--agents-per-process", str(min(agents_per_process, n)),
+             *(["--all-states"] if all_states else [])],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
             text=True)
         self.run_dir: Path | None = None
@@ -298,13 +301,15 @@ class Result:
             > OVERWHELMED_FRACTION
 
 
-def measure(n: int, window_s: float, runs_dir: Path, agents_per_process: int) -> Result:
+def measure(n: int, window_s: float, runs_dir: Path, agents_per_process: int,
+            all_states: bool) -> Result:
     result = Result(n)
     f = result.figures
     f["agents_per_process"] = min(agents_per_process, n)
+    f["all_states"] = all_states
     ready_timeout_s = 60.0 + 2.0 * n  # a loaded machine starts 2n+2 Python processes slowly
     up = UpRun(n, runs_dir, duration_s=ready_timeout_s + 600.0, ready_timeout_s=ready_timeout_s,
-               agents_per_process=agents_per_process)
+               agents_per_process=agents_per_process, all_states=all_states)
     try:
         up.wait_reporting(4 * ready_timeout_s + 60.0)
         f["load_at_up_start"] = round(up.load_at_start, 1)
@@ -376,6 +381,7 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
     cpu_total = sum(cpu_by_kind.values())
     steps = missed = 0
     rates = []
+    heard = []  # states each agent's process brought it per step (agent.interest)
     with_stats = 0
     for i in range(1, n + 1):
         a, b = s0.get(i), s1.get(i)
@@ -385,6 +391,8 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
         steps += b.steps - a.steps
         missed += b.missed_deadlines - a.missed_deadlines
         rates.append((b.steps - a.steps) / (b.stamp_s - a.stamp_s))
+        if b.steps > a.steps:
+            heard.append((b.states_heard - a.states_heard) / (b.steps - a.steps))
     return {
         "processes": len(pids),
         "cpu_pct_total": round(cpu_total, 1),
@@ -405,6 +413,8 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
         "missed_fraction": round(missed / (steps + missed), 4) if steps + missed else None,
         "step_rate_hz_min": round(min(rates), 2) if rates else None,
         "step_rate_hz_median": round(statistics.median(rates), 2) if rates else None,
+        "states_per_step_median": round(statistics.median(heard), 1) if heard else None,
+        "states_per_step_max": round(max(heard), 1) if heard else None,
     }
 
 
@@ -436,6 +446,9 @@ def print_full(r: Result) -> None:
         print(f"   Deadlines {f['missed_deadlines']} missed of {f['steps']} steps "
               f"({f['agents_with_stats']}/{r.n} agents' stats), step rate median "
               f"{f['step_rate_hz_median']} Hz, min {f['step_rate_hz_min']} Hz")
+        print(f"   States an agent's process received per step: median {f['states_per_step_median']}, "
+              f"max {f['states_per_step_max']} (of {r.n} UAVs' states a step; "
+              f"{'every one' if f['all_states'] else 'those its agents need'})")
         print(f"   (this bench process itself: {f['bench_process_cpu_pct']} % CPU, not counted)")
     if "up_to_reporting_s" in f:
         print(f"   Start-up {f['up_to_reporting_s']:.1f} s from up to all {r.n} UAVs reporting "
@@ -514,6 +527,8 @@ def main() -> int:
                         help="try every size even after one missed deadlines")
     parser.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                         help="UAVs' agents co-hosted in each agent process (default 1)")
+    parser.add_argument("--all-states", action="store_true",
+                        help="agents take every UAV's states (`up --all-states`), for comparison")
     args = parser.parse_args()
     if args.agents_per_process < 1:
         parser.error("--agents-per-process must be at least 1")
@@ -524,14 +539,14 @@ def main() -> int:
     print(f"bench_stack: runs in {runs_dir}; load average {load1():.1f} on {os.cpu_count()} "
           f"cores at start", flush=True)
 
-    results = [measure(11, args.window, runs_dir, args.agents_per_process)]
+    results = [measure(11, args.window, runs_dir, args.agents_per_process, args.all_states)]
     print_full(results[0])
     skipped: list[int] = []
     for i, n in enumerate(sizes):
         if not args.keep_going and results[-1].overwhelmed and results[-1].n < n:
             skipped = sizes[i:]
             break
-        results.append(measure(n, args.size_window, runs_dir, args.agents_per_process))
+        results.append(measure(n, args.size_window, runs_dir, args.agents_per_process, args.all_states))
         print(f"   ({n} UAVs done: {'real time' if results[-1].real_time else 'not real time'}, "
               f"load average {load1():.1f})", flush=True)
     for r in results[1:]:

@@ -200,14 +200,16 @@ def _vehicles_service(n: int, net: Addressing, homes, speedup: str, seed: int,
 def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, float, float]],
                    swarm: str = DEFAULT_SWARM, speedup: str = "1", seed: int = 1,
                    secrets: SecretsLayout | None = None,
-                   vehicle_processes: str = PER_UAV, agents_per_process: int = 1) -> list[Service]:
+                   vehicle_processes: str = PER_UAV, agents_per_process: int = 1,
+                   all_states: bool = False) -> list[Service]:
     """Router, vehicles 1..n (vehicle i at ``homes[i-1]``) and agents 1..n, each with its
     command line; with ``secrets``, on the secured bus and signed MAVLink links.
     ``vehicle_processes``: ONE_PROCESS runs every vehicle in one simvehicle process (the
     service VEHICLES_SERVICE: ten times cheaper per vehicle than a process each), PER_UAV one
     process per vehicle (``vehicle-<i>``: a test can kill one; compose's containers).
     ``agents_per_process`` K > 1 co-hosts the agents of UAVs 1..K, K+1..2K, ... in one
-    ``swarm-agent --ids`` process each (``agents-<first>-<last>``; see _agents_service)."""
+    ``swarm-agent --ids`` process each (``agents-<first>-<last>``; see _agents_service).
+    ``all_states``: the agents take every UAV's states (``swarm-agent --all-states``)."""
     if not 1 <= n <= len(net.vehicle_ports):
         raise GroundStationError(f"{n} vehicles, but ports for {len(net.vehicle_ports)}")
     if not 1 <= agents_per_process <= n:
@@ -238,10 +240,11 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
                                  f"{', '.join(VEHICLE_PROCESSES)}")
     vehicle_of = {uav_id: VEHICLES_SERVICE if vehicle_processes == ONE_PROCESS else f"vehicle-{uav_id}"
                   for uav_id in range(1, n + 1)}
+    extra = ("--all-states",) if all_states else ()
     if agents_per_process > 1:
         return services + [
             _agents_service(range(first, min(first + agents_per_process, n + 1)), net, vehicle_of,
-                            swarm=swarm, speedup=speedup)
+                            swarm=swarm, speedup=speedup, extra=extra)
             for first in range(1, n + 1, agents_per_process)]
     for uav_id in range(1, n + 1):
         zenoh = net.zenoh_endpoint if secrets is None else str(secrets.agent_config(uav_id))
@@ -249,7 +252,7 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
             f"agent-{uav_id}", "agent",
             ("swarm-agent", "--id", str(uav_id), "--vehicle", net.vehicle_url(uav_id),
              "--zenoh", zenoh, "--swarm", swarm, "--speedup", speedup,
-             *_signing(secrets, uav_id)),
+             *_signing(secrets, uav_id), *extra),
             AGENT_READY,
             depends_on=("router", vehicle_of[uav_id]),
             healthcheck=_probe("presence", "--zenoh", zenoh, "--swarm", swarm,
@@ -261,7 +264,7 @@ def swarm_services(n: int, net: Addressing, *, homes: Sequence[tuple[float, floa
 
 
 def _agents_service(ids: range, net: Addressing, vehicle_of: dict[int, str], *, swarm: str,
-                    speedup: str) -> Service:
+                    speedup: str, extra: tuple[str, ...] = ()) -> Service:
     """The co-hosted agents of UAVs ``ids`` in one process: ``swarm-agent --ids`` with each
     UAV's vehicle URL in id order (free ports need not follow any layout). It prints the
     ready lines in id order, so the last UAV's says all are ready. A process of one UAV is
@@ -274,7 +277,7 @@ def _agents_service(ids: range, net: Addressing, vehicle_of: dict[int, str], *, 
     return Service(
         name, "agent",
         ("swarm-agent", *which, *vehicles, "--zenoh", net.zenoh_endpoint, "--swarm", swarm,
-         "--speedup", speedup),
+         "--speedup", speedup, *extra),
         rf"^swarm-agent {ids[-1]} ready on swarm ",
         depends_on=("router", *dict.fromkeys(vehicle_of[uav_id] for uav_id in ids)),
         healthcheck=_probe("presence", "--zenoh", net.zenoh_endpoint, "--swarm", swarm,

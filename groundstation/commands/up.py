@@ -96,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="co-host K UAVs' agents in each agent process (swarm-agent --ids: one "
                              "event loop and one Zenoh session for the K, each UAV still its own "
                              "on the bus); default 1, a process per agent")
+    parser.add_argument("--all-states", action="store_true",
+                        help="every agent takes every UAV's states (swarm-agent --all-states), not "
+                             "only its neighbours' and those within reach: a comparison")
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, metavar="S",
                         help=f"how long each process may take to be ready (default "
                              f"{READY_TIMEOUT_S:.0f} s)")
@@ -206,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
                 services = swarmspec.swarm_services(
                     n, net, homes=swarmspec.scenario_homes(scenario, n), swarm=args.swarm,
                     speedup=speedup, secrets=secrets, vehicle_processes=args.vehicle_processes,
-                    agents_per_process=min(args.agents_per_process, n))
+                    agents_per_process=min(args.agents_per_process, n), all_states=args.all_states)
                 for role in ("router", "vehicle", "agent"):
                     sup.start_all([s.process() for s in services if s.role == role],
                                   args.ready_timeout)

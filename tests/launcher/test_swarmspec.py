@@ -61,6 +61,15 @@ def test_co_hosted_agents_take_their_uavs_vehicles_in_id_order():
     assert agents["agent-7"].argv[:5] == ("swarm-agent", "--id", "7", "--vehicle", f"udpout://127.0.0.1:{ports[6]}")
 
 
+@pytest.mark.parametrize("per_process", [1, 2])
+def test_all_states_reaches_every_agent_process_and_only_with_it(per_process):
+    net = Addressing.native((1, 2, 3), 9)
+    for all_states in (False, True):
+        agents = [s for s in swarm_services(3, net, homes=HOMES3, agents_per_process=per_process,
+                                            all_states=all_states) if s.role == "agent"]
+        assert agents and all(("--all-states" in s.argv) == all_states for s in agents)
+
+
 @pytest.mark.parametrize("per_process, reason", [(0, "1..3"), (4, "1..3")])
 def test_agents_per_process_out_of_range_is_refused(per_process, reason):
     from groundstation.errors import GroundStationError
