@@ -193,7 +193,10 @@ class _Interest:
             return
         self._states.set_ids(wanted)
         known = set().union(*(agent.table.known_ids() for agent in fed)) if before is None else before
-        for uav_id in known - wanted:
-            if uav_id in self._live:
-                for agent in fed:
-                    agent.table.forget(uav_id)
+        gone = sorted(j for j in known - wanted if j in self._live)
+        for uav_id in gone:
+            for agent in fed:
+                agent.table.forget(uav_id)
+        if gone:
+            log.info("out of reach of UAV(s) %s: states of %s no longer taken",
+                     ",".join(str(a.uav_id) for a in fed), gone)

@@ -1,4 +1,4 @@
-"""State deliveries per control step against swarm size: every UAV's states, or its neighbours'.
+"""State deliveries per control step against swarm size: every UAV's states, its neighbours', or what an agent needs.
 
     python bench/bench_deliveries.py [--sizes 10,25,50,100] [--steps 40] [--k 4]
 
@@ -6,7 +6,10 @@ Starts a real `groundstation router` on a free loopback port and N SwarmBus clie
 process, one per UAV as agents have. Each step every UAV publishes one UavState; each UAV
 subscribes either to every state of the swarm (``all``: ``on_states(cb)``, what the agents do
 today) or to its topology neighbours' only (``neighbours``: ``on_states(cb, ids=...)`` over a
-knn graph of ``--k`` nearest in the V, per-UAV keys the router routes). A step ends once every
+knn graph of ``--k`` nearest in the V, per-UAV keys the router routes) or to what an agent's
+process takes (``interest``, what the agents do: each UAV holds its region token for its place
+in the V, watches the others' through the router, and subscribes to agent.interest.wanted_ids
+of its neighbours and its reach at the default sensing radius and speed). A step ends once every
 expected state arrived (or after a second). Prints per size and mode: deliveries per step
 (summed, per UAV), states lost, and CPU per step of the router and of this process (the N
 clients), ms; then one JSON line. Asserts nothing. CPU figures are under the machine's load:
@@ -28,7 +31,10 @@ import numpy as np
 
 from agent.bus import payloads as p
 from agent.bus.session import SwarmBus
+from agent.interest import Hosted, reach_m, wanted_ids
 from agent.maths import shapes, topology
+from agent.maths.avoidance import AvoidanceParams
+from agent.settings import DEFAULT_LIMITS
 
 SWARM = "bench"
 STEP_TIMEOUT_S = 1.0
@@ -68,15 +74,42 @@ class Tally:
             return self.by_seq.get(seq, 0)
 
 
+def _interest(buses: list[SwarmBus], places, neighbours) -> dict[int, frozenset[int]]:
+    """Each UAV's wanted ids, from the region tokens as its own bus sees them."""
+    n = len(buses)
+    cells = [dict() for _ in buses]
+    cond = threading.Condition()
+
+    def watcher(seen: dict):
+        def on_change(uav_id, cell, appeared):
+            with cond:
+                if appeared:
+                    seen[uav_id] = cell
+                cond.notify_all()
+        return on_change
+    for uav_id, bus in enumerate(buses, start=1):
+        bus.place(uav_id, places[uav_id - 1])
+        bus.watch_regions(watcher(cells[uav_id - 1]))
+    with cond:
+        if not cond.wait_for(lambda: all(len(c) == n for c in cells), 30):
+            raise RuntimeError("region tokens did not all arrive within 30 s")
+    reach = reach_m(AvoidanceParams().sense_radius_m, DEFAULT_LIMITS.max_speed_mps)
+    return {i: wanted_ids([Hosted(i, tuple(places[i - 1]), frozenset(neighbours[i]), reach)],
+                          cells[i - 1], range(1, n + 1)) for i in range(1, n + 1)}
+
+
 def run_size(endpoint: str, router_pid: int, n: int, mode: str, steps: int, k: int) -> dict:
-    w = topology.make_topology("knn", n, positions=shapes.make_shape("v", n, 5.0), k=k)
+    places = np.column_stack([shapes.make_shape("v", n, 5.0), np.full(n, -10.0)])
+    w = topology.make_topology("knn", n, positions=places[:, :2], k=k)
     neighbours = {i + 1: {int(j) + 1 for j in np.flatnonzero(w[i])} for i in range(n)}
-    expected = n * n if mode == "all" else int(w.sum())
     tally = Tally()
     buses = [SwarmBus(endpoint, SWARM).open() for _ in range(n)]
     try:
+        wanted = {i: None for i in neighbours} if mode == "all" else (
+            neighbours if mode == "neighbours" else _interest(buses, places, neighbours))
+        expected = n * n if mode == "all" else sum(len(ids) for ids in wanted.values())
         for uav_id, bus in enumerate(buses, start=1):
-            bus.on_states(tally, ids=None if mode == "all" else neighbours[uav_id])
+            bus.on_states(tally, ids=wanted[uav_id])
         # warm up until a whole step arrives: subscriptions take a moment to reach the router
         seq = 0
         deadline = time.monotonic() + 30
@@ -121,7 +154,7 @@ def main() -> None:
         print(f"{'UAVs':>5} {'mode':>10} {'degree':>6} {'deliv/step':>10} {'per UAV':>8} "
               f"{'lost/step':>9} {'router ms':>9} {'clients ms':>10}")
         for n in sizes:
-            for mode in ("all", "neighbours"):
+            for mode in ("all", "neighbours", "interest"):
                 r = run_size(endpoint, router.pid, n, mode, args.steps, args.k)
                 rows.append(r)
                 print(f"{n:>5} {mode:>10} {r['mean_degree']:>6.1f} {r['deliveries_per_step']:>10.1f} "

@@ -154,7 +154,8 @@ class Swarm:
         vehicles = [arg for i in group for arg in ("--vehicle", self.urls[i])]
         proc = self._spawn(
             [_bin("swarm-agent"), *which, *vehicles,
-             "--zenoh", self.endpoint, "--swarm", self.name, "--speedup", str(self.speedup)],
+             "--zenoh", self.endpoint, "--swarm", self.name, "--speedup", str(self.speedup),
+             *(["--all-states"] if os.environ.get("SWARM_TEST_ALL_STATES") == "1" else [])],
             f"agent-{'-'.join(map(str, group))}.log", env)
         for i in group:
             self.agents[i] = proc

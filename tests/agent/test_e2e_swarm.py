@@ -194,7 +194,10 @@ def test_bad_payloads_and_invalid_settings_are_rejected_while_flying_on(swarm):
     rejected0 = {i: swarm.stats[i].rejected_settings for i in IDS}
     bad0 = {i: swarm.stats[i].bad_payloads for i in IDS}
     session, name = swarm.bus.session, swarm.name
-    # sent once each and counted by every agent: not dropped under congestion (a put's default)
+    # sent once each and counted by every agent that listens: not dropped under congestion (a
+    # put's default). UAV 5's own key is heard by the others (all within reach in the V), not
+    # by agent 5 (agent.interest: a process takes its own UAVs' states only for another of them)
+    bad_new = {i: 1 if i == 5 else 3 for i in IDS}
     block = zenoh.CongestionControl.BLOCK
     session.put(f"swarm/{name}/uav/5/state", b"\x00garbage", congestion_control=block)
     session.put(f"swarm/{name}/uav/5/state", json.dumps(  # sender and key disagree
@@ -213,7 +216,7 @@ def test_bad_payloads_and_invalid_settings_are_rejected_while_flying_on(swarm):
         swarm.publish(setting)
     try:
         swarm.wait_for(lambda _, stats: all(stats[i].rejected_settings >= rejected0[i] + len(invalid)
-                                            and stats[i].bad_payloads >= bad0[i] + 3 for i in IDS),
+                                            and stats[i].bad_payloads >= bad0[i] + bad_new[i] for i in IDS),
                        60, "every agent to reject the bad input")
     except AssertionError:
         counts = {i: (rejected0[i], swarm.stats[i].rejected_settings, bad0[i], swarm.stats[i].bad_payloads)

@@ -3,16 +3,19 @@
 Both are seeded, bounded in count and in time, and go to loopback only.
 
 The bus flood runs in its own process (``python -m tests.faults.floods ENDPOINT SWARM COUNT
-MAX_S SEED [state|intruder|bad]``), so the test process's own subscriber is not what slows it down.
+MAX_S SEED [state|intruder|bad [ID]]``), so the test process's own subscriber is not what slows it down.
 ``intruder`` puts valid intruder tracks far away, each under a name of its own (what an agent
 keeps by name). ``state`` (the default) puts, in a seeded mix, on ``swarm/<s>/uav/<id>/state``:
 
 - valid ``UavState``s of UAV ids FAKE_IDS (not in the swarm, far away), so they pass every
-  check and reach the neighbour tables;
+  check and reach the neighbour tables: the flooder holds their presence tokens and no region
+  token, as members that every agent takes wherever they are (agent.interest), the most a
+  flood of members can reach;
 - garbage bytes, JSON that is not a state, a state whose sender is not the key's id, a NaN,
   and an over-size payload (over MAX_PAYLOAD_BYTES), all of which must be counted and dropped.
 
-``bad`` puts only those bad kinds, COUNT of them, without shedding any (see bad_messages).
+``bad`` puts only those bad kinds, COUNT of them, without shedding any (see bad_messages), on
+the state key of swarm member ID: one the target agent listens to from before the first.
 
 It prints ``flooded N messages in T s``.
 """
@@ -36,12 +39,13 @@ FAKE_IDS = range(200, 255)
 FAR_NORTH_M = 5000.0  # fake UAVs stand this far off: out of every sensing radius
 
 
-def bus_messages(swarm: str, count: int, seed: int, *, bad_only: bool = False):
-    """(key, payload) pairs of the bus flood, about half of them valid (none: ``bad_only``)."""
+def bus_messages(swarm: str, count: int, seed: int, *, bad_only: bool = False, ids=FAKE_IDS):
+    """(key, payload) pairs of the bus flood on the state keys of ``ids``, about half of them
+    valid (none: ``bad_only``)."""
     rng = np.random.default_rng(seed)
     oversize = b"{" + b" " * (MAX_PAYLOAD_BYTES + 16) + b"}"
     for k in range(count):
-        uav_id = int(FAKE_IDS[k % len(FAKE_IDS)])
+        uav_id = int(ids[k % len(ids)])
         key = keys.state_key(swarm, uav_id)
         kind = 4 + k % 4 if bad_only else k % 8
         if kind < 4:
@@ -51,7 +55,8 @@ def bus_messages(swarm: str, count: int, seed: int, *, bad_only: bool = False):
         elif kind == 4:
             yield key, rng.bytes(int(rng.integers(1, 400)))
         elif kind == 5:
-            yield key, json.dumps({"v": 1, "type": "state", "sender": "7", "id": 7, "seq": k,
+            liar = 7 if uav_id != 7 else 8
+            yield key, json.dumps({"v": 1, "type": "state", "sender": str(liar), "id": liar, "seq": k,
                                    "stamp_s": time.time(), "pos_ned_m": [0, 0, 0],
                                    "vel_ned_mps": [0, 0, 0]}).encode()
         elif kind == 6:
@@ -69,15 +74,16 @@ def intruder_messages(swarm: str, count: int, seed: int):
         yield keys.intruder_key(swarm, track.name), encode(track)
 
 
-def bad_messages(swarm: str, count: int, seed: int):
-    """Only the bad kinds of :func:`bus_messages`, sent reliably (``bad``): every one reaches
-    the subscribers, so a subscriber's count of them is exact."""
-    return bus_messages(swarm, count, seed, bad_only=True)
+def bad_messages(swarm: str, count: int, seed: int, on_id: int):
+    """Only the bad kinds of :func:`bus_messages`, on member ``on_id``'s state key, sent
+    reliably (``bad``): every one reaches its subscribers, so a subscriber's count is exact."""
+    return bus_messages(swarm, count, seed, bad_only=True, ids=[on_id])
 
 
 def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int,
-              kind: str = "state") -> tuple[int, float]:
-    messages = {"state": bus_messages, "intruder": intruder_messages, "bad": bad_messages}[kind]
+              kind: str = "state", on_id: str | None = None) -> tuple[int, float]:
+    messages = {"state": bus_messages, "intruder": intruder_messages,
+                "bad": lambda *a: bad_messages(*a, int(on_id))}[kind]
     # A flood sheds under congestion; the "bad" set waits for room instead (and is not express,
     # so the router's queues hold it in batches).
     reliable = kind == "bad"
@@ -85,6 +91,8 @@ def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int,
     t0 = time.monotonic()
     sent = 0
     with zenoh.open(client_config(endpoint)) as session:
+        if kind == "state":  # the fake UAVs as members (held until the session closes)
+            present = [session.liveliness().declare_token(keys.presence_key(swarm, i)) for i in FAKE_IDS]
         publishers: dict[str, zenoh.Publisher] = {}
         for key, payload in messages(swarm, count, seed):
             if kind == "intruder":  # one put per name: no publisher to keep per key
@@ -98,6 +106,9 @@ def flood_bus(endpoint: str, swarm: str, count: int, max_s: float, seed: int,
             sent += 1
             if time.monotonic() - t0 > max_s:
                 break
+        if kind == "state":
+            for token in present:
+                token.undeclare()
     return sent, time.monotonic() - t0
 
 

@@ -122,12 +122,13 @@ def test_a_bus_flood_on_state_keys(swarm):
           f"(the flood sheds under congestion), shed {stats[target].bus_shed - shed0} samples its loop had no time for")
     assert bad > 0
     survived(swarm, target, t0, rss, "bus flood")
-    # Every bad payload that reaches it is counted and dropped: a set sent without shedding is
-    # counted to the last one (the share of a flood that gets through depends on the load:
+    # Every bad payload that reaches it is counted and dropped: a set sent without shedding on
+    # the key of a UAV it listens to (its neighbour, within reach in the V) is counted to the last one (the share of a flood that gets through depends on the load:
     # 21 251 of 60 000 in one run, 14 064 in another at a load average near 38).
     bad1 = swarm.stats[target].bad_payloads
+    neighbour = 1
     r = subprocess.run([sys.executable, "-m", "tests.faults.floods", swarm.endpoint, swarm.name,
-                        str(EXACT_BAD_COUNT), str(FLOOD_MAX_S), "99", "bad"],
+                        str(EXACT_BAD_COUNT), str(FLOOD_MAX_S), "99", "bad", str(neighbour)],
                        cwd=REPO, capture_output=True, text=True, timeout=FLOOD_MAX_S + 60)
     assert r.returncode == 0 and f"flooded {EXACT_BAD_COUNT} messages" in r.stdout, (r.stdout, r.stderr)
     swarm.wait_for(lambda _, s: s[target].bad_payloads >= bad1 + EXACT_BAD_COUNT, 30,
