@@ -7,7 +7,11 @@ A recording directory holds
   pymavlink's ``mavutil.mavlink_connection(path)``, ``mavlogdump.py`` and MAVExplorer read;
 - ``swarm.jsonl`` (with a bus): one JSON object per line, ``{"t": receive time, "key": ...,
   "payload": {...}}`` for every valid payload on the swarm's keys, and once a second
-  ``{"t": ..., "metrics": {...}}`` computed from the freshest UAV states;
+  ``{"t": ..., "metrics": {...}}`` computed from the freshest UAV states. The payload is the
+  JSON its sender put on the bus, once the bus has checked it (SwarmBus.on_published): this
+  stack's encoder writes compact JSON with every field, so a payload reads as
+  ``agent.bus.payloads.encode`` writes it; one with a line break or non-ASCII text in it is
+  written in that form instead;
 - ``manifest.json``: which file belongs to which vehicle, the swarm and its origin.
 
 Each record reaches the file in one ``write(2)`` on an O_APPEND descriptor, as it arrives:
@@ -131,10 +135,18 @@ class SwarmLog:
     def _line(self, obj: dict) -> None:
         self.file.write((json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode())
 
-    def on_payload(self, payload, recv_s: float, swarm: str) -> None:
-        from agent.bus.payloads import FormationSetting, UavState, encode, key_for
+    def on_payload(self, key: str, payload, data: bytes, recv_s: float) -> None:
+        """Log ``payload``, received on ``key`` as ``data`` (its wire bytes, checked)."""
+        from agent.bus.payloads import FormationSetting, UavState, encode
 
-        self._line({"t": recv_s, "key": key_for(swarm, payload), "payload": json.loads(encode(payload))})
+        if not data.isascii() or b"\n" in data or b"\r" in data:
+            # a line break would cut the line (text-mode readers break at \r too, str.splitlines
+            # at some non-ASCII characters); our own encoder never writes either
+            data = encode(payload)
+        # what json.dumps of {"t", "key", "payload"} writes, the payload's JSON spliced in as
+        # it came instead of decoded and encoded twice more (most of the recorder's CPU)
+        self.file.write(b'{"t":%s,"key":%s,"payload":%s}\n' % (
+            repr(recv_s).encode(), json.dumps(key).encode(), data))
         with self._lock:
             if isinstance(payload, UavState):
                 self._states[payload.id] = (recv_s, payload)
@@ -198,26 +210,18 @@ async def record(
         taps.append(tap)
     swarm_log = None
     if bus is not None:
+        from agent.bus.payloads import encode, key_for
+
         current = await asyncio.to_thread(bus.fetch_settings)
         formation = current.get("formation")
         swarm_log = SwarmLog(out_dir / SWARM_LOG,
                              np.array(formation.offsets_ned_m, dtype=float) if formation else None)
         for setting in current.values():  # what the swarm ran when the recording began
-            swarm_log.on_payload(setting, time.time(), bus.swarm)
+            swarm_log.on_payload(key_for(bus.swarm, setting), setting, encode(setting), time.time())
         if manifest["origin"] is None and "origin" in current:
             o = current["origin"]
             manifest["origin"] = [o.lat_deg, o.lon_deg, o.alt_m]
-
-        def log_it(payload, recv_s: float) -> None:
-            swarm_log.on_payload(payload, recv_s, bus.swarm)
-
-        bus.on_states(log_it)
-        bus.on_stats(log_it)
-        bus.on_settings(log_it)
-        from agent.bus import keys
-
-        bus.on_intruders(log_it, lambda name, recv_s: swarm_log.on_intruder_clear(
-            keys.intruder_key(bus.swarm, name), recv_s))
+        bus.on_published(swarm_log.on_payload, swarm_log.on_intruder_clear)
     _write_manifest(out_dir, manifest)
     try:
         await asyncio.gather(*(tap.link.open() for tap in taps))

@@ -15,6 +15,7 @@ from typing import Iterator
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from agent.bus.payloads import UavState
 from agent.maths.geodesy import global_to_ned
 from groundstation.record import MANIFEST, SWARM_LOG, TLOG_STAMP, RecordingError
 
@@ -153,7 +154,7 @@ def _swarm_series(path: Path) -> SwarmSeries:
                     p = rec["payload"]
                     times, names = modes.setdefault(int(p["sender"]), ([], []))
                     times.append(float(rec["t"]))
-                    names.append(str(p["mode"]))
+                    names.append(str(p.get("mode", UavState.mode)))  # a sender may leave the default out
                 elif rec.get("payload", {}).get("type") == "formation":
                     formations.append((float(rec["t"]), np.array(rec["payload"]["offsets_ned_m"], dtype=float)))
             except (ValueError, KeyError, TypeError, AttributeError):

@@ -274,7 +274,9 @@ class SwarmBus:
         on_delete: Callable[[str, float], None] | None = None,
         *,
         newest_only: bool = True,
+        with_bytes: bool = False,
     ) -> zenoh.Subscriber:
+        """``callback(obj, recv_s)``, or with ``with_bytes`` ``callback(key, obj, data, recv_s)``."""
         subscription = object()  # a put and a delete of one key share a slot: the newest wins
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -285,8 +287,9 @@ class SwarmBus:
                 if on_delete is not None:
                     self._deliver(on_delete, key, recv_s, slot=slot)
                 return
+            data = sample.payload.to_bytes()
             try:
-                obj = decode(key, sample.payload)
+                obj = decode(key, data)
             except PayloadError as exc:
                 self._bad(key, exc)
                 return
@@ -295,7 +298,10 @@ class SwarmBus:
                 return
             with self._lock:
                 self.counters.received += 1
-            self._deliver(callback, obj, recv_s, slot=slot)
+            if with_bytes:
+                self._deliver(callback, key, obj, data, recv_s, slot=slot)
+            else:
+                self._deliver(callback, obj, recv_s, slot=slot)
 
         subscriber = self.session.declare_subscriber(key_expr, on_sample)
         self._entities.append(subscriber)
@@ -344,6 +350,13 @@ class SwarmBus:
         on_clear: Callable[[str, float], None] | None = None,
     ) -> None:
         """Intruder tracks; ``on_clear(name, recv_s)`` when a track is withdrawn."""
+        self._subscribe(keys.all_intruders(self.swarm), IntruderTrack, callback,
+                        self._intruder_cleared(on_clear, by_key=False))
+
+    def _intruder_cleared(self, on_clear: Callable[[str, float], None] | None,
+                          by_key: bool) -> Callable[[str, float], None]:
+        """The delete handler of an intruder subscriber: ``on_clear(name or key, recv_s)``
+        for a delete on a track's key; a key that names no track is a bad payload."""
 
         def cleared(key: str, recv_s: float) -> None:
             try:
@@ -352,9 +365,24 @@ class SwarmBus:
                 self._bad(key, exc)
                 return
             if on_clear is not None and name is not None:
-                on_clear(name, recv_s)
+                on_clear(key if by_key else name, recv_s)
+        return cleared
 
-        self._subscribe(keys.all_intruders(self.swarm), IntruderTrack, callback, cleared)
+    def on_published(
+        self,
+        callback: Callable[[str, Payload, bytes, float], None],
+        on_clear: Callable[[str, float], None] | None = None,
+    ) -> None:
+        """``callback(key, payload, data, recv_s)`` for every valid payload put on the swarm's
+        state, stats, setting and intruder keys, each one (none replaced by a newer one while
+        a loop is behind), with its key and its own bytes: a recorder writes those as they
+        came, already checked, instead of encoding the payload again. ``on_clear(key,
+        recv_s)`` when an intruder track is withdrawn."""
+        for key_expr, kind in ((keys.all_states(self.swarm), UavState), (keys.all_stats(self.swarm), UavStats),
+                               (keys.all_cmds(self.swarm), _SETTING_CLASSES),
+                               (keys.all_intruders(self.swarm), IntruderTrack)):
+            on_delete = self._intruder_cleared(on_clear, by_key=True) if kind is IntruderTrack else None
+            self._subscribe(key_expr, kind, callback, on_delete, newest_only=False, with_bytes=True)
 
     # --- presence ----------------------------------------------------------------------
 

@@ -275,3 +275,43 @@ def test_a_loop_that_falls_behind_gets_the_newest_sample_of_each_key_and_every_s
             assert bus.counters.overflowed == 2
 
     asyncio.run(main())
+
+
+def test_on_published_gives_every_valid_payload_with_its_key_and_own_bytes(router):
+    with SwarmBus(router, S) as a, SwarmBus(router, S) as b:
+        got: queue.Queue = queue.Queue()
+        cleared: queue.Queue = queue.Queue()
+        b.on_published(lambda key, obj, data, recv_s: got.put((key, obj, data)),
+                       lambda key, recv_s: cleared.put(key))
+        _publish_until(a, lambda i: _state(2, i), got)
+        key = keys.state_key(S, 2)
+        spaced = b'{ "v": 1, "type": "state", "sender": "2", "id": 2, "seq": 7,\n "stamp_s": 1.0, "vel_ned_mps": [0, 0, 0] }'
+        sent = [
+            (key, p.encode(_state(2, 10_000))),
+            (key, b"not json"),  # refused: never handed over
+            (key, spaced),  # valid though not as our encoder writes it: its bytes as they came
+            (keys.stats_key(S, 2), p.encode(p.UavStats(id=2, stamp_s=1.0, period_s=0.1))),
+            (keys.cmd_key(S, "gains"), p.encode(p.GainsSetting(k1=0.4, k2=0.5, sigma_s=0.1))),
+            (keys.intruder_key(S, "hawk"), p.encode(p.IntruderTrack(
+                name="hawk", pos_ned_m=[50, 0, -10], vel_ned_mps=[-5, 0, 0], radius_m=1.0, stamp_s=1.0))),
+        ]
+        for k, data in sent:
+            a.session.put(k, data, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        while (first := got.get(timeout=TIMEOUT_S))[2] != sent[0][1]:
+            assert first[1].seq < 10_000  # warm-up samples still in flight
+        # each key expression has its own subscriber, whose callbacks Zenoh may run on
+        # another thread: in order per key, not across them
+        rest = []
+        while len(rest) < 4:
+            k, obj, data = got.get(timeout=TIMEOUT_S)
+            if isinstance(obj, p.UavState) and data != spaced:
+                assert obj.seq < 10_000  # a warm-up state, batched, may come after an express put
+                continue
+            rest.append((k, obj, data))
+        rest.sort(key=lambda r: r[0])
+        assert [(k, data) for k, _obj, data in rest] == sorted([sent[2], *sent[3:]])
+        assert [type(obj) for _k, obj, _data in rest] == [p.GainsSetting, p.IntruderTrack, p.UavState, p.UavStats]
+        assert rest[2][1] == p.decode(key, spaced) and b.counters.bad_payloads == 1
+        a.clear_intruder("hawk")
+        assert cleared.get(timeout=TIMEOUT_S) == keys.intruder_key(S, "hawk")
+        assert got.empty()
