@@ -7,7 +7,7 @@ process, and the recorder as a real process (``groundstation record --vehicles .
 - per vehicle, what an agent asks of it: a HEARTBEAT at 1 Hz and SET_MESSAGE_INTERVAL for the
   agent's streams (agent.vehicle.autopilots.STREAMS); simvehicle sends every frame to every
   client, so the recorder gets the agent's streams, as in `up`;
-- on the bus, N UavStates at 10 Hz and N UavStats at 1 Hz (agent-sized, with neighbours and
+- on the bus, K UavStates at 10 Hz and K UavStats at 1 Hz (K = N unless ``--states K``) (agent-sized, with neighbours and
   links), and the swarm's settings (origin, formation) for the recorder's first fetch.
 
 Over a window it reads the recorder's CPU time (/proc/PID/stat, user + system) and what it
@@ -16,7 +16,7 @@ the states published. ``--trees A,B`` runs the recorder from other source trees 
 worktree of the commit before), alternating ``--rounds`` times, so that before and after are
 measured under the same load; every figure has the load average next to it.
 
-    python bench/bench_record.py [--uavs 50] [--window 20] [--trees .,/tmp/before] [--rounds 2]
+    python bench/bench_record.py [--uavs 50] [--states K] [--window 20] [--trees .,/tmp/before] [--rounds 2]
 
 Prints a table and one JSON line; asserts nothing. Loopback only; every process it starts is
 stopped by its own handle.
@@ -147,7 +147,7 @@ class StateFeed:
 
     def __init__(self, endpoint: str, n: int) -> None:
         self.n = n
-        offsets = tuple((-4.0 * (i // 10), 4.0 * (i % 10)) for i in range(n))
+        offsets = tuple((-4.0 * (i // 10), 4.0 * (i % 10)) for i in range(max(n, 1)))
         self.store = SettingsStore([OriginSetting(lat_deg=HOME[0], lon_deg=HOME[1], alt_m=HOME[2]),
                                     FormationSetting(offsets_ned_m=offsets, shape="grid", spacing_m=4.0)])
         self.offsets = offsets
@@ -256,7 +256,7 @@ def measure(tree: Path, vehicles: list[str], feed: StateFeed, endpoint: str, war
     span = wall1 - wall0
     n = len(vehicles)
     cpu_pct = 100.0 * (cpu1 - cpu0) / span
-    return {"tree": str(tree), "uavs": n, "vehicles_recorded": len(manifest["vehicles"]),
+    return {"tree": str(tree), "uavs": n, "state_uavs": feed.n, "vehicles_recorded": len(manifest["vehicles"]),
             "cpu_pct": round(cpu_pct, 2), "cpu_pct_per_uav": round(cpu_pct / n, 3),
             "tlog_frames_per_uav_s": round((frames1 - frames0) / span / n, 1),
             "states_logged_of_published": round((states1 - states0) / max(1, published1 - published0), 3),
@@ -266,7 +266,8 @@ def measure(tree: Path, vehicles: list[str], feed: StateFeed, endpoint: str, war
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--uavs", type=int, default=50, help="vehicles and state publishers (default 50)")
+    p.add_argument("--uavs", type=int, default=50, help="vehicles (default 50)")
+    p.add_argument("--states", type=int, help="UAVs whose states and stats go on the bus (default: --uavs)")
     p.add_argument("--window", type=float, default=20.0, help="measuring window, wall seconds")
     p.add_argument("--warmup", type=float, default=8.0, help="seconds after the recorder is ready")
     p.add_argument("--trees", default=".", help="source trees to run the recorder from, comma-separated")
@@ -294,7 +295,7 @@ def main() -> int:
                 urls.append(m.group(2))
         _drain(sim.stdout)
         links = AgentLinks(vehicles)
-        feed = StateFeed(endpoint, args.uavs)
+        feed = StateFeed(endpoint, args.uavs if args.states is None else args.states)
         rows = [measure(tree, urls, feed, endpoint, args.warmup, args.window)
                 for _ in range(args.rounds) for tree in trees]
     finally:
@@ -304,10 +305,10 @@ def main() -> int:
         for proc in (sim, router):
             if proc is not None:
                 _stop(proc)
-    print(f"{'tree':<28} {'UAVs':>4} {'recorded':>8} {'CPU %':>6} {'%/UAV':>6} {'frames/s/UAV':>12} "
+    print(f"{'tree':<28} {'UAVs':>4} {'states':>6} {'recorded':>8} {'CPU %':>6} {'%/UAV':>6} {'frames/s/UAV':>12} "
           f"{'states logged':>13} {'lines/s':>8} {'load':>11}")
     for r in rows:
-        print(f"{r['tree'][-28:]:<28} {r['uavs']:>4} {r['vehicles_recorded']:>8} {r['cpu_pct']:>6.1f} "
+        print(f"{r['tree'][-28:]:<28} {r['uavs']:>4} {r['state_uavs']:>6} {r['vehicles_recorded']:>8} {r['cpu_pct']:>6.1f} "
               f"{r['cpu_pct_per_uav']:>6.3f} {r['tlog_frames_per_uav_s']:>12.1f} "
               f"{r['states_logged_of_published']:>13.3f} {r['swarm_lines_per_s']:>8.1f} "
               f"{r['load_start']:>5.2f}-{r['load_end']:<5.2f}")

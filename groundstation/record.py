@@ -236,7 +236,7 @@ async def record(
             except VehicleLinkError as exc:
                 say(f"{exc}; still listening")
                 while tap.link.sysid is None and not stop.is_set():
-                    await tap.link.recv(lambda m: False, 1.0)
+                    await tap.link.recv(lambda m: tap.link.sysid is not None, 1.0)
                 if tap.link.sysid is None:
                     return
             link = tap.link
@@ -250,8 +250,7 @@ async def record(
             manifest["vehicles"].append({"url": str(link.url), "sysid": link.sysid, "tlog": tlog_name(link.sysid)})
             _write_manifest(out_dir, manifest)
             say(f"recording vehicle {link.sysid} ({link.url}) to {out_dir / tlog_name(link.sysid)}")
-            while not stop.is_set():  # keep the queue drained; the tap writes every frame
-                await link.recv(lambda m: False, 1.0)
+            link.stop_keeping()  # the tap writes every frame; no message is wanted from here on
 
         async def status() -> None:
             while not stop.is_set():

@@ -86,6 +86,7 @@ class VehicleLink:
         self._on_frame = on_frame
         self._heartbeat_task: asyncio.Task | None = None
         self._inbox = Inbox(source=lambda: self.sysid)
+        self._keeping = True  # messages go to the inbox for recv
         self.sysid: int | None = None
         self.compid: int | None = None
         self.autopilot: int | None = None
@@ -130,7 +131,16 @@ class VehicleLink:
             self.sysid, self.compid, self.autopilot = msg.get_srcSystem(), 1, msg.autopilot
         if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == self.sysid:
             self.last_statustext = str(msg.text).rstrip("\x00")
-        self._inbox.put(msg)
+        if self._keeping:
+            self._inbox.put(msg)
+
+    def stop_keeping(self) -> None:
+        """Keep no more messages for ``recv`` (which then finds none), for a user that wants
+        only ``on_frame`` from now on: a recorder would otherwise wake a task for every
+        frame just to throw the message away (a fifth of its CPU on the vehicle side,
+        measured). The link goes on learning, heartbeating and calling ``on_frame``."""
+        self._keeping = False
+        self._inbox.drain()
 
     async def recv(self, test: Callable[[object], bool], timeout_s: float):
         """The next message from the vehicle for which ``test(msg)`` holds, or None on timeout."""

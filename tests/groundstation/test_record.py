@@ -102,3 +102,22 @@ def test_a_killed_recorder_leaves_tlogs_that_end_on_a_whole_record(tmp_path):
     # every byte of the file belongs to a complete record
     assert sum(8 + len(msg.get_msgbuf()) for _t, msg in records) == path.stat().st_size
     assert len(_messages(path)) == len(records)
+
+
+def test_a_link_that_stops_keeping_messages_still_hands_every_frame_over():
+    import asyncio
+
+    from groundstation.vehicle_link import VehicleLink
+
+    async def run(url: str) -> tuple[int, int, object]:
+        frames: list[bytes] = []
+        async with VehicleLink(url, on_frame=frames.append) as link:
+            await link.wait_heartbeat(30)
+            link.stop_keeping()  # what the recorder does once a vehicle is found
+            before = len(frames)
+            kept = await link.recv(lambda m: True, 3.0)  # heartbeats at 1 Hz go on arriving
+            return before, len(frames), kept
+
+    with SimVehicles(1, "ardupilot", sysid=6) as apm:
+        before, after, kept = asyncio.run(run(apm.urls[0]))
+    assert kept is None and after > before
