@@ -236,7 +236,10 @@ def measure(tree: Path, vehicles: list[str], feed: StateFeed, endpoint: str, war
     env = dict(os.environ, PYTHONPATH=str(tree))
     argv = [sys.executable, "-m", "groundstation.cli", "record", "--out", str(out / "rec"),
             "--vehicles", ",".join(vehicles), "--zenoh", endpoint, "--swarm", SWARM,
-            "--origin=" + ",".join(map(repr, HOME))]
+            "--origin=" + ",".join(map(repr, HOME)),
+            # never ask for streams: a vehicle the recorder asked would stream every group to
+            # every client from then on, the later rounds' recorders included
+            "--stream-rate", "0"]
     proc = subprocess.Popen(argv, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         _wait_line(proc, proc.stderr, r"^recording \d+ vehicle", "recorder")
