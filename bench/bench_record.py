@@ -28,6 +28,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -256,6 +257,7 @@ def measure(tree: Path, vehicles: list[str], feed: StateFeed, endpoint: str, war
         manifest = json.loads((rec / "manifest.json").read_text())
     finally:
         _stop(proc)
+        shutil.rmtree(out, ignore_errors=True)
     span = wall1 - wall0
     n = len(vehicles)
     cpu_pct = 100.0 * (cpu1 - cpu0) / span
