@@ -113,7 +113,8 @@ class AgentHost:
                 log.exception("UAV %d could not take a bus sample", agent.uav_id)
 
     def _on_state(self, state: UavState, recv_s: float) -> None:
-        self._feed(Agent.on_state, state, recv_s)
+        if self._interest is None or self._interest.wants(state.id):
+            self._feed(Agent.on_state, state, recv_s)
 
     def _on_setting(self, setting: Setting, recv_s: float) -> None:
         self._feed(Agent.on_setting, setting, recv_s)
@@ -150,6 +151,7 @@ class _Interest:
         self._present: set[int] = set()
         self._scheduled = False
         self._started = False
+        self._wanted: frozenset[int] | None = None  # None: every UAV's (until started)
         for agent in host.agents:
             agent.on_moved = self.changed
         bus.watch_presence(self._joined, self._left)
@@ -174,6 +176,11 @@ class _Interest:
             del self._live[uav_id]
         self.changed()
 
+    def wants(self, uav_id: int) -> bool:
+        """Whether a state of ``uav_id`` goes to the agents: one that comes in after its
+        subscription went (in flight, or during a switch) must not put back what was forgotten."""
+        return self._wanted is None or uav_id in self._wanted
+
     def changed(self) -> None:
         if self._started and not self._scheduled:
             self._scheduled = True
@@ -191,6 +198,7 @@ class _Interest:
         before = self._states.ids
         if before == wanted:
             return
+        self._wanted = wanted
         self._states.set_ids(wanted)
         known = set().union(*(agent.table.known_ids() for agent in fed)) if before is None else before
         gone = sorted(j for j in known - wanted if j in self._live)
