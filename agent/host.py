@@ -8,9 +8,9 @@ stays each UAV's own:
   intruder tracks, and one for the states of the UAVs its agents need (agent.interest: their
   topology neighbours and those within reach, by per-UAV keys, kept current as the UAVs move
   and the settings change; every UAV's with ``all_states``): a sample is decoded and
-  validated once, then handed to every hosted agent (each takes what concerns it: a state into its neighbour table, a setting
-  checked against its own id). One settings fetch on joining, for all of them, leaving out
-  their own ids.
+  validated once, then handed to every hosted agent (each takes what concerns it: a state
+  into its neighbour table, a setting checked against its own id). One settings fetch on
+  joining, for all of them, leaving out their own ids.
 - each UAV's bus identity is its own, as a process of its own would have it: its presence
   token, its state and stats keys, its settings queryable (what it runs; a joiner counts
   answering queryables against present UAVs, so one shared queryable would make every
