@@ -1,7 +1,7 @@
 """A flood on the secure bus does not grow an agent's memory without bound.
 
 The most a stolen agent credential may publish is its own state and stats. Agent 2's
-credentials flood agent 2's state key (valid states and hostile payloads, as fast as Zenoh
+credentials, holding UAV 2's presence (so that agent 1 takes its states), flood agent 2's state key (valid states and hostile payloads, as fast as Zenoh
 takes them) at a real swarm-agent 1 process, in a warm-up and three flood phases. Resident
 memory moves by a few MB from phase to phase (the allocator, and eclipse-zenoh's own buffers,
 which grow by some MB per flood whatever its size: tests/faults/test_resource_bounds.py), so
@@ -73,6 +73,11 @@ class StatsWatch:
                 self._cond.wait(left)
             return self.latest
 
+    def hears(self) -> bool:
+        """Whether agent 1's stats say its process has received a state."""
+        with self._cond:
+            return self.latest is not None and self.latest.states_heard > 0
+
 
 def test_a_flood_of_one_agents_keys_leaves_another_agents_memory_bounded(layout, router, tmp_path):
     rng = random.Random(11)
@@ -88,6 +93,16 @@ def test_a_flood_of_one_agents_keys_leaves_another_agents_memory_bounded(layout,
             watch = StatsWatch(gs)
             key = key_for(SWARM, state(2, seq=0))
             seq, hostile_sent, rss = 0, 0, []
+            # A member, as a stolen credential may be: agent 1 (no position, no topology) takes
+            # the states of a member that holds no region token wherever it is (agent.interest);
+            # once its stats show one heard, its subscription is in place
+            flooder.declare_presence(2)
+            deadline = time.monotonic() + 60
+            while not watch.hears():
+                assert time.monotonic() < deadline, "agent 1 never heard UAV 2's states"
+                flooder.session.put(key, encode(state(2, seq=seq)))
+                seq += 1
+                time.sleep(0.05)  # a state every 50 ms until its 1 Hz stats say one arrived
             t0 = time.monotonic()
             for valid, hostile in (WARMUP, FLOOD, FLOOD, FLOOD):
                 for n in range(valid):
