@@ -200,6 +200,9 @@ class _Interest:
             return
         self._wanted = wanted
         self._states.set_ids(wanted)
+        if before is not None:
+            log.info("UAV(s) %s take the states of %d UAVs (+%s, -%s)", ",".join(str(a.uav_id) for a in fed),
+                     len(wanted), sorted(wanted - before), sorted(before - wanted))
         known = set().union(*(agent.table.known_ids() for agent in fed)) if before is None else before
         gone = sorted(j for j in known - wanted if j in self._live)
         for uav_id in gone:
