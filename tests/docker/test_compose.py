@@ -31,7 +31,7 @@ IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
 # `SWARM_SPEEDUP=2 docker compose up` (docker/compose.yaml): the demo and the by-hand block at
 # speedup 1 took 5.6 of the CI's 35 minutes; the README's by-hand block as written (speedup 1)
 # is tested on the native swarm (test_readme_native.py), the demo at 2 there too.
-SPEEDUP = "2"
+SPEEDUP = "1"
 
 
 def _engine_problem() -> str | None:
