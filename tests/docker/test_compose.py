@@ -28,9 +28,11 @@ pytestmark = [pytest.mark.docker, pytest.mark.e2e, pytest.mark.timeout(1500)]
 REPO = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO / "docker"
 IMAGE = "swarm-stack:latest"  # what docker/compose.yaml runs
-# `SWARM_SPEEDUP=2 docker compose up` (docker/compose.yaml): the demo and the by-hand block at
-# speedup 1 took 5.6 of the CI's 35 minutes; the README's by-hand block as written (speedup 1)
-# is tested on the native swarm (test_readme_native.py), the demo at 2 there too.
+# Real time, as the README runs it. At speedup 2 (3.8 minutes of CI instead of 7) the 23
+# containers on two cores fell behind: states used 204-211 ms after their slot (delta 100 ms),
+# vehicle heartbeats lost for 2 s, and the by-hand block brought two vehicles within 0.05,
+# 0.09 and 0.42 m in three runs on a quiet machine (the last on the code of 2026-12-21's
+# stop 22, before the agents' interest); at 1, synchronous and 1.77 m apart.
 SPEEDUP = "1"
 
 
