@@ -297,17 +297,19 @@ def test_on_published_gives_every_valid_payload_with_its_key_and_own_bytes(route
         ]
         for k, data in sent:
             a.session.put(k, data, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
-        while (first := got.get(timeout=TIMEOUT_S))[2] != sent[0][1]:
-            assert first[1].seq < 10_000  # warm-up samples still in flight
         # each key expression has its own subscriber, whose callbacks Zenoh may run on
         # another thread: in order per key, not across them
-        rest = []
-        while len(rest) < 4:
+        rest, seen_first = [], False
+        while not seen_first or len(rest) < 4:
             k, obj, data = got.get(timeout=TIMEOUT_S)
-            if isinstance(obj, p.UavState) and data != spaced:
+            if data == sent[0][1]:
+                assert not seen_first
+                seen_first = True
+            elif isinstance(obj, p.UavState) and data != spaced:
                 assert obj.seq < 10_000  # a warm-up state, batched, may come after an express put
-                continue
-            rest.append((k, obj, data))
+            else:
+                assert k != key or seen_first  # in order on its own key
+                rest.append((k, obj, data))
         rest.sort(key=lambda r: r[0])
         assert [(k, data) for k, _obj, data in rest] == sorted([sent[2], *sent[3:]])
         assert [type(obj) for _k, obj, _data in rest] == [p.GainsSetting, p.IntruderTrack, p.UavState, p.UavStats]
