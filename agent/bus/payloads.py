@@ -87,6 +87,7 @@ _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 # and every agent decodes every other's state each slot).
 _SCHEMAS: dict[type, tuple[tuple[str, Any, str], ...]] = {}
 _FIELDS: dict[type, tuple[frozenset[str], tuple[str, ...]]] = {}
+_CHECKERS: dict[type, Callable[[Any], None]] = {}
 
 Validator = Callable[[Any, str], Any]
 
@@ -241,6 +242,91 @@ def _compile_tuple(args: tuple[Any, ...], checks: dict[str, Any]) -> Validator:
     return sequence
 
 
+def _fast(tp: Any, checks: dict[str, Any], names: dict[str, Any], v: str = "v") -> tuple[str, str] | None:
+    """``(test, value)``: Python expressions over the variable ``v``; when ``test`` is true,
+    ``value`` is what the validator of ``(tp, checks)`` would give (the common case of a
+    well-formed payload, cheaply). None when there is no such cheap test. Constants they need
+    go into ``names``."""
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        inner = _fast([a for a in typing.get_args(tp) if a is not _NONE][0], checks, names, v)
+        if inner is None:
+            return None
+        test, value = inner
+        return f"({v} is None or ({test}))", (value if value == v else f"(None if {v} is None else {value})")
+
+    def const(value: Any) -> str:
+        name = f"c{len(names)}"
+        names[name] = value
+        return name
+
+    bounds = [f"{const(checks['lo'])} <= {v}" if "lo" in checks else "",
+              f"{v} <= {const(checks['hi'])}" if "hi" in checks else "",
+              f"{v} > {const(checks['gt'])}" if "gt" in checks else ""]
+    if tp is float:  # v - v == 0.0: finite (inf - inf and nan - nan are nan)
+        return " and ".join([f"type({v}) is float", f"{v} - {v} == 0.0", *filter(None, bounds)]), v
+    if tp is int:
+        limits = (keys.MIN_UAV_ID, keys.MAX_UAV_ID) if checks.get("uav_id") else (_INT64_MIN, _INT64_MAX)
+        return " and ".join([f"type({v}) is int", f"{const(limits[0])} <= {v} <= {const(limits[1])}",
+                             *filter(None, bounds)]), v
+    if tp is bool:
+        return f"({v} is True or {v} is False)", v
+    if tp is str and not checks.get("name"):
+        if checks.get("choices") is not None:
+            return f"type({v}) is str and {v} in {const(frozenset(checks['choices']))}", v
+        return f"type({v}) is str and len({v}) <= {const(checks.get('max_len', MAX_TEXT_LEN))}", v
+    if origin is tuple and len(typing.get_args(tp)) == 2 and typing.get_args(tp)[1] is Ellipsis:
+        item_tp, item_checks = typing.get_args(tp)[0], checks.get("item", {})
+        item = _fast(item_tp, item_checks, names, "x")
+        if item is None or item[1] != "x":
+            return None
+        size = checks.get("len")
+        if isinstance(size, int):  # a vector: its items unrolled
+            tests = [_fast(item_tp, item_checks, names, f"{v}[{i}]")[0] for i in range(size)]
+            sized = " and ".join([f"len({v}) == {size}", *tests])
+        elif size is None:
+            sized = (f"{const(checks.get('min_items', 0))} <= len({v}) <= "
+                     f"{const(checks.get('max_items', keys.MAX_UAV_ID))} and all({item[0]} for x in {v})")
+        else:
+            return None
+        return f"(type({v}) is tuple or type({v}) is list) and {sized}", f"tuple({v})"
+    if origin is dict:
+        key_tp, val_tp = typing.get_args(tp)
+        key = _fast(key_tp, {"choices": checks["keys"]} if "keys" in checks else {}, names, "k")
+        value = _fast(val_tp, checks.get("item", {}), names, "x")
+        if key is None or value is None or (key[1], value[1]) != ("k", "x"):
+            return None
+        return (f"type({v}) is dict and len({v}) <= {const(checks.get('max_items', 64))} and "
+                f"all({key[0]} and {value[0]} for k, x in {v}.items())", f"dict({v})")
+    if isinstance(tp, type) and is_dataclass(tp):
+        return f"type({v}) is {const(tp)}", v
+    return None
+
+
+def _checker(cls: type) -> Callable[[Any], None]:
+    """``cls``'s field checks as one function, compiled once per class: each field's cheap
+    test (:func:`_fast`) first, its validator only when that fails. It gives the same fields
+    and the same errors as calling every validator: a decode spent more on the calls (50 us
+    a UavState) than on the checks."""
+    names: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
+    lines = ["def check(self):", "    d = self.__dict__"]  # frozen: the fields are set in place
+    for i, (f, (name, validate, path)) in enumerate(zip(fields(cls), _schema(cls))):
+        names[f"val{i}"], names[f"path{i}"] = validate, path
+        fast = _fast(hints[f.name], dict(f.metadata), names)
+        lines.append(f"    v = d[{name!r}]")
+        if fast is None:
+            lines.append(f"    d[{name!r}] = val{i}(v, path{i})")
+            continue
+        test, value = fast
+        lines += [f"    if {test}:"] + ([f"        d[{name!r}] = {value}"] if value != "v" else ["        pass"]) + [
+            "    else:", f"        d[{name!r}] = val{i}(v, path{i})"]
+    source = "\n".join(lines)
+    exec(source, names)  # noqa: S102: built above from the class's own fields
+    names["check"].source = source
+    return names["check"]
+
+
 def _range(value: float | int, checks: dict[str, Any], path: str) -> float | int:
     if "lo" in checks and value < checks["lo"]:
         _fail(path, f"must be >= {checks['lo']}, got {value}")
@@ -271,8 +357,10 @@ class _Checked:
     """Mixin: validate and canonicalise every field at construction."""
 
     def __post_init__(self) -> None:
-        for name, validate, path in _schema(type(self)):
-            object.__setattr__(self, name, validate(getattr(self, name), path))
+        check = _CHECKERS.get(type(self))
+        if check is None:
+            check = _CHECKERS[type(self)] = _checker(type(self))
+        check(self)
         self._check()
 
     def _check(self) -> None:

@@ -339,3 +339,52 @@ def test_random_bytes_never_crash_decode(data, kind):
     for key in (STATE_KEY, keys.cmd_key(S, kind), keys.intruder_key(S, "x")):
         with pytest.raises(p.PayloadError):
             p.decode(key, data)
+
+
+def _checked_by_each_validator(cls, values: dict):
+    """What construction gave before the per-class checker: every field's validator in turn."""
+    out = dict(values)
+    for name, validate, path in p._schema(cls):
+        out[name] = validate(out[name], path)
+    return out
+
+
+HOSTILE_VALUES = [
+    None, True, False, 0, 1, -1, 255, 2**63, -(2**63) - 1, 1.5, -1.5, -0.0, 1e9, -1e9, 1e300,
+    math.nan, math.inf, -math.inf, np.float64(2.5), np.int64(3), np.bool_(True), np.nan,
+    "", "x" * 300, "formation", "origin", "GUIDED", [], (), [1.0, 2.0, 3.0], [1, 2, 3], (1.0, 2.0, 3.0),
+    (1.0, 2.0), [1.0, 2.0, 3.0, 4.0], (1.0, math.nan, 3.0), [1.0, math.inf, 3.0], ["a", 1.0, 2.0],
+    np.array([1.0, 2.0, 3.0]), np.array(1.0), {}, {"origin": 1}, {"origin": -1}, {"origin": 1.0},
+    {"bogus": 1}, {"origin": True}, {"lat_deg": 1.0, "lon_deg": 2.0, "alt_amsl_m": 3.0},
+    {"lat_deg": 100.0, "lon_deg": 2.0, "alt_amsl_m": 3.0}, p.GeoPoint(lat_deg=1.0, lon_deg=2.0, alt_amsl_m=3.0),
+    [6, 8], [0], [255], [True], [7, 7], (7,), [[1.0, 2.0], [3.0, 4.0]], [[1.0, 2.0], [3.0, 4.0, 5.0]],
+    [[1, 2]], [(1, 2)], [[1.0, math.nan]],
+]
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(obj=payloads)
+def test_the_compiled_field_checks_agree_with_each_fields_validator(obj):
+    """Construction's checks, compiled per class with a cheap test of the common case first
+    (payloads._checker), give the same fields and the same errors as every field's own
+    validator: for a valid payload with each of its fields in turn replaced by each of
+    HOSTILE_VALUES."""
+    cls = type(obj)
+    check = p._CHECKERS[cls]  # compiled when ``obj`` was built
+    for name in vars(obj):
+        for value in HOSTILE_VALUES:
+            values = {**vars(obj), name: value}
+            try:
+                want = _checked_by_each_validator(cls, values)
+            except p.PayloadError as exc:
+                want = str(exc)
+            probe = object.__new__(cls)
+            vars(probe).update(values)
+            try:
+                check(probe)
+                got = dict(vars(probe))
+            except p.PayloadError as exc:
+                got = str(exc)
+            assert got == want, (name, value)
+            if isinstance(got, dict):
+                assert {k: type(v) for k, v in got.items()} == {k: type(v) for k, v in want.items()}, (name, value)
