@@ -322,7 +322,7 @@ def _checker(cls: type) -> Callable[[Any], None]:
         lines += [f"    if {test}:"] + ([f"        d[{name!r}] = {value}"] if value != "v" else ["        pass"]) + [
             "    else:", f"        d[{name!r}] = val{i}(v, path{i})"]
     source = "\n".join(lines)
-    exec(source, names)  # noqa: S102: built above from the class's own fields
+    exec(source, names)  # noqa: S102 (built above from the class's own fields)
     names["check"].source = source
     return names["check"]
 
@@ -860,14 +860,14 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
+# One decoder for every payload: json.loads with hooks builds a new one per call (a third of
+# a UavState's parse).
+_JSON = json.JSONDecoder(parse_constant=_no_constant, parse_float=_finite_float, object_pairs_hook=_no_duplicates)
+
+
 def _parse_json(data: bytes) -> Any:
     try:
-        return json.loads(
-            data,
-            parse_constant=_no_constant,
-            parse_float=_finite_float,
-            object_pairs_hook=_no_duplicates,
-        )
+        return _JSON.decode(data.decode())  # UTF-8, the wire's encoding
     except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         raise PayloadError(f"not valid JSON: {exc}") from None
 

@@ -388,3 +388,11 @@ def test_the_compiled_field_checks_agree_with_each_fields_validator(obj):
             assert got == want, (name, value)
             if isinstance(got, dict):
                 assert {k: type(v) for k, v in got.items()} == {k: type(v) for k, v in want.items()}, (name, value)
+
+
+def test_payloads_are_utf8_json():
+    data = p.encode(p.UavState(id=4, seq=0, stamp_s=1.0, vel_ned_mps=(0.0, 0.0, 0.0), flight_mode="GUIDÉ"))
+    assert p.decode(STATE_KEY, data).flight_mode == "GUIDÉ"
+    for other in (data.decode().encode("utf-16"), data.decode().encode("utf-32"), b"\xff" + data):
+        with pytest.raises(p.PayloadError, match="not valid JSON"):
+            p.decode(STATE_KEY, other)
