@@ -324,6 +324,8 @@ class ControlStep:
         gap = x0 - others_pos
         near = np.sqrt(np.einsum("ij,ij->i", gap, gap)) <= pair_reach_m(
             row_norm(v0 - others_vel), params, cfg.limits, cfg.sigma_s, change_mps)
+        if not near.any() and not len(obstacles.pos_m):
+            return v_cmd, False, False  # no constraint: what the shield gives back unchanged
         x = np.concatenate([x0[None], others_pos[near]])
         v = np.concatenate([v0[None], others_vel[near]])
         cmd = v.copy()
