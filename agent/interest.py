@@ -1,11 +1,14 @@
-"""Which UAVs' states a process of agents needs: pure logic, no bus.
+"""Which UAVs' states each agent of a process needs: pure logic, no bus.
 
 An agent uses another UAV's state for two things (agent.loop): its topology neighbours' for the
 formation controller (12), wherever they are, and every UAV's within the sensing radius for
 the avoidance controller (17) and the shield. A process that hosts agents (agent.host)
-subscribes to the states of the union of those over its UAVs, by per-UAV key, so that the
-router forwards it those and not the whole swarm's: the deliveries per UAV and step grow
-with the neighbours and the density, not with the swarm's size.
+subscribes to the states of the union of those over its UAVs (:func:`wanted_ids`), by per-UAV
+key, so that the router forwards it those and not the whole swarm's: the deliveries per UAV
+and step grow with the neighbours and the density, not with the swarm's size. It hands each
+state only to the agents whose own set holds it (:func:`wanted_by`), so that an agent's
+neighbour table holds what it needs, not what its co-hosted ones do. A co-hosted UAV is one
+of the others to each of its co-hosted agents.
 
 Who is near is known from the region tokens (agent.bus.regions): the cell each UAV is in. A UAV
 is wanted when its cell comes within a hosted UAV's *reach*: the sensing radius plus the
@@ -61,24 +64,26 @@ def cells_within(pos_ned_m: Sequence[float], radius_m: float) -> set[Cell]:
     return {(i, j) for i in range(lo[0], hi[0] + 1) for j in range(lo[1], hi[1] + 1)}
 
 
-def wanted_ids(hosted: Iterable[Hosted], cells: Mapping[int, Cell],
-               present: Iterable[int]) -> frozenset[int]:
-    """The UAV ids whose states the hosted agents need.
+def wanted_by(hosted: Iterable[Hosted], cells: Mapping[int, Cell],
+              present: Iterable[int]) -> dict[int, frozenset[int]]:
+    """The UAV ids whose states each hosted agent needs, by hosted UAV id: its topology
+    neighbours, every UAV whose cell is within its reach, every present UAV with no cell; never
+    its own (a co-hosted UAV is one of the others to it).
 
     ``cells``: the newest known cell of each UAV (hosted ones included); ``present``: the ids
-    on the bus now. The hosted UAVs' own ids are in the set only as another one's neighbour
-    or within its reach.
+    on the bus now.
     """
-    hosted = list(hosted)
-    near = {h.uav_id: cells_within(h.pos_ned_m, h.reach_m) if h.pos_ned_m is not None else set()
-            for h in hosted}
-    everywhere = set().union(*near.values())
-    wanted = {j for h in hosted for j in h.neighbour_ids}
-    wanted.update(j for j in present if j not in cells)
-    wanted.update(j for j, cell in cells.items() if cell in everywhere)
-    # a hosted UAV's own states come back to the process only if another hosted one needs them
+    uncelled = frozenset(j for j in present if j not in cells)
+    out = {}
     for h in hosted:
-        if not any(h.uav_id in o.neighbour_ids or cells.get(h.uav_id) in near[o.uav_id]
-                   for o in hosted if o is not h):
-            wanted.discard(h.uav_id)
-    return frozenset(wanted)
+        near = cells_within(h.pos_ned_m, h.reach_m) if h.pos_ned_m is not None else set()
+        wanted = h.neighbour_ids | uncelled | {j for j, cell in cells.items() if cell in near}
+        out[h.uav_id] = wanted - {h.uav_id}
+    return out
+
+
+def wanted_ids(hosted: Iterable[Hosted], cells: Mapping[int, Cell],
+               present: Iterable[int]) -> frozenset[int]:
+    """The UAV ids whose states any of the hosted agents needs (:func:`wanted_by`'s union): a
+    hosted UAV's own id is in it only when another hosted one needs its states."""
+    return frozenset().union(*wanted_by(hosted, cells, present).values())
