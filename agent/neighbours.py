@@ -81,6 +81,10 @@ class NeighbourTable(Generic[S]):
     def known_ids(self) -> list[int]:
         return sorted(self._history)
 
+    def newest(self, uav_id: int) -> S | None:
+        hist = self._history.get(uav_id)
+        return hist[-1] if hist else None
+
     def step_view(self, slot: int, now_s: float, max_age_s: float
                   ) -> tuple[dict[int, Fresh[S]], dict[int, S], dict[int, S]]:
         """What a control step asks for, in one pass over the table, by id: ``of_slot``, each

@@ -42,6 +42,15 @@ def test_own_duplicate_and_out_of_order_samples_ignored():
     assert t.known_ids() == [2]
 
 
+def test_newest_is_the_last_state_kept_and_none_once_forgotten_or_never_heard():
+    t = NeighbourTable(own_id=1)
+    t.offer(2, St(3, 1.0))
+    t.offer(2, St(2, 0.9))  # out of order: not kept
+    assert t.newest(2) == St(3, 1.0) and t.newest(3) is None
+    t.forget(2)
+    assert t.newest(2) is None and t.known_ids() == []
+
+
 def test_restarted_sender_with_seq_zero_but_newer_stamp_is_accepted():
     t = NeighbourTable(own_id=1)
     t.offer(2, St(500, 1.0))
