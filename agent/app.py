@@ -132,12 +132,13 @@ class Agent:
         self.arrival_s = Rolling()  # neighbours' states: receive time - their t_k
         self._last_step = NO_STEP  # (neighbours, setpoint, shielded) of the last step
         self.pos_ned_m: tuple[float, ...] | None = None  # the newest swarm-frame position published
-        self.states_heard = 0  # states the bus brought this agent (its process's interest)
+        self.states_heard = 0  # states its host handed this agent (its own interest)
         self.on_moved = None  # the host's hook, called when this UAV's region cell changed
 
     # ------------------------------------------------------------------ bus intake --
-    # Called by the AgentHost's one subscription of each kind, for every agent it hosts: a
-    # sample is decoded once, and each agent takes what concerns it.
+    # Called by the AgentHost's one subscription of each kind: a sample is decoded once; a
+    # setting or track goes to every agent it hosts (each takes what concerns it), a state to
+    # those whose own interest wants it (agent.interest).
 
     def on_state(self, state: UavState, recv_s: float) -> None:
         self.states_heard += 1

@@ -416,7 +416,7 @@ class UavStats(_Checked):
     other_slot_states: int = spec(0, lo=0)
     shield_interventions: int = spec(0, lo=0)
     shield_infeasible_steps: int = spec(0, lo=0)
-    states_heard: int = spec(0, lo=0)  # UavStates its process's subscription brought it, since start
+    states_heard: int = spec(0, lo=0)  # UavStates its agent was handed (its interest), since start
 
     def _check(self) -> None:
         peers = [link.peer_id for link in self.links]
