@@ -21,9 +21,9 @@ formation flight, and then measures over a window:
 
 ``--agents-per-process K`` has `up` co-host K UAVs' agents in each agent process (one event
 loop and one Zenoh session for the K); the figures then also give the agents' CPU and memory
-per UAV, to set against K = 1 (a process per agent, the default). The states an agent's
-process received per control step (UavStats.states_heard) show what the agents' interest
-(agent.interest) cuts; ``--all-states`` has every agent take every UAV's, to compare.
+per UAV, to set against K = 1 (a process per agent, the default). The states each agent was
+handed per control step (UavStats.states_heard: those its own interest wants, agent.interest)
+show what the interest cuts; ``--all-states`` has every agent take every UAV's, to compare.
 
 11 UAVs are measured first (the full figures); then the sizes in ``--sizes``, in order, stopping
 after the first size that fails or misses over 5 % of its deadlines (a larger swarm on the same
@@ -381,7 +381,7 @@ def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
     cpu_total = sum(cpu_by_kind.values())
     steps = missed = 0
     rates = []
-    heard = []  # states each agent's process brought it per step (agent.interest)
+    heard = []  # states each agent was handed per step (its own interest, agent.interest)
     with_stats = 0
     for i in range(1, n + 1):
         a, b = s0.get(i), s1.get(i)
@@ -446,9 +446,9 @@ def print_full(r: Result) -> None:
         print(f"   Deadlines {f['missed_deadlines']} missed of {f['steps']} steps "
               f"({f['agents_with_stats']}/{r.n} agents' stats), step rate median "
               f"{f['step_rate_hz_median']} Hz, min {f['step_rate_hz_min']} Hz")
-        print(f"   States an agent's process received per step: median {f['states_per_step_median']}, "
+        print(f"   States an agent was handed per step: median {f['states_per_step_median']}, "
               f"max {f['states_per_step_max']} (of {r.n} UAVs' states a step; "
-              f"{'every one' if f['all_states'] else 'those its agents need'})")
+              f"{'every one' if f['all_states'] else 'those it needs'})")
         print(f"   (this bench process itself: {f['bench_process_cpu_pct']} % CPU, not counted)")
     if "up_to_reporting_s" in f:
         print(f"   Start-up {f['up_to_reporting_s']:.1f} s from up to all {r.n} UAVs reporting "
