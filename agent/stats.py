@@ -10,8 +10,6 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-import numpy as np
-
 
 class Rolling:
     """The last ``size`` samples of one quantity, for median and p99."""
@@ -26,21 +24,31 @@ class Rolling:
         return len(self._values)
 
     def percentile(self, q: float) -> float:
-        """``q``-th percentile (0..100); NaN when empty."""
-        if not self._values:
-            return math.nan
-        return float(np.percentile(np.fromiter(self._values, float), q))
+        """``q``-th percentile (0..100), linear between the nearest ranks as numpy's default;
+        NaN when empty."""
+        return self._percentiles(sorted(self._values), q)[0]
 
     def median(self) -> float:
         return self.percentile(50.0)
 
     def median_p99(self) -> tuple[float, float]:
-        """(median, p99) from one pass (NaN, NaN when empty): the stats of every co-hosted UAV
-        take both, once a second."""
-        if not self._values:
-            return math.nan, math.nan
-        median, p99 = np.percentile(np.fromiter(self._values, float), (50.0, 99.0))
-        return float(median), float(p99)
+        """(median, p99) from one sort (NaN, NaN when empty): the stats of every co-hosted UAV
+        take both, once a second (np.percentile's own machinery cost 5 % of a process of 25
+        agents, py-spy)."""
+        median, p99 = self._percentiles(sorted(self._values), 50.0, 99.0)
+        return median, p99
+
+    @staticmethod
+    def _percentiles(ordered: list[float], *qs: float) -> list[float]:
+        if not ordered:
+            return [math.nan] * len(qs)
+        out = []
+        for q in qs:
+            rank = (len(ordered) - 1) * q / 100.0
+            lo = math.floor(rank)
+            hi = min(lo + 1, len(ordered) - 1)
+            out.append(ordered[lo] + (ordered[hi] - ordered[lo]) * (rank - lo))
+        return out
 
     def p99(self) -> float:
         return self.percentile(99.0)

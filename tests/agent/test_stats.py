@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from agent.slots import SlotCounter, SlotGrid
@@ -59,3 +60,14 @@ def test_median_p99_in_one_pass_equals_each_alone():
     for i in range(120):  # past the size: the last 50 count
         r.add((i * 7919) % 101 / 3.0)
     assert r.median_p99() == (r.median(), r.p99())
+
+
+def test_rolling_percentiles_are_numpys_linear_ones():
+    rng = np.random.default_rng(5)
+    for size in (1, 2, 3, 10, 999, 1000):
+        r = Rolling(size=size)
+        values = rng.exponential(0.02, size)
+        for v in values:
+            r.add(v)
+        for q in (0.0, 1.0, 50.0, 99.0, 100.0):
+            assert r.percentile(q) == pytest.approx(float(np.percentile(values, q)), rel=1e-12, abs=0.0)
