@@ -362,18 +362,25 @@ HOSTILE_VALUES = [
 ]
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(obj=payloads)
-def test_the_compiled_field_checks_agree_with_each_fields_validator(obj):
+def _nested(obj) -> list:
+    """The payloads held in ``obj``'s fields (a state's GeoPoints, a stats' LinkStats, ...)."""
+    out = []
+    for value in vars(obj).values():
+        for item in value if isinstance(value, tuple) else (value,):
+            if isinstance(item, p._Checked):
+                out.append(item)
+    return out
+
+
+def _assert_checks_agree(one) -> None:
     """Construction's checks, compiled per class with a cheap test of the common case first
     (payloads._checker), give the same fields and the same errors as every field's own
-    validator: for a valid payload with each of its fields in turn replaced by each of
-    HOSTILE_VALUES."""
-    cls = type(obj)
-    check = p._CHECKERS[cls]  # compiled when ``obj`` was built
-    for name in vars(obj):
+    validator, for ``one`` with each of its fields in turn replaced by each of HOSTILE_VALUES."""
+    cls = type(one)
+    check = p._CHECKERS[cls]  # compiled when ``one`` was built
+    for name in vars(one):
         for value in HOSTILE_VALUES:
-            values = {**vars(obj), name: value}
+            values = {**vars(one), name: value}
             try:
                 want = _checked_by_each_validator(cls, values)
             except p.PayloadError as exc:
@@ -385,9 +392,53 @@ def test_the_compiled_field_checks_agree_with_each_fields_validator(obj):
                 got = dict(vars(probe))
             except p.PayloadError as exc:
                 got = str(exc)
-            assert got == want, (name, value)
+            assert got == want, (cls.__name__, name, value)
             if isinstance(got, dict):
                 assert {k: type(v) for k, v in got.items()} == {k: type(v) for k, v in want.items()}, (name, value)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(obj=payloads)
+def test_the_compiled_field_checks_agree_with_each_fields_validator(obj):
+    for one in (obj, *_nested(obj)):
+        _assert_checks_agree(one)
+
+
+def test_the_compiled_field_checks_agree_for_every_payload_class():
+    item = p.MissionItemPayload(frame=3, command=16, param1=0.0, param2=2.0, param3=0.0, param4=0.0,
+                                x=473977420, y=85455940, z=10.0)
+    home = (47.39, 8.54, 488.0)
+    fixed = [
+        p.UavState(id=3, seq=1, stamp_s=2.0, pos_ned_m=(1.0, 2.0, -3.0), vel_ned_mps=(0.0, 0.0, 0.0),
+                   global_position=p.GeoPoint(lat_deg=47.0, lon_deg=8.0, alt_amsl_m=500.0), neighbours=(2, 4),
+                   revisions={"origin": 5}, cmd_vel_ned_mps=(0.1, 0.0, 0.0), slot=7),
+        p.UavStats(id=3, stamp_s=2.0, period_s=0.1, links=(p.LinkStat(peer_id=2, used=4),)),
+        p.LinksSetting(burst=p.BurstSetting(p_good_bad=0.1, p_bad_good=0.5, loss_good=0.0, loss_bad=1.0)),
+        p.MissionRequest(id=2, op="upload", items=(item, item), home=home),
+        p.MissionReply(id=2, op="download", ok=True, count=1, items=(item,), home=home),
+    ]
+    fixed += [
+        p.OriginSetting(lat_deg=47.0, lon_deg=8.0, alt_m=488.0),
+        p.FormationSetting(offsets_ned_m=[(0.0, 0.0, 0.0), (-5.0, 5.0, 0.0)], shape="v"),
+        p.TopologySetting(n=2, edges=[(1, 2)]),
+        p.GainsSetting(k1=0.4, k2=1.0, sigma_s=0.1),
+        p.AvoidanceSetting(c_m=8.0, c0_m=1.5, accel_mps2=3.0, phi_a=0.6, phi_p=0.3, phi_n=0.1, hysteresis_m=1.0,
+                           sense_radius_m=20.0, body_radius_m=0.5),
+        p.RouteSetting(waypoints_ned_m=[(0.0, 0.0, -10.0), (50.0, 0.0, -10.0)], speed_mps=2.0),
+        p.FlightSetting(action="hold", ids=[1, 2]),
+        p.IntruderTrack(name="hawk", pos_ned_m=(50.0, 0.0, -10.0), vel_ned_mps=(-5.0, 0.0, 0.0),
+                        radius_m=1.0, stamp_s=1.0),
+    ]
+    covered = set()
+    for obj in fixed:
+        for one in (obj, *_nested(obj)):
+            _assert_checks_agree(one)
+            covered.add(type(one))
+    assert covered == {c for c in _subclasses(p._Checked) if c is not p._Setting}
+
+
+def _subclasses(cls) -> set:
+    return {c for sub in cls.__subclasses__() for c in (sub, *_subclasses(sub))}
 
 
 def test_payloads_are_utf8_json():
