@@ -846,13 +846,6 @@ def _no_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a valid number here")
 
 
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise ValueError(f"number {text} overflows")
-    return value
-
-
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     out = dict(pairs)
     if len(out) != len(pairs):
@@ -861,8 +854,10 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 
 # One decoder for every payload: json.loads with hooks builds a new one per call (a third of
-# a UavState's parse).
-_JSON = json.JSONDecoder(parse_constant=_no_constant, parse_float=_finite_float, object_pairs_hook=_no_duplicates)
+# a UavState's parse). A number too large for a float (1e999) reads as inf, which every
+# number field refuses as not finite: no parse_float hook, which was called for every number
+# (a quarter of a UavState's parse).
+_JSON = json.JSONDecoder(parse_constant=_no_constant, object_pairs_hook=_no_duplicates)
 
 
 def _parse_json(data: bytes) -> Any:

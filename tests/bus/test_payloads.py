@@ -224,7 +224,16 @@ STATE_KEY = keys.state_key(S, 4)
         (_state_bytes(flight_mode="x" * 33), "longer"),
         (_state_bytes().replace(b'"stamp_s": 10.0', b'"stamp_s": NaN'), "NaN"),
         (_state_bytes().replace(b'"stamp_s": 10.0', b'"stamp_s": Infinity'), "Infinity"),
-        (_state_bytes().replace(b'"stamp_s": 10.0', b'"stamp_s": 1e999'), "overflows"),
+        # a number too large for a float reads as inf: refused by every kind of field it can be in
+        (_state_bytes().replace(b'"stamp_s": 10.0', b'"stamp_s": 1e999'), "stamp_s: must be finite"),
+        (_state_bytes().replace(b'"stamp_s": 10.0', b'"stamp_s": -1e999'), "stamp_s: must be finite"),
+        (_state_bytes().replace(b'"pos_ned_m": [0.0, 0.0, -5.0]', b'"pos_ned_m": [0.0, 1e999, -5.0]'),
+         r"pos_ned_m\[1\]: must be finite"),
+        (_state_bytes(relative_alt_m=1.5).replace(b'1.5', b'1e999'), "relative_alt_m: must be finite"),
+        (_state_bytes().replace(b'"seq": 1', b'"seq": 1e999'), "seq: expected an integer"),
+        (_state_bytes(revisions={"origin": 1.5}).replace(b'1.5', b'1e999'), "expected an integer"),
+        (_state_bytes(global_position={"lat_deg": 1.5, "lon_deg": 8.0, "alt_amsl_m": 400.0}).replace(
+            b'1.5', b'1e999'), "lat_deg: must be finite"),
         (b"[" * 100_000 + b"]" * 100_000, "JSON"),
     ],
 )
