@@ -810,13 +810,27 @@ Payload = Union[UavState, UavStats, IntruderTrack, Setting, MissionRequest, Miss
 _SCALARS = (float, int, str, bool, type(None))
 
 
+def _field_names(tp: type) -> tuple[str, ...] | None:
+    """The field names of dataclass type ``tp`` (None for any other type), looked up once:
+    dataclasses.fields builds its tuple on every call."""
+    names = _FIELD_NAMES.get(tp, _UNKNOWN)
+    if names is _UNKNOWN:
+        names = _FIELD_NAMES[tp] = tuple(f.name for f in fields(tp)) if is_dataclass(tp) else None
+    return names
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...] | None] = {}
+_UNKNOWN = object()
+
+
 def _wire(value: Any) -> Any:
     if type(value) in _SCALARS:  # most of a payload: no dataclass check for them
         return value
     if isinstance(value, tuple):
         return [_wire(v) for v in value]
-    if is_dataclass(value):
-        return {f.name: _wire(getattr(value, f.name)) for f in fields(value)}
+    names = _field_names(type(value))
+    if names is not None:
+        return {name: _wire(getattr(value, name)) for name in names}
     return value
 
 
@@ -828,6 +842,10 @@ def _type_of(obj: Any) -> str:
     raise PayloadError(f"not a bus payload: {type(obj).__name__}")
 
 
+# json.dumps with options builds an encoder per call
+_JSON_OUT = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def encode(obj: Payload) -> bytes:
     """The wire form of ``obj`` (compact JSON, UTF-8)."""
     body = _wire(obj)
@@ -836,7 +854,7 @@ def encode(obj: Payload) -> bytes:
     else:
         sender = str(obj.id)  # type: ignore[union-attr]
     msg = {"v": WIRE_VERSION, "type": _type_of(obj), "sender": sender, **body}
-    data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    data = _JSON_OUT.encode(msg).encode()
     if len(data) > MAX_PAYLOAD_BYTES:
         raise PayloadError(f"encoded {type(obj).__name__} is {len(data)} bytes, over {MAX_PAYLOAD_BYTES}")
     return data
