@@ -47,6 +47,8 @@ class ProcessSpec:
     # Regular expression searched in each output line; None means ready once started.
     ready_pattern: str | None = None
     env: Mapping[str, str] = field(default_factory=dict)
+    # added to the child's nice value (0: the launcher's own priority)
+    nice: int = 0
 
 
 def make_run_dir(root: Path, label: str) -> Path:
@@ -81,6 +83,21 @@ def die_with_parent() -> Callable[[], None] | None:
         prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
         if os.getppid() != parent:
             os._exit(128 + signal.SIGTERM)
+
+    return preexec
+
+
+def _niced(increment: int, then: Callable[[], None] | None) -> Callable[[], None] | None:
+    """``then`` (a preexec_fn or None), the nice value raised by ``increment`` first: in the
+    child before exec, so every thread it starts inherits it (setpriority on its pid from the
+    parent would reach only the thread of that id)."""
+    if increment == 0:
+        return then
+
+    def preexec() -> None:
+        os.nice(increment)
+        if then is not None:
+            then()
 
     return preexec
 
@@ -168,7 +185,7 @@ class Supervisor:
             popen = subprocess.Popen(
                 list(spec.argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                preexec_fn=self._preexec)
+                preexec_fn=_niced(spec.nice, self._preexec))
         except OSError as exc:
             raise LaunchError(f"cannot start {spec.name} ({spec.argv[0]}): {exc}") from exc
         child = Child(spec, popen, log_path)

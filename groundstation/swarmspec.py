@@ -53,6 +53,12 @@ ROUTER_READY = r"^router ready on "
 VEHICLE_READY = r"^simvehicle ready sysid=\d+ "
 AGENT_READY = r"^swarm-agent \d+ ready on swarm "
 
+#: Added to the nice value of the ground station's observers (recorder, web view) on a host
+#: they share with the swarm: they have no deadline and catch up between the control steps,
+#: which have one (co-hosted agents compute a slot's steps in one burst). bench_stack prints
+#: what it changes and that the recorder still logs every state.
+OBSERVER_NICE = 10
+
 
 @dataclass(frozen=True)
 class Service:
@@ -65,11 +71,12 @@ class Service:
     depends_on: tuple[str, ...] = ()
     healthcheck: tuple[str, ...] | None = None  # argv run inside the service's container
     secrets: tuple[Path, ...] = ()  # files and folders of the secrets it reads
+    nice: int = 0  # added to its nice value natively (OBSERVER_NICE)
 
     def process(self) -> ProcessSpec:
         """The native process: the console script found next to this Python."""
         return ProcessSpec(self.name, (program_path(self.argv[0]), *self.argv[1:]),
-                           self.ready_pattern)
+                           self.ready_pattern, nice=self.nice)
 
 
 @dataclass(frozen=True)
@@ -305,7 +312,7 @@ def recorder_service(vehicle_urls: Sequence[str], zenoh: str, *, out_dir: str, s
          # "--origin=": a southern or western origin would be read as an option
          "--zenoh", zenoh, "--swarm", swarm, "--origin=" + ",".join(repr(c) for c in origin),
          "--speedup", speedup, *secure),
-        RECORDER_READY)
+        RECORDER_READY, nice=OBSERVER_NICE)
 
 
 WEB_READY = r"^web view on http"
@@ -314,7 +321,7 @@ WEB_READY = r"^web view on http"
 def web_service(zenoh: str, *, swarm: str, listen: str) -> Service:
     """The ground station's web view of the bus ``zenoh`` (groundstation.commands.web)."""
     return Service("web", "web", ("groundstation", "web", "--zenoh", zenoh, "--swarm", swarm,
-                                  "--listen", listen), WEB_READY)
+                                  "--listen", listen), WEB_READY, nice=OBSERVER_NICE)
 
 
 def groundstation_service(n: int, net: Addressing, *, scenario: str, swarm: str,

@@ -62,6 +62,18 @@ def start_time(pid: int) -> int | None:
     return None if fields is None else int(fields[19])
 
 
+def thread_nice_values(pid: int) -> set[int]:
+    """The nice values of the process's threads (Linux keeps one per thread)."""
+    found = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except (FileNotFoundError, ProcessLookupError):  # a thread that just ended
+            continue
+        found.add(int(stat.rsplit(")", 1)[1].split()[16]))
+    return found
+
+
 def children_of(pid: int) -> dict[int, int]:
     """The running children of ``pid`` (by their parent PID in /proc), with their start times."""
     found = {}

@@ -12,7 +12,7 @@ import textwrap
 import pytest
 
 from groundstation.launcher import LaunchError, ProcessSpec, Supervisor, make_run_dir
-from tests.launcher.proctools import pid_gone, tcp_port_free, wait_until
+from tests.launcher.proctools import pid_gone, tcp_port_free, thread_nice_values, wait_until
 
 
 def py(name: str, code: str, ready: str | None = None) -> ProcessSpec:
@@ -119,3 +119,18 @@ def test_restart_replaces_a_child(tmp_path):
         assert pid_gone(first.pid) and second.alive() and second.pid != first.pid
         assert [c.name for c in sup.children] == ["agent-1"]
     assert (tmp_path / "logs" / "agent-1.log").read_text().count("ready") == 2
+
+
+def test_a_niced_child_runs_every_thread_at_its_nice_value(tmp_path):
+    own = os.nice(0)
+    with Supervisor(tmp_path) as sup:
+        niced = sup.start(ProcessSpec("observer", py("", """
+            import threading, time
+            threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
+            print("ready", threading.active_count(), flush=True); time.sleep(60)
+        """).argv, "ready", nice=5))
+        plain = sup.start(py("agent", "import time; print('ready', flush=True); time.sleep(60)", "ready"))
+        sup.wait_ready(sup.children, timeout_s=30)
+        assert niced.tail().split() == ["ready", "2"]
+        assert thread_nice_values(niced.pid) == {min(own + 5, 19)}
+        assert thread_nice_values(plain.pid) == {own}

@@ -16,8 +16,10 @@ from pathlib import Path
 import pytest
 
 from tests.launcher.proctools import (
-    children_of, kill_leftovers, pid_gone, still_running, tcp_port_free, udp_port_free, wait_until,
+    children_of, kill_leftovers, pid_gone, still_running, tcp_port_free, thread_nice_values,
+    udp_port_free, wait_until,
 )
+from groundstation.swarmspec import OBSERVER_NICE
 from tests.agent.swarm_harness import agents_per_process_default
 from tests.processes import burst, popen, stop
 
@@ -194,6 +196,11 @@ def test_ctrl_c_stops_everything(tmp_path):
         assert len(processes) == 1 + 1 + 3 + 1 + 1  # router, the vehicles' process, agents, recorder, web view
         assert any(line.startswith("web view http://127.0.0.1:") for line in up.lines), up.stderr()
         assert all(not pid_gone(p["pid"]) for p in processes)
+        # the observers yield the CPU to the control loops, every thread of them
+        own = os.nice(0)
+        assert {p["name"]: thread_nice_values(p["pid"]) for p in processes} == {
+            p["name"]: {min(own + OBSERVER_NICE, 19)} if p["name"] in ("recorder", "web") else {own}
+            for p in processes}
         up.proc.send_signal(signal.SIGINT)
         up.proc.wait(timeout=15)
         assert up.proc.returncode == 130
