@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,10 +114,7 @@ class SwarmControl:
 
     def __init__(self, bus: SwarmBus) -> None:
         self.bus = bus
-        self._lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
-        self.states: dict[int, pl.UavState] = {}
-        bus.on_states(self._on_state)
+        self._newest = bus.newest_states()
         # A fresh session's first liveliness answer can still miss existing tokens (measured
         # on zenoh 1.10): give the watcher's history a moment to arrive before concluding.
         watcher = bus.watch_presence()
@@ -127,15 +122,15 @@ class SwarmControl:
         self.members = bus.present_ids() | watcher.members()
         self.current = bus.fetch_settings()
 
-    def _on_state(self, state: pl.UavState, _recv_s: float) -> None:
-        with self._changed:
-            self.states[state.id] = state
-            self._changed.notify_all()
+    @property
+    def states(self) -> dict[int, pl.UavState]:
+        """Each UAV's newest state (a copy), decoded now: a command that waits for the swarm
+        reads them as they come, one that watches reads them when it shows them."""
+        return self._newest.read()
 
     def wait_states(self, timeout_s: float) -> None:
         """Wait (up to ``timeout_s``) until every member has published a state."""
-        with self._changed:
-            self._changed.wait_for(lambda: self.members <= set(self.states), timeout_s)
+        self._newest.wait_for(lambda states: self.members <= set(states), timeout_s)
 
     def require_members(self) -> None:
         if not self.members:
@@ -171,8 +166,7 @@ class SwarmControl:
 
     def flying_ids(self) -> list[int]:
         """Members that fly now (their newest state says armed and airborne)."""
-        with self._lock:
-            return sorted(i for i, s in self.states.items() if i in self.members and flying(s))
+        return sorted(i for i, s in self.states.items() if i in self.members and flying(s))
 
     def ensure_origin(self, timeout_s: float = ACK_TIMEOUT_S) -> pl.OriginSetting:
         """The swarm's origin; when it runs none, agree one now (the lowest-id UAV's home,
@@ -182,8 +176,7 @@ class SwarmControl:
             return current
         self.require_members()
         self.wait_states(STATE_WAIT_S)
-        with self._lock:
-            pick = origin_from({i: s for i, s in self.states.items() if i in self.members})
+        pick = origin_from({i: s for i, s in self.states.items() if i in self.members})
         if pick is None:
             raise NoSwarm("the swarm has no origin, and no UAV reports a position to take one from "
                           "(waiting for a GPS fix?); set one: `groundstation origin set LAT,LON,ALT`")
@@ -195,15 +188,16 @@ class SwarmControl:
         return applied.setting
 
     def wait_applied(self, setting: pl.Setting, timeout_s: float) -> Applied:
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while True:
-                applied = frozenset(i for i, s in self.states.items()
-                                    if s.revisions.get(setting.KIND, -1) >= setting.revision)
-                remaining = deadline - time.monotonic()
-                if self.members <= applied or remaining <= 0:
-                    return Applied(setting, self.members, applied & self.members)
-                self._changed.wait(remaining)
+        applied: frozenset[int] = frozenset()
+
+        def all_run(states: dict[int, pl.UavState]) -> bool:
+            nonlocal applied
+            applied = frozenset(i for i, s in states.items()
+                                if s.revisions.get(setting.KIND, -1) >= setting.revision)
+            return self.members <= applied
+
+        self._newest.wait_for(all_run, timeout_s)
+        return Applied(setting, self.members, applied & self.members)
 
 
 @contextlib.contextmanager

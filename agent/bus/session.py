@@ -56,6 +56,7 @@ from agent.bus.payloads import (
     encode,
     key_for,
 )
+from agent.bus.newest import NewestStates
 from agent.bus.presence import PresenceCallback, PresenceWatcher
 from agent.bus.regions import RegionCallback, RegionWatcher
 from agent.bus.settings import SettingsStore, merge_newest
@@ -263,6 +264,11 @@ class SwarmBus:
         """Count a payload refused by this bus's user (a query's, say) as a bad payload."""
         self._bad(key, exc)
 
+    def count_received(self) -> None:
+        """Count a valid payload decoded by this bus's user (agent.bus.newest)."""
+        with self._lock:
+            self.counters.received += 1
+
     def _bad(self, key: str, exc: Exception) -> None:
         with self._lock:
             self.counters.bad_payloads += 1
@@ -338,6 +344,13 @@ class SwarmBus:
         else:
             subscription.set_ids(ids)
         return subscription
+
+    def newest_states(self) -> NewestStates:
+        """Every UAV's newest state, decoded when read (agent.bus.newest): for a reader that
+        looks now and then, not one that needs each state as it comes."""
+        newest = NewestStates(self)
+        self._entities.append(newest.subscriber)
+        return newest
 
     def on_stats(self, callback: Callable[[UavStats, float], None]) -> None:
         self._subscribe(keys.all_stats(self.swarm), UavStats, callback)

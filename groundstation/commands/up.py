@@ -467,21 +467,17 @@ def _status(args, scenario, bus, n, watchdog, signals) -> int:
     from groundstation.status_table import render_status
     from groundstation.step_timing import step_timing
 
-    states: dict[int, pl.UavState] = {}
     stats: dict[int, pl.UavStats] = {}
-    reporting = threading.Condition()
+    stats_lock = threading.Lock()
 
     def on_stats(st: pl.UavStats, _recv_s: float) -> None:
-        with reporting:
+        with stats_lock:
             stats[st.id] = st
 
-    def on_state(state: pl.UavState, _recv_s: float) -> None:
-        with reporting:
-            states[state.id] = state
-            reporting.notify_all()
-
     t0 = time.monotonic()
-    bus.on_states(on_state)
+    # the table shows each UAV's newest state once a second: decoded then, not each as it comes
+    # (at 10 Hz control, ten a second per UAV)
+    states = bus.newest_states()
     bus.on_stats(on_stats)
     # a swarm that is up is ready to fly: it knows its origin, shape and links (agents
     # report before they have an origin: a UAV counts once it runs this one)
@@ -495,14 +491,13 @@ def _status(args, scenario, bus, n, watchdog, signals) -> int:
     while True:
         for setting in settings:  # again for an agent that missed them: same revision, no-op
             bus.publish(setting)
-        with reporting:
-            if reporting.wait_for(lambda: sum(map(running, states.values())) >= n or signals.stopping,
-                                  min(RESEND_S, max(0.0, ready_by - time.monotonic()))):
-                break
+        if states.wait_for(lambda now: sum(map(running, now.values())) >= n or signals.stopping,
+                           min(RESEND_S, max(0.0, ready_by - time.monotonic()))):
+            break
         signals.exit_if_stopping()
         if time.monotonic() >= ready_by:
             raise GroundStationError(
-                f"only {sum(map(running, states.values()))} of {n} UAVs report in the swarm's frame after "
+                f"only {sum(map(running, states.read().values()))} of {n} UAVs report in the swarm's frame after "
                 f"{args.ready_timeout:.0f} s; see the agents' logs")
     signals.exit_if_stopping()
     print(f"swarm up: all {n} UAVs reporting {time.monotonic() - t0:.1f} s after the bus "
@@ -512,9 +507,10 @@ def _status(args, scenario, bus, n, watchdog, signals) -> int:
     deadline = None if args.duration is None else time.monotonic() + args.duration
     while deadline is None or time.monotonic() < deadline:
         watchdog.check()
-        with reporting:
-            table = (render_status(dict(states), time.time(), offsets, expected=n) + "\n"
-                     + step_timing(stats.values()).line())
+        now_states = states.read()
+        with stats_lock:
+            timing = step_timing(list(stats.values())).line()
+        table = render_status(now_states, time.time(), offsets, expected=n) + "\n" + timing
         if tty:
             sys.stdout.write("\x1b[H\x1b[J" + table + "\n(Ctrl-C stops the swarm)\n")
         else:
