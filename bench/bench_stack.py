@@ -13,6 +13,9 @@ formation flight, and then measures over a window:
   between the processes that map them, so PSS sums honestly where RSS double-counts);
 - control deadlines: each agent's UavStats (steps, missed_deadlines) read from the bus at both
   ends of the window; a swarm flies in real time when no agent missed a deadline in it;
+- the recording: the states the recorder logged in the window against those published (each
+  agent's seq counts the states it put), as the recorder and web view run below the control
+  loops' priority (groundstation.swarmspec.OBSERVER_NICE) and must still keep up;
 - start-up: from starting `up` to its "swarm up: all N UAVs reporting" line, and the two figures
   `up` prints itself ("N processes started in X s", "... reporting X s after the bus opened").
 
@@ -55,6 +58,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.bus.payloads import FlightSetting, UavStats  # noqa: E402
 from agent.bus.session import SwarmBus  # noqa: E402
+from groundstation.record import SWARM_LOG  # noqa: E402
 from groundstation.swarmspec import program_path  # noqa: E402
 
 SIGMA_S = 0.1
@@ -338,10 +342,11 @@ def measure(n: int, window_s: float, runs_dir: Path, agents_per_process: int,
             own0 = cpu_s(os.getpid())
             c0 = {p: cpu_s(p) for p in pids}
             s0 = stats.snapshot()
-            t0, load0 = time.monotonic(), load1()
+            t0, load0, t0_wall = time.monotonic(), load1(), time.time()
             time.sleep(window_s)  # the measuring window itself: a benchmark, not a test
             c1 = {p: cpu_s(p) for p in pids}
             wall_s = time.monotonic() - t0
+            t1_wall = time.time()
             own1 = cpu_s(os.getpid())
             load_end = load1()
             mem = {p: (rss_kb(p), pss_kb(p)) for p in pids}
@@ -349,6 +354,8 @@ def measure(n: int, window_s: float, runs_dir: Path, agents_per_process: int,
             stats.wait(lambda s: all(i in s and s[i].stamp_s > after for i in ids), 10.0)
             s1 = stats.snapshot()
         f.update(window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1))
+        f["recorded_states"], f["published_states"] = recorded_states(
+            up.run_dir / "recording" / SWARM_LOG, t0_wall, t1_wall)
         f["window_s"] = round(wall_s, 1)
         f["load_window_start"], f["load_window_end"] = round(load0, 1), round(load_end, 1)
         f["bench_process_cpu_pct"] = round(100.0 * (own1 - own0) / wall_s, 1)
@@ -357,6 +364,22 @@ def measure(n: int, window_s: float, runs_dir: Path, agents_per_process: int,
     finally:
         f["up_exit_code"] = up.stop()
     return result
+
+
+def recorded_states(swarm_log: Path, t0_s: float, t1_s: float) -> tuple[int, int]:
+    """(states the recorder logged that it received between t0_s and t1_s, states their
+    senders published over the same seq ranges): each agent's seq counts every state it put,
+    so a gap is one the recorder lost (starved, or shed by the bus)."""
+    seqs: dict[int, list[int]] = {}
+    with open(swarm_log, "rb") as log:
+        for line in log:
+            if b'"type":"state"' not in line:
+                continue
+            row = json.loads(line)
+            if t0_s <= row["t"] <= t1_s:
+                seqs.setdefault(row["payload"]["id"], []).append(row["payload"]["seq"])
+    logged = sum(len(s) for s in seqs.values())
+    return logged, sum(max(s) - min(s) + 1 for s in seqs.values())
 
 
 def window(n, pids, kinds, c0, c1, mem, wall_s, s0, s1) -> dict:
@@ -449,6 +472,9 @@ def print_full(r: Result) -> None:
         print(f"   States an agent was handed per step: median {f['states_per_step_median']}, "
               f"max {f['states_per_step_max']} (of {r.n} UAVs' states a step; "
               f"{'every one' if f['all_states'] else 'those it needs'})")
+        if f.get("published_states"):
+            print(f"   Recorder logged {f['recorded_states']} of the {f['published_states']} states "
+                  f"published in the window ({f['recorded_states'] / f['published_states']:.1%})")
         print(f"   (this bench process itself: {f['bench_process_cpu_pct']} % CPU, not counted)")
     if "up_to_reporting_s" in f:
         print(f"   Start-up {f['up_to_reporting_s']:.1f} s from up to all {r.n} UAVs reporting "
