@@ -65,6 +65,11 @@ class NewestStates:
                 self._states[state.id] = state
             return dict(self._states)
 
+    def unread(self) -> frozenset[str]:
+        """The keys a sample has come in on since the last read."""
+        with self._arrived:
+            return frozenset(self._raw)
+
     def wait_for(self, predicate: Callable[[dict[int, UavState]], bool], timeout_s: float) -> bool:
         """Wait until ``predicate(read())`` holds, reading again as states arrive; False
         once ``timeout_s`` has passed without it."""
