@@ -6,10 +6,16 @@ second receives the GLOBAL_POSITION_INT stream the agents asked for, without ask
 anything itself. That keeps working while the bus is down (router restarted, a link cut),
 when the agents' own states cannot be seen, so the minimum separation over a whole flight
 is measured here, in 3-D, from the vehicles themselves.
+
+Each position is placed at the instant the vehicle itself stamped it (time_boot_ms, on the
+wall clock by :class:`VehicleClock`), not at the instant it was read here: a datagram held up
+on its way (a loaded machine, Docker's userland proxy of a published port, a netem link) would
+otherwise be compared, as if current, with another vehicle's newer position.
 """
 
 from __future__ import annotations
 
+import math
 import selectors
 import socket
 import threading
@@ -27,6 +33,37 @@ HEARTBEAT_PERIOD_S = 1.0
 #: carried forward along their velocity to the instant of the sample they are compared with.
 MAX_AGE_S = 0.25
 OWN_SYSID = 251
+#: How far back (wall s) a vehicle's clock offset is taken from: the quickest delivery over
+#: this window. Long enough that a held-up burst never sets it; short enough to follow a
+#: simvehicle whose simulated time slipped (it lets time slip when over 2 s behind).
+CLOCK_WINDOW_S = 10.0
+
+
+class VehicleClock:
+    """Wall time of a vehicle's own instants (time_boot_ms, in simulated ms at ``speedup``).
+
+    The offset from the vehicle's clock to the wall is its smallest receive-minus-stamp over
+    the last ``window_s`` (the quickest delivery: the usual one-way estimate); a clock that
+    goes back (the vehicle rebooted) starts the estimate again."""
+
+    def __init__(self, speedup: float, window_s: float = CLOCK_WINDOW_S) -> None:
+        self.speedup = speedup
+        self.window_s = window_s
+        self._lags: deque[tuple[float, float]] = deque()  # (receive s, lag s), lags rising
+        self._last_boot_s = -math.inf
+
+    def wall_s(self, time_boot_ms: int, recv_s: float) -> float:
+        boot_s = time_boot_ms * 1e-3 / self.speedup
+        if boot_s < self._last_boot_s:
+            self._lags.clear()
+        self._last_boot_s = boot_s
+        lag = recv_s - boot_s
+        while self._lags and self._lags[-1][1] >= lag:
+            self._lags.pop()
+        self._lags.append((recv_s, lag))
+        while self._lags[0][0] < recv_s - self.window_s:
+            self._lags.popleft()
+        return boot_s + self._lags[0][1]
 
 
 class VehicleWatch:
@@ -49,10 +86,12 @@ class VehicleWatch:
             self._targets[sysid] = (self._socks[host], _address(url))
         self._mav = mavlink2.MAVLink(None, srcSystem=OWN_SYSID, srcComponent=190)
         self._parsers: dict[tuple[str, int], mavlink2.MAVLink] = {}
+        self._clocks: dict[int, VehicleClock] = {}
         self._lock = threading.Lock()
-        self.pos: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}  # sysid -> (wall s, NED m, NED m/s)
-        self.heard_s: dict[int, float] = {}
-        # (wall s, separation m, sysid a, sysid b) of every position sample
+        # sysid -> (wall s of the vehicle's stamp, NED m, NED m/s)
+        self.pos: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+        self.heard_s: dict[int, float] = {}  # sysid -> wall s a position last came in
+        # (wall s of the vehicle's stamp, separation m, sysid a, sysid b) of every position sample
         self.samples: deque[tuple[float, float, int, int]] = deque(maxlen=500_000)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="vehicle-watch", daemon=True)
@@ -116,15 +155,17 @@ class VehicleWatch:
         now = time.time()
         ned = global_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, self.origin)
         vel = np.array([msg.vx, msg.vy, msg.vz]) * 0.01
+        clock = self._clocks.setdefault(sysid, VehicleClock(self.speedup))
+        at = clock.wall_s(msg.time_boot_ms, now)
         with self._lock:
-            self.pos[sysid] = (now, ned, vel)
+            self.pos[sysid] = (at, ned, vel)
             self.heard_s[sysid] = now
-            others = [(j, p + v * (now - t) * self.speedup) for j, (t, p, v) in self.pos.items()
-                      if j != sysid and now - t <= MAX_AGE_S]
+            others = [(j, p + v * (at - t) * self.speedup) for j, (t, p, v) in self.pos.items()
+                      if j != sysid and abs(at - t) <= MAX_AGE_S]
             if others:
                 d = [float(np.linalg.norm(p - ned)) for _, p in others]
                 k = int(np.argmin(d))
-                self.samples.append((now, d[k], sysid, others[k][0]))
+                self.samples.append((at, d[k], sysid, others[k][0]))
 
     # --- what tests read ----------------------------------------------------------------
 
