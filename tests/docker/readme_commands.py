@@ -13,7 +13,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,6 +27,9 @@ COMMAND_TIMEOUT_S = 300.0
 WAIT_FORMED = "until the formation error is under 1 m"  # a by-hand comment: the user waits
 FORMED_ERROR_M = 1.0  # the demo scenario's formed_error_m
 FORM_TIMEOUT_S = 180.0  # the demo forms in 20-25 s; a loaded machine is slower
+#: What the agents said is kept this long (wall s), so that a close approach comes with it.
+HISTORY_S = 600.0
+STORY_S = 3.0  # the pair's states told from this long before their closest approach to after
 
 
 def by_hand_commands(readme: Path = REPO / "README.md") -> list[tuple[list[str], bool]]:
@@ -63,24 +68,79 @@ def for_swarm(argv: list[str], zenoh: str, vehicle_urls: list[str], speedup: flo
     return out
 
 
+class _Told(NamedTuple):
+    id: int
+    slot: int | None
+    mode: str
+    shielded: bool
+    pos_ned_m: tuple | None
+    vel_ned_mps: tuple
+    cmd_vel_ned_mps: tuple | None
+    stamp_s: float
+
+
 class Watch:
-    """Every state on the bus while the commands run: which UAVs avoided, and the newest state
-    of each (for the formation waits). Separations are not taken from here but from the
-    vehicles themselves (tests.faults.vehicle_watch)."""
+    """Every state on the bus while the commands run: which UAVs avoided, the newest state of
+    each (for the formation waits), and what the agents said of themselves (states and stats)
+    for telling the story of a close approach (:meth:`story`). Separations are not taken from
+    here but from the vehicles themselves (tests.faults.vehicle_watch)."""
 
     def __init__(self, bus) -> None:
         self._lock = threading.Lock()
         self.latest: dict[int, object] = {}
         self.avoiding: set[int] = set()
+        # (wall s received, the fields a story tells): whole states at 10 Hz per UAV for the
+        # block's minutes would hold a hundred MB
+        self._states: deque = deque()
+        self._stats: deque = deque()  # (wall s received, stats)
         bus.on_states(self._on_state)
+        bus.on_stats(self._on_stats)
 
-    def _on_state(self, state, _recv_s) -> None:
-        if state.pos_ned_m is None:  # no swarm frame yet: nothing to place
-            return
+    def _on_state(self, state, recv_s) -> None:
         with self._lock:
+            _keep(self._states, recv_s, _Told(state.id, state.slot, state.mode, state.shielded, state.pos_ned_m,
+                                              state.vel_ned_mps, state.cmd_vel_ned_mps, state.stamp_s))
+            if state.pos_ned_m is None:  # no swarm frame yet: nothing to place
+                return
             self.latest[state.id] = state
             if state.mode == "avoid":
                 self.avoiding.add(state.id)
+
+    def _on_stats(self, stats, recv_s) -> None:
+        with self._lock:
+            _keep(self._stats, recv_s, stats)
+
+    def story(self, a: int, b: int, t_s: float) -> str:
+        """What UAVs ``a`` and ``b`` said around wall time ``t_s``: each state within STORY_S
+        (slot, mode, whether the shield acted, position, velocity, the command flown, age when
+        it came in), and what their stats counted over that time."""
+        with self._lock:
+            states = [(r, s) for r, s in self._states if s.id in (a, b) and abs(r - t_s) <= STORY_S]
+            stats = [(r, s) for r, s in self._stats if s.id in (a, b)]
+        lines = [f"states of UAVs {a} and {b} around their closest approach (s after it, as received):"]
+        for r, s in states:
+            lines.append(f"  {r - t_s:+6.2f} UAV {s.id:3d} slot {s.slot} {s.mode:9s} shielded {int(s.shielded)} "
+                         f"pos {_xyz(s.pos_ned_m)} vel {_xyz(s.vel_ned_mps)} cmd {_xyz(s.cmd_vel_ned_mps)} "
+                         f"age {r - s.stamp_s:.3f} s")
+        for uav in (a, b):
+            before = [s for r, s in stats if s.id == uav and r <= t_s - STORY_S]
+            after = [s for r, s in stats if s.id == uav and r >= t_s + STORY_S]
+            if before and after:
+                x, y = before[-1], after[0]
+                links = {link.peer_id: link for link in y.links}
+                old = {link.peer_id: link for link in x.links}
+                other = b if uav == a else a
+                link = (f"; its link to {other}: late +{links[other].late - old[other].late}, "
+                        f"stale +{links[other].stale - old[other].stale}"
+                        if other in links and other in old else "")
+                lines.append(f"  UAV {uav} from {x.stamp_s - t_s:+.1f} s to {y.stamp_s - t_s:+.1f} s: "
+                             f"steps +{y.steps - x.steps}, missed deadlines +{y.missed_deadlines - x.missed_deadlines}, "
+                             f"shield +{y.shield_interventions - x.shield_interventions} "
+                             f"(infeasible +{y.shield_infeasible_steps - x.shield_infeasible_steps}), "
+                             f"other-slot states +{y.other_slot_states - x.other_slot_states}, "
+                             f"vehicle unhealthy steps +{y.vehicle_unhealthy_steps - x.vehicle_unhealthy_steps}, "
+                             f"compute lateness p99 {y.compute_lateness_p99_ms} ms{link}")
+        return "\n".join(lines)
 
     def wait_formed(self, bus, error_m: float = FORMED_ERROR_M, timeout_s: float = FORM_TIMEOUT_S) -> float:
         """Wait until the airborne UAVs fly the swarm's formation within ``error_m`` (what the
@@ -101,6 +161,16 @@ class Watch:
         with self._lock:
             seen, self.avoiding = self.avoiding, set()
             return seen
+
+
+def _keep(history: deque, recv_s: float, item) -> None:
+    history.append((recv_s, item))
+    while history[0][0] < recv_s - HISTORY_S:
+        history.popleft()
+
+
+def _xyz(vec) -> str:
+    return "-" if vec is None else "(" + ", ".join(f"{c:.2f}" for c in vec) + ")"
 
 
 def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus, speedup: float = 1.0) -> list[dict]:
@@ -125,12 +195,17 @@ def run_by_hand(zenoh: str, vehicle_urls: list[str], watch: Watch, bus, speedup:
     return records
 
 
-def closest_approach(records: list[dict], vehicles) -> tuple[float, str]:
+def closest_approach(records: list[dict], vehicles, watch: Watch | None = None,
+                     collision_distance_m: float = 1.0) -> tuple[float, str]:
     """The vehicles' own closest approach (metres, by their GLOBAL_POSITION_INT) over the
-    block's commands, and a line saying which UAVs and during which command."""
+    block's commands, and a line saying which UAVs and during which command; with ``watch``,
+    under the collision distance, followed by what the two agents said then (:meth:`Watch.story`)."""
     d, a, b, t, samples = vehicles.min_separation_since(records[0]["start_s"])
     during = next((" ".join(r["argv"]) for r in records if r["start_s"] <= t <= r["end_s"]), "?")
-    return d, f"closest approach {d:.2f} m by the vehicles, UAVs {a} and {b}, during `{during}` ({samples} samples)"
+    line = f"closest approach {d:.2f} m by the vehicles, UAVs {a} and {b}, during `{during}` ({samples} samples)"
+    if watch is not None and d < collision_distance_m:
+        line += "\n" + watch.story(a, b, t)
+    return d, line
 
 
 def check_avoided(records: list[dict]) -> None:
@@ -139,10 +214,10 @@ def check_avoided(records: list[dict]) -> None:
     assert toward and all(r["avoiding"] for r in toward), f"no UAV avoided the intruder: {records}"
 
 
-def check_flight(records: list[dict], vehicles, collision_distance_m: float = 1.0) -> None:
+def check_flight(records: list[dict], vehicles, watch: Watch, collision_distance_m: float = 1.0) -> None:
     """What the block's commands mean: the intruder aimed at the swarm is avoided, and no two
     vehicles came within the collision distance (by their own positions)."""
     check_avoided(records)
-    d, line = closest_approach(records, vehicles)
+    d, line = closest_approach(records, vehicles, watch, collision_distance_m)
     print(line)
     assert d >= collision_distance_m, line

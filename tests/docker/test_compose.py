@@ -131,7 +131,7 @@ def test_compose_flies_the_demo_and_the_readme_by_hand(image):
         bus = SwarmBus(zenoh, "default").open()
         watch = Watch(bus)
         records = run_by_hand(zenoh, vehicles, watch, bus, float(SPEEDUP))
-        by_hand_closest = closest_approach(records, vehicle_watch)
+        by_hand_closest = closest_approach(records, vehicle_watch, watch)
         agent_notes = ""
         if by_hand_closest[0] < 1.0:  # what the agents said, before `down` takes their logs
             agent_logs = sh(*compose, "logs", "--no-color", timeout_s=120, env=env).stdout

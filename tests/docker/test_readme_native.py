@@ -27,7 +27,7 @@ def test_the_readme_by_hand_block_flies_a_native_swarm(tmp_path):
         bus = SwarmBus(swarm.zenoh, "default").open()
         watch = Watch(bus)
         records = run_by_hand(swarm.zenoh, swarm.vehicle_urls, watch, bus)
-        check_flight(records, vehicles)
+        check_flight(records, vehicles, watch)
     finally:
         if bus is not None:
             bus.close()
