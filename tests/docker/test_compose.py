@@ -131,9 +131,10 @@ def test_compose_flies_the_demo_and_the_readme_by_hand(image):
         bus = SwarmBus(zenoh, "default").open()
         watch = Watch(bus)
         records = run_by_hand(zenoh, vehicles, watch, bus, float(SPEEDUP))
-        by_hand_closest = closest_approach(records, vehicle_watch, watch)
+        collision_m = summary["collision_distance_m"]
+        by_hand_closest = closest_approach(records, vehicle_watch, watch, collision_m)
         agent_notes = ""
-        if by_hand_closest[0] < 1.0:  # what the agents said, before `down` takes their logs
+        if by_hand_closest[0] < collision_m:  # what the agents said, before `down` takes their logs
             agent_logs = sh(*compose, "logs", "--no-color", timeout_s=120, env=env).stdout
             agent_notes = "\n".join(line for line in agent_logs.splitlines() if "agent" in line.split("|")[0]
                                      and ("WARNING" in line or "ERROR" in line or "take the states" in line
@@ -170,7 +171,7 @@ def test_compose_flies_the_demo_and_the_readme_by_hand(image):
     # shield (issue 14) the avoidance (17) let two UAVs close to 0.2-0.7 m in 4 of 5 runs of
     # this block; with it no pair may come within the collision distance.
     print(f"by-hand block on compose: {by_hand_closest[1]}")
-    assert by_hand_closest[0] >= summary["collision_distance_m"], f"{by_hand_closest[1]}\n{agent_notes}"
+    assert by_hand_closest[0] >= collision_m, f"{by_hand_closest[1]}\n{agent_notes}"
     check_avoided(records)
     left = subprocess.run(["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={project}"],
                           capture_output=True, text=True)
