@@ -306,12 +306,16 @@ class Agent:
             await vehicle.arm()
         elif cmd.action == "takeoff":
             # Climb, then hold there: formation flight begins with "start", all UAVs at once.
-            # An agent restarted mid-flight finds its UAV airborne and does not take off again.
-            if not self._airborne(vehicle.state, 0.5 * cmd.alt_m):
-                self.mode = "takeoff"
-                await vehicle.takeoff(cmd.alt_m)
+            # From the air (a takeoff while landing, or an agent restarted mid-flight) the
+            # vehicle climbs or descends to the altitude and holds there.
             if self.mode in FLYING_MODES and vehicle.velocity_control:
                 return  # already flying formation: a repeated takeoff changes nothing
+            self.mode = "takeoff"
+            try:
+                await vehicle.takeoff(cmd.alt_m)
+            except BaseException:
+                self.mode = "hold" if vehicle.state.in_air else "idle"  # not left at "takeoff"
+                raise
             self.mode = "hold"
         elif cmd.action == "start":
             await self._start_formation()

@@ -247,6 +247,8 @@ class FlightController:
 
     def _enter(self, mode: Mode) -> None:
         b = mode.behaviour
+        if self.landed_state == LANDED_STATE_LANDING:
+            self.landed_state = LANDED_STATE_IN_AIR  # the landing modes say LANDING again as they run
         self._takeoff_down_m = None if b is not Behaviour.TAKEOFF else self._takeoff_down_m
         if b in (Behaviour.HOLD, Behaviour.MANUAL):
             self._brake()  # BRAKE, LOITER and Hold stop where they are; no RC to steer
@@ -463,8 +465,9 @@ class FlightController:
         self._received_setpoint = sp
         if self.mode.behaviour is not Behaviour.GUIDED or not self.armed:
             return False
-        if self.flavour.needs_takeoff_command and (not self.auto_armed or self._takeoff_down_m is not None):
-            return False  # ArduCopter: only after a takeoff completes
+        if self.flavour.needs_takeoff_command and (not self.auto_armed or self._takeoff_down_m is not None
+                                                   or self.landed_state == LANDED_STATE_ON_GROUND):
+            return False  # ArduCopter: only after a takeoff completes, and not once landed
         self._last_setpoint_s = self.time_s
         self._braking = False
         f, i = self.fleet, self.row

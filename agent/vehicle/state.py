@@ -60,7 +60,18 @@ class VehicleState:
 
     @property
     def in_air(self) -> bool:
+        """Armed and off the ground by the autopilot's landed state; by its height above home
+        (over 0.5 m) when it does not report one."""
+        if not self.armed:
+            return False
+        if self.landed_state == LandedState.UNDEFINED:
+            return self.relative_alt_m > 0.5  # NaN (no position) -> False
         return self.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING)
+
+
+def takeoff_tolerance_m(alt_m: float) -> float:
+    """How near its takeoff altitude (above home) a vehicle counts as arrived: max(0.5 m, 10 %)."""
+    return max(0.5, 0.1 * alt_m)
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ from agent.vehicle.state import (
     estimator_position_ok,
     home_from_home_position,
     position_from_global_position_int,
+    takeoff_tolerance_m,
 )
 
 log = logging.getLogger(__name__)
@@ -645,9 +646,35 @@ class Vehicle:
 
     async def takeoff(self, alt_m: float, *, wait: bool = True, timeout_s: float = 60.0) -> None:
         """Arm if needed and climb to ``alt_m`` above home. With ``wait``, return when the
-        vehicle is within max(0.5 m, 10 %) of it (``timeout_s`` vehicle seconds)."""
+        vehicle is within max(0.5 m, 10 %) of it (``timeout_s`` vehicle seconds).
+
+        On the ground this is the autopilot's own takeoff. In the air (a takeoff sent while the
+        vehicle lands, or to another altitude) it is velocity control to that altitude where
+        the vehicle is: ArduCopter refuses its takeoff command unless landed. A vehicle that
+        touches down before it climbs (ArduCopter then flies no GUIDED target) takes off again
+        from the ground."""
         if not (math.isfinite(alt_m) and alt_m > 0):
             raise ValueError(f"takeoff altitude must be a positive number of metres, got {alt_m!r}")
+        self._require_autopilot()
+        tolerance_m = takeoff_tolerance_m(alt_m)
+        deadline_s = self._loop.time() + self._wall(timeout_s, 5.0)
+        if self.state.in_air:
+            state = self.state
+            await self.start_velocity_control()
+            self.set_velocity_ned((0.0, 0.0, 0.0), alt_m=state.alt_m - state.relative_alt_m + alt_m)
+            if not wait:
+                return
+            state = await self.wait_for(
+                lambda s: abs(s.relative_alt_m - alt_m) <= tolerance_m or not s.in_air,
+                deadline_s - self._loop.time(), f"climb to {alt_m:g} m")
+            if state.in_air:
+                return
+        await self._takeoff_from_ground(alt_m)
+        if wait:
+            await self.wait_for(lambda s: s.relative_alt_m >= alt_m - tolerance_m,
+                                deadline_s - self._loop.time(), f"takeoff to {alt_m:g} m")
+
+    async def _takeoff_from_ground(self, alt_m: float) -> None:
         autopilot = self._require_autopilot()
         await self._stop_velocity_control()
         self._wanted_mode = None  # the autopilot's own takeoff sequence decides the modes now
@@ -665,10 +692,6 @@ class Vehicle:
             await self.set_param("takeoff_alt_m", alt_m)
         nan = math.nan
         await self.commands.long(CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, param7))
-        if wait:
-            tolerance_m = max(0.5, 0.1 * alt_m)
-            await self.wait_for(lambda s: s.relative_alt_m >= alt_m - tolerance_m,
-                                self._wall(timeout_s, 5.0), f"takeoff to {alt_m:g} m")
 
     async def hold(self) -> None:
         """Stop and hold position in the autopilot's own hold mode."""

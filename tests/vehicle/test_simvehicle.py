@@ -162,6 +162,40 @@ def test_takeoff_velocity_control_and_land(sim, autopilot):
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
+@pytest.mark.parametrize("down_to", ["2 m", "touchdown"])
+def test_takeoff_sent_while_landing_climbs_back(sim, autopilot, down_to):
+    """A takeoff sent while the vehicle lands climbs from where it is (ArduCopter refuses its
+    takeoff command in the air), one sent after touchdown takes off again from the ground."""
+    proc = sim(autopilot, speedup=SPEEDUP)
+
+    async def run():
+        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
+        try:
+            await _fly_up(vehicle)
+            await vehicle.land()
+            if down_to == "2 m":
+                await vehicle.wait_for(lambda s: s.relative_alt_m < 2.0, 60, "down to 2 m")
+                assert vehicle.state.landed_state == LandedState.LANDING
+            else:
+                await vehicle.wait_for(lambda s: not s.in_air, 60, "landed")
+            await vehicle.takeoff(5.0, timeout_s=60.0)
+            state = vehicle.state
+            assert state.armed and state.in_air and state.relative_alt_m == pytest.approx(5.0, abs=0.6)
+            # and it stays up, not landing on: its positions over the next 2 s of vehicle time
+            heights: list[tuple[int, float]] = []
+            vehicle.link.add_handler("GLOBAL_POSITION_INT", lambda msg: heights.append(
+                (msg.time_boot_ms, msg.relative_alt * 1e-3)) if msg.get_srcSystem() == vehicle.sysid else None)
+            state = await vehicle.wait_for(
+                lambda s: len(heights) > 1 and heights[-1][0] - heights[0][0] > 2000, 20, "2 s on")
+            assert all(h == pytest.approx(5.0, abs=0.6) for _, h in heights), heights
+            assert state.landed_state == LandedState.IN_AIR
+        finally:
+            await vehicle.close()
+
+    asyncio.run(run())
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
 def test_streaming_keeps_velocity_control_alive_past_the_timeouts(sim, autopilot):
     """Streaming for three times ArduCopter's 3 s GUIDED timeout (nine times PX4's 1 s
     offboard loss) between rare control updates keeps the vehicle moving in its velocity mode;
