@@ -128,9 +128,14 @@ class SwarmControl:
         reads them as they come, one that watches reads them when it shows them."""
         return self._newest.read()
 
+    def wait_until(self, predicate, timeout_s: float) -> bool:
+        """Wait (up to ``timeout_s``) until ``predicate(states)`` holds for the newest states
+        (read again as they arrive); False on timeout."""
+        return self._newest.wait_for(predicate, timeout_s)
+
     def wait_states(self, timeout_s: float) -> None:
         """Wait (up to ``timeout_s``) until every member has published a state."""
-        self._newest.wait_for(lambda states: self.members <= set(states), timeout_s)
+        self.wait_until(lambda states: self.members <= set(states), timeout_s)
 
     def require_members(self) -> None:
         if not self.members:

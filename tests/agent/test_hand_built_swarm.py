@@ -163,3 +163,34 @@ def test_fly_with_an_origin_agreed_by_hand_or_by_the_first_command_that_needs_on
     for uav_id in IDS:
         assert f"vehicle {uav_id} through agent {uav_id}: uploaded ({len(ROUTE)} items, verified)" in r.stdout
     assert f"running on {N}/{N} UAVs" in r.stdout, r.stdout
+
+
+def test_takeoff_waits_for_the_climb_and_one_sent_while_landing_climbs_back(swarm):
+    """`takeoff` returns when its UAVs are up (and says which are not, exit 1); one sent while
+    the swarm lands climbs back from the air: ArduCopter refuses its takeoff command there,
+    which once left every UAV holding in GUIDED under a metre up."""
+    def holding_at(alt_m):
+        return lambda st, _: all(i in st and st[i].armed and st[i].mode == "hold"
+                                 and abs(st[i].relative_alt_m - alt_m) < 1.0 for i in IDS)
+
+    # from the ground, given too little time: the UAVs not yet up are named, exit 1
+    r = gs(swarm, "takeoff", "--alt", str(ALT_M), "--climb-timeout", "0.2")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert f"running on {N}/{N} UAVs" in r.stdout and "not up after 0.2 s" in r.stdout, r.stdout
+    swarm.wait_for(holding_at(ALT_M), FLY_TIMEOUT_S, "every UAV at its takeoff altitude", reported=True)
+    r = gs(swarm, "takeoff", "--alt", str(ALT_M))  # already up: at once
+    ok(r, "flight")
+    assert f"takeoff: {N}/{N} UAVs up at {ALT_M:g} m" in r.stdout, r.stdout
+
+    ok(gs(swarm, "land"), "flight")
+    swarm.wait_for(lambda st, _: all(i in st and st[i].mode == "land" and st[i].armed
+                                     and st[i].relative_alt_m < 0.4 * ALT_M for i in IDS),
+                   FLY_TIMEOUT_S, "every UAV landing, below 40 % of the altitude", reported=True)
+    r = gs(swarm, "takeoff", "--alt", str(ALT_M))
+    ok(r, "flight")
+    assert f"takeoff: {N}/{N} UAVs up at {ALT_M:g} m" in r.stdout, r.stdout
+    swarm.wait_for(holding_at(ALT_M), 10.0, "every UAV holding at its takeoff altitude", reported=True)
+
+    ok(gs(swarm, "land"), "flight")
+    swarm.wait_for(lambda st, _: all(i in st and not st[i].armed for i in IDS), FLY_TIMEOUT_S,
+                   "every UAV landed and disarmed", reported=True)
