@@ -143,13 +143,15 @@ class Watch:
         return "\n".join(lines)
 
     def wait_formed(self, bus, error_m: float = FORMED_ERROR_M, timeout_s: float = FORM_TIMEOUT_S) -> float:
-        """Wait until the airborne UAVs fly the swarm's formation within ``error_m`` (what the
-        README has the user see in `status` before sending an intruder); seconds waited."""
+        """Wait until every UAV flies the swarm's formation (agent in formation flight) within
+        ``error_m`` (what the README has the user see in `status` before sending an
+        intruder); seconds waited."""
         offsets = np.array(bus.fetch_settings()["formation"].offsets_ned_m, dtype=float)
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout_s:
             with self._lock:
-                flying = [s for s in self.latest.values() if s.armed and s.id <= len(offsets)]
+                flying = [s for s in self.latest.values()
+                          if s.mode in ("formation", "avoid") and s.id <= len(offsets)]
                 pos = np.array([s.pos_ned_m[: offsets.shape[1]] for s in flying])
                 ids = [s.id - 1 for s in flying]
             if len(flying) == len(offsets) and formation_error(pos, offsets[ids]) < error_m:
