@@ -52,6 +52,18 @@ def _url(proc: SimVehicleProcess) -> str:
     return f"udpout://127.0.0.1:{proc.port}"
 
 
+def _flown(proc: SimVehicleProcess, fly, speedup: float = SPEEDUP) -> None:
+    """Connect a Vehicle to ``proc``, await ``fly(vehicle)``, and close it (also on failure)."""
+    async def run():
+        vehicle = await Vehicle.connect(_url(proc), speedup=speedup, timeout_s=20)
+        try:
+            await fly(vehicle)
+        finally:
+            await vehicle.close()
+
+    asyncio.run(run())
+
+
 async def _fly_up(vehicle: Vehicle, alt_m: float = 5.0) -> None:
     await vehicle.takeoff(alt_m, timeout_s=60.0)
     assert vehicle.state.armed and vehicle.state.relative_alt_m > alt_m - 0.6
@@ -133,32 +145,28 @@ def test_connect_times_out_clearly_without_a_vehicle():
 def test_takeoff_velocity_control_and_land(sim, autopilot):
     proc = sim(autopilot, speedup=SPEEDUP)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            await _fly_up(vehicle)
-            await vehicle.start_velocity_control()
-            assert vehicle.state.mode == VELOCITY_MODE[autopilot] and vehicle.velocity_control
-            start = swarm_position_ned(vehicle.state, HOME)
-            hold_alt_m = vehicle.state.alt_m
-            vehicle.set_velocity_ned((2.0, -1.0, 0.0), alt_m=hold_alt_m)
-            assert vehicle.setpoint.vel_ned_mps == (2.0, -1.0, 0.0) and vehicle.setpoint.alt_m == hold_alt_m
-            state = await vehicle.wait_for(
-                lambda s: swarm_position_ned(s, HOME)[0] - start[0] > 15.0, 30, "15 m north")
-            moved = swarm_position_ned(state, HOME) - start
-            assert moved[1] < -4.0  # and west, at about half the rate
-            assert state.vel_ned_mps[0] == pytest.approx(2.0, abs=0.3)
-            assert state.vel_ned_mps[1] == pytest.approx(-1.0, abs=0.3)
-            assert state.alt_m == pytest.approx(hold_alt_m, abs=1.0)
-            assert state.mode == VELOCITY_MODE[autopilot]
-            await vehicle.land()
-            assert not vehicle.velocity_control
-            state = await vehicle.wait_for(lambda s: not s.armed, 60, "landed and disarmed")
-            assert state.relative_alt_m < 0.5
-        finally:
-            await vehicle.close()
+    async def fly(vehicle):
+        await _fly_up(vehicle)
+        await vehicle.start_velocity_control()
+        assert vehicle.state.mode == VELOCITY_MODE[autopilot] and vehicle.velocity_control
+        start = swarm_position_ned(vehicle.state, HOME)
+        hold_alt_m = vehicle.state.alt_m
+        vehicle.set_velocity_ned((2.0, -1.0, 0.0), alt_m=hold_alt_m)
+        assert vehicle.setpoint.vel_ned_mps == (2.0, -1.0, 0.0) and vehicle.setpoint.alt_m == hold_alt_m
+        state = await vehicle.wait_for(
+            lambda s: swarm_position_ned(s, HOME)[0] - start[0] > 15.0, 30, "15 m north")
+        moved = swarm_position_ned(state, HOME) - start
+        assert moved[1] < -4.0  # and west, at about half the rate
+        assert state.vel_ned_mps[0] == pytest.approx(2.0, abs=0.3)
+        assert state.vel_ned_mps[1] == pytest.approx(-1.0, abs=0.3)
+        assert state.alt_m == pytest.approx(hold_alt_m, abs=1.0)
+        assert state.mode == VELOCITY_MODE[autopilot]
+        await vehicle.land()
+        assert not vehicle.velocity_control
+        state = await vehicle.wait_for(lambda s: not s.armed, 60, "landed and disarmed")
+        assert state.relative_alt_m < 0.5
 
-    asyncio.run(run())
+    _flown(proc, fly)
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
@@ -168,31 +176,27 @@ def test_takeoff_sent_while_landing_climbs_back(sim, autopilot, down_to):
     takeoff command in the air), one sent after touchdown takes off again from the ground."""
     proc = sim(autopilot, speedup=SPEEDUP)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            await _fly_up(vehicle)
-            await vehicle.land()
-            if down_to == "2 m":
-                await vehicle.wait_for(lambda s: s.relative_alt_m < 2.0, 60, "down to 2 m")
-                assert vehicle.state.landed_state == LandedState.LANDING
-            else:
-                await vehicle.wait_for(lambda s: not s.in_air, 60, "landed")
-            await vehicle.takeoff(5.0, timeout_s=60.0)
-            state = vehicle.state
-            assert state.armed and state.in_air and state.relative_alt_m == pytest.approx(5.0, abs=0.6)
-            # and it stays up, not landing on: its positions over the next 2 s of vehicle time
-            heights: list[tuple[int, float]] = []
-            vehicle.link.add_handler("GLOBAL_POSITION_INT", lambda msg: heights.append(
-                (msg.time_boot_ms, msg.relative_alt * 1e-3)) if msg.get_srcSystem() == vehicle.sysid else None)
-            state = await vehicle.wait_for(
-                lambda s: len(heights) > 1 and heights[-1][0] - heights[0][0] > 2000, 20, "2 s on")
-            assert all(h == pytest.approx(5.0, abs=0.6) for _, h in heights), heights
-            assert state.landed_state == LandedState.IN_AIR
-        finally:
-            await vehicle.close()
+    async def fly(vehicle):
+        await _fly_up(vehicle)
+        await vehicle.land()
+        if down_to == "2 m":
+            await vehicle.wait_for(lambda s: s.relative_alt_m < 2.0, 60, "down to 2 m")
+            assert vehicle.state.landed_state == LandedState.LANDING
+        else:
+            await vehicle.wait_for(lambda s: not s.in_air, 60, "landed")
+        await vehicle.takeoff(5.0, timeout_s=60.0)
+        state = vehicle.state
+        assert state.armed and state.in_air and state.relative_alt_m == pytest.approx(5.0, abs=0.6)
+        # and it stays up, not landing on: its positions over the next 2 s of vehicle time
+        heights: list[tuple[int, float]] = []
+        vehicle.link.add_handler("GLOBAL_POSITION_INT", lambda msg: heights.append(
+            (msg.time_boot_ms, msg.relative_alt * 1e-3)) if msg.get_srcSystem() == vehicle.sysid else None)
+        state = await vehicle.wait_for(
+            lambda s: len(heights) > 1 and heights[-1][0] - heights[0][0] > 2000, 20, "2 s on")
+        assert all(h == pytest.approx(5.0, abs=0.6) for _, h in heights), heights
+        assert state.landed_state == LandedState.IN_AIR
 
-    asyncio.run(run())
+    _flown(proc, fly)
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
@@ -202,31 +206,27 @@ def test_streaming_keeps_velocity_control_alive_past_the_timeouts(sim, autopilot
     when streaming stops the autopilot's own timeout takes over."""
     proc = sim(autopilot, speedup=SPEEDUP)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            await _fly_up(vehicle)
-            await vehicle.start_velocity_control()
-            vehicle.set_velocity_ned((1.5, 0.0, 0.0), alt_m=vehicle.state.alt_m)  # one update, then none
-            modes = _mode_log(vehicle)
-            t0 = vehicle.state.position_stamp_s
-            span_wall_s = 9.0 / SPEEDUP
-            state = await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + span_wall_s, 30, "9 s of streaming")
-            assert len(modes) >= 5 and set(modes) == {VELOCITY_MODE[autopilot]}
-            assert state.vel_ned_mps[0] == pytest.approx(1.5, abs=0.3)  # still flying the setpoint
-            assert vehicle.setpoints_sent >= 9 * 10  # >= 10 Hz in vehicle time
+    async def fly(vehicle):
+        await _fly_up(vehicle)
+        await vehicle.start_velocity_control()
+        vehicle.set_velocity_ned((1.5, 0.0, 0.0), alt_m=vehicle.state.alt_m)  # one update, then none
+        modes = _mode_log(vehicle)
+        t0 = vehicle.state.position_stamp_s
+        span_wall_s = 9.0 / SPEEDUP
+        state = await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + span_wall_s, 30, "9 s of streaming")
+        assert len(modes) >= 5 and set(modes) == {VELOCITY_MODE[autopilot]}
+        assert state.vel_ned_mps[0] == pytest.approx(1.5, abs=0.3)  # still flying the setpoint
+        assert vehicle.setpoints_sent >= 9 * 10  # >= 10 Hz in vehicle time
 
-            await vehicle.stop_velocity_control()
-            if autopilot == "px4":
-                state = await vehicle.wait_for(lambda s: s.mode != "OFFBOARD", 10, "PX4 leaving OFFBOARD")
-                assert state.mode == "AUTO.LOITER"
-            else:
-                state = await vehicle.wait_for(lambda s: abs(s.vel_ned_mps[0]) < 0.2, 10, "GUIDED timeout stop")
-                assert state.mode == "GUIDED"  # ArduCopter holds, still in GUIDED
-        finally:
-            await vehicle.close()
+        await vehicle.stop_velocity_control()
+        if autopilot == "px4":
+            state = await vehicle.wait_for(lambda s: s.mode != "OFFBOARD", 10, "PX4 leaving OFFBOARD")
+            assert state.mode == "AUTO.LOITER"
+        else:
+            state = await vehicle.wait_for(lambda s: abs(s.vel_ned_mps[0]) < 0.2, 10, "GUIDED timeout stop")
+            assert state.mode == "GUIDED"  # ArduCopter holds, still in GUIDED
 
-    asyncio.run(run())
+    _flown(proc, fly)
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
@@ -235,22 +235,18 @@ def test_altitude_given_with_the_velocity_is_reached_and_held(sim, autopilot):
     ArduCopter, which cannot mix z with x/y velocity, through a vertical-speed correction."""
     proc = sim(autopilot, speedup=SPEEDUP)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            await _fly_up(vehicle)
-            await vehicle.start_velocity_control()
-            target_alt_m = vehicle.state.alt_m + 4.0
-            vehicle.set_velocity_ned((1.0, 0.0, 0.0), alt_m=target_alt_m)
-            await vehicle.wait_for(lambda s: abs(s.alt_m - target_alt_m) < 0.3, 30, "target altitude")
-            t0 = vehicle.state.position_stamp_s
-            state = await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + 5.0 / SPEEDUP, 20, "5 s later")
-            assert state.alt_m == pytest.approx(target_alt_m, abs=0.3)
-            assert abs(state.vel_ned_mps[2]) < 0.2 and state.vel_ned_mps[0] == pytest.approx(1.0, abs=0.2)
-        finally:
-            await vehicle.close()
+    async def fly(vehicle):
+        await _fly_up(vehicle)
+        await vehicle.start_velocity_control()
+        target_alt_m = vehicle.state.alt_m + 4.0
+        vehicle.set_velocity_ned((1.0, 0.0, 0.0), alt_m=target_alt_m)
+        await vehicle.wait_for(lambda s: abs(s.alt_m - target_alt_m) < 0.3, 30, "target altitude")
+        t0 = vehicle.state.position_stamp_s
+        state = await vehicle.wait_for(lambda s: s.position_stamp_s > t0 + 5.0 / SPEEDUP, 20, "5 s later")
+        assert state.alt_m == pytest.approx(target_alt_m, abs=0.3)
+        assert abs(state.vel_ned_mps[2]) < 0.2 and state.vel_ned_mps[0] == pytest.approx(1.0, abs=0.2)
 
-    asyncio.run(run())
+    _flown(proc, fly)
 
 
 def test_px4_offboard_entered_only_after_setpoints_stream(sim):
@@ -299,18 +295,14 @@ def test_px4_arms_again_after_a_flight_that_ended_in_offboard(sim):
     stream fails: takeoff goes through AUTO.LOITER first."""
     proc = sim("px4", speedup=SPEEDUP)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            await _fly_up(vehicle)
-            await vehicle.start_velocity_control()
-            await vehicle.land()
-            await vehicle.wait_for(lambda s: not s.armed, 60, "landed and disarmed")
-            await _fly_up(vehicle, 4.0)
-        finally:
-            await vehicle.close()
+    async def fly(vehicle):
+        await _fly_up(vehicle)
+        await vehicle.start_velocity_control()
+        await vehicle.land()
+        await vehicle.wait_for(lambda s: not s.armed, 60, "landed and disarmed")
+        await _fly_up(vehicle, 4.0)
 
-    asyncio.run(run())
+    _flown(proc, fly)
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
@@ -318,28 +310,24 @@ def test_hold_and_rtl(sim, autopilot):
     speedup = 10.0  # RTL climbs, returns and descends slowly: a long flight in vehicle time
     proc = sim(autopilot, speedup=speedup)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=speedup, timeout_s=20)
-        try:
-            await _fly_up(vehicle)
-            await vehicle.start_velocity_control()
-            vehicle.set_velocity_ned((3.0, 0.0, 0.0), alt_m=vehicle.state.alt_m)
-            await vehicle.wait_for(lambda s: swarm_position_ned(s, HOME)[0] > 10.0, 30, "10 m north")
-            await vehicle.hold()
-            assert vehicle.state.mode == vehicle.autopilot.hold_modes[0]
-            await vehicle.wait_for(lambda s: math.hypot(*s.vel_ned_mps[:2]) < 0.2, 20, "stopped")
-            # a low return altitude keeps the flight short (PX4 climbs to 60 m by default)
-            if autopilot == "px4":
-                await vehicle.set_param("RTL_RETURN_ALT", 8.0)
-            else:
-                await vehicle.set_param("RTL_ALT", 800)  # cm
-            await vehicle.rtl()
-            state = await vehicle.wait_for(lambda s: not s.armed, 90, "home and disarmed")
-            assert np.linalg.norm(swarm_position_ned(state, HOME)[:2]) < 2.0
-        finally:
-            await vehicle.close()
+    async def fly(vehicle):
+        await _fly_up(vehicle)
+        await vehicle.start_velocity_control()
+        vehicle.set_velocity_ned((3.0, 0.0, 0.0), alt_m=vehicle.state.alt_m)
+        await vehicle.wait_for(lambda s: swarm_position_ned(s, HOME)[0] > 10.0, 30, "10 m north")
+        await vehicle.hold()
+        assert vehicle.state.mode == vehicle.autopilot.hold_modes[0]
+        await vehicle.wait_for(lambda s: math.hypot(*s.vel_ned_mps[:2]) < 0.2, 20, "stopped")
+        # a low return altitude keeps the flight short (PX4 climbs to 60 m by default)
+        if autopilot == "px4":
+            await vehicle.set_param("RTL_RETURN_ALT", 8.0)
+        else:
+            await vehicle.set_param("RTL_ALT", 800)  # cm
+        await vehicle.rtl()
+        state = await vehicle.wait_for(lambda s: not s.armed, 90, "home and disarmed")
+        assert np.linalg.norm(swarm_position_ned(state, HOME)[:2]) < 2.0
 
-    asyncio.run(run())
+    _flown(proc, fly, speedup=speedup)
 
 
 def test_a_mode_change_from_elsewhere_ends_velocity_control(sim):
@@ -373,21 +361,17 @@ def test_a_mode_change_from_elsewhere_ends_velocity_control(sim):
 def test_parameters_under_old_and_new_names(sim, autopilot):
     proc = sim(autopilot, sysid=5, speedup=SPEEDUP)
 
-    async def run():
-        vehicle = await Vehicle.connect(_url(proc), speedup=SPEEDUP, timeout_s=20)
-        try:
-            # simvehicle's ArduCopter has the new name MAV_SYSID; old-name callers still get it
-            name = "SYSID_THISMAV" if autopilot == "ardupilot" else "MAV_SYS_ID"
-            assert await vehicle.read_param(name) == 5  # PX4's int32 comes bytewise
-            assert await vehicle.read_param("sysid") == 5
-            timeout_name = "setpoint_timeout_s"
-            old = await vehicle.read_param(timeout_name)
-            assert await vehicle.set_param(timeout_name, old + 0.5) == pytest.approx(old + 0.5)
-            assert await vehicle.read_param(timeout_name) == pytest.approx(old + 0.5)
-        finally:
-            await vehicle.close()
+    async def fly(vehicle):
+        # simvehicle's ArduCopter has the new name MAV_SYSID; old-name callers still get it
+        name = "SYSID_THISMAV" if autopilot == "ardupilot" else "MAV_SYS_ID"
+        assert await vehicle.read_param(name) == 5  # PX4's int32 comes bytewise
+        assert await vehicle.read_param("sysid") == 5
+        timeout_name = "setpoint_timeout_s"
+        old = await vehicle.read_param(timeout_name)
+        assert await vehicle.set_param(timeout_name, old + 0.5) == pytest.approx(old + 0.5)
+        assert await vehicle.read_param(timeout_name) == pytest.approx(old + 0.5)
 
-    asyncio.run(run())
+    _flown(proc, fly)
 
 
 def test_adsb_traffic_reaches_the_agent(sim):
