@@ -20,11 +20,13 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from agent.bus.payloads import LinksSetting, new_revision
 from tests.faults.fault_swarm import rss_kib, udp_ports_of
 from tests.faults.floods import flood_udp
 from tests.faults.flight import FRESH_S, assert_healthy, wait_formed
@@ -61,11 +63,29 @@ def max_state_gap_s(swarm, uav_id: int, t0_s: float) -> float:
     return max((b - a for a, b in zip(stamps, stamps[1:])), default=float("inf"))
 
 
-def repeated(flood, pids: dict[str, int], floods: int = FLOODS) -> dict[str, list[int]]:
-    """Run ``flood`` ``floods`` times; the RSS in KiB of each pid before the first and after each."""
+def caught_up(swarm, ids) -> None:
+    """Wait until agents ``ids`` have taken what a flood left queued for them: a setting sent
+    after the flood's sender has gone reaches each behind the flood (one router link, in
+    order) and is run after it (the bus hands samples on in order). An RSS read before counts
+    the backlog still queued: a step of 7.7 MiB at the last of six intruder floods, with
+    another test run beside it, gave a slope of 2.3 MiB per flood; the run after it went
+    down again at its end."""
+    links = swarm.bus.fetch_settings().get("links") or LinksSetting()
+    marker = replace(links, revision=new_revision())  # the links as they are, a newer revision
+    swarm.publish(marker)
+    swarm.wait_for(lambda st, _: all(st[i].revisions.get("links", -1) >= marker.revision for i in ids),
+                   60, f"agents {list(ids)} running a setting sent after the flood")
+
+
+def repeated(flood, pids: dict[str, int], floods: int = FLOODS, *, swarm=None,
+             agents: tuple[int, ...] = ()) -> dict[str, list[int]]:
+    """Run ``flood`` ``floods`` times; the RSS in KiB of each pid before the first and after
+    each, read once ``agents`` have caught up with the flood (:func:`caught_up`)."""
     rss = {name: [rss_kib(pid)] for name, pid in pids.items()}
     for seed in range(1, floods + 1):
         flood(seed)
+        if agents:
+            caught_up(swarm, agents)
         for name, pid in pids.items():
             rss[name].append(rss_kib(pid))
     return rss
@@ -115,7 +135,7 @@ def test_a_bus_flood_on_state_keys(swarm):
     bad0, shed0 = swarm.stats[target].bad_payloads, swarm.stats[target].bus_shed
     t0 = time.time()
     rss = repeated(bus_flood(swarm, "state"), {f"agent {target}": swarm.agents[target].pid, "router": swarm.router.pid},
-                   STATE_FLOODS)
+                   STATE_FLOODS, swarm=swarm, agents=(target,))
     stats = swarm.wait_for(lambda _, s: s[target].stamp_s > time.time() - FRESH_S and s, 10, "fresh stats")
     bad = stats[target].bad_payloads - bad0
     print(f"bus flood: agent {target} counted {bad} of the {STATE_FLOODS * BUS_FLOOD_COUNT // 2} bad payloads sent "
@@ -141,7 +161,8 @@ def test_a_bus_flood_of_intruder_names(swarm):
     (agent.app.MAX_INTRUDER_TRACKS). They stand far off, out of every sensing range."""
     target = 3
     t0 = time.time()
-    rss = repeated(bus_flood(swarm, "intruder"), {f"agent {target}": swarm.agents[target].pid})
+    rss = repeated(bus_flood(swarm, "intruder"), {f"agent {target}": swarm.agents[target].pid},
+                   swarm=swarm, agents=(target,))
     survived(swarm, target, t0, rss, "intruder flood")
 
 
