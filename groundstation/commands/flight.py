@@ -125,9 +125,13 @@ def wait_climbed(swarm, applied, timeout_s: float) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.swarm_control import report, swarm_control
+    import math
+
+    from groundstation.swarm_control import SettingRefused, report, swarm_control
 
     setting = flight_setting(args.command, alt_m=args.alt, ids=_ids(args.ids))
+    if not (math.isfinite(args.climb_timeout) and args.climb_timeout >= 0):
+        raise SettingRefused(f"--climb-timeout {args.climb_timeout:g}: expected seconds, 0 or more")
     with swarm_control(args) as swarm:
         applied, what = send_flight(swarm, setting, force=args.force, timeout_s=args.timeout)
         code = report(applied, what)

@@ -122,6 +122,10 @@ def test_an_agent_started_after_a_change_runs_it(swarm):
 def test_takeoff_needs_an_altitude_and_unknown_ids_are_refused(swarm):
     r = gs(swarm, "takeoff")
     assert r.returncode == 2 and "--alt" in r.stderr
+    before = revision(swarm, "flight")
+    r = gs(swarm, "takeoff", "--alt", "5", "--climb-timeout", "-1")
+    assert r.returncode == 2 and "--climb-timeout -1" in r.stderr and "running on" not in r.stdout
+    assert revision(swarm, "flight") == before
     r = gs(swarm, "land", "--ids", "9")
     assert r.returncode == 2 and "not on the bus" in r.stderr
 
