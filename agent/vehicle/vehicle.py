@@ -658,8 +658,8 @@ class Vehicle:
         self._require_autopilot()
         tolerance_m = takeoff_tolerance_m(alt_m)
         deadline_s = self._loop.time() + self._wall(timeout_s, 5.0)
-        if self.state.in_air:
-            state = self.state
+        state = self.state
+        if state.in_air:
             await self.start_velocity_control()
             self.set_velocity_ned((0.0, 0.0, 0.0), alt_m=state.alt_m - state.relative_alt_m + alt_m)
             if not wait:
