@@ -84,6 +84,7 @@ def wait_climbed(swarm, applied, timeout_s: float) -> list[str]:
     each of them is up, or its agent has given the takeoff up; a line for each UAV that is not
     up (empty when all are). Up: armed within the vehicles' takeoff tolerance of the
     altitude, or flying formation (where a takeoff changes nothing)."""
+    from agent.loop import FLYING_MODES
     from agent.vehicle.state import takeoff_tolerance_m
 
     alt_m = applied.setting.alt_m
@@ -93,7 +94,7 @@ def wait_climbed(swarm, applied, timeout_s: float) -> list[str]:
     failed: dict[int, object] = {}
 
     def up(s) -> bool:
-        return s.mode in ("formation", "avoid") or (
+        return s.mode in FLYING_MODES or (
             s.armed and s.relative_alt_m is not None and abs(s.relative_alt_m - alt_m) <= tolerance_m)
 
     def settled(states) -> bool:

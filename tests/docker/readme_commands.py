@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from agent.loop import FLYING_MODES
 from agent.maths.metrics import formation_error
 
 REPO = Path(__file__).resolve().parents[2]
@@ -151,7 +152,7 @@ class Watch:
         while time.monotonic() - t0 < timeout_s:
             with self._lock:
                 flying = [s for s in self.latest.values()
-                          if s.mode in ("formation", "avoid") and s.id <= len(offsets)]
+                          if s.mode in FLYING_MODES and s.id <= len(offsets)]
                 pos = np.array([s.pos_ned_m[: offsets.shape[1]] for s in flying])
                 ids = [s.id - 1 for s in flying]
             if len(flying) == len(offsets) and formation_error(pos, offsets[ids]) < error_m:
